@@ -1,0 +1,127 @@
+"""The closed loop: plant + controller + reference + delay, packed into one ODE state (spec §1, §7).
+
+:class:`ClosedLoop` is what the simulator integrates. It owns the state layout: every
+:class:`~torch_adaptive._state.StatefulModule` in its module tree contributes its declared states,
+in module order, to one (B, N) tensor.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from ._state import State, StatefulModule
+from .controller import Measurements
+from .plants import StrictFeedbackPlant
+
+
+class ClosedLoop(nn.Module):
+    """Plant (1) under a controller, with the delayed saturated input u(t - tau(t)).
+
+    Args:
+        plant: a strict-feedback plant with per-plant parameters.
+        controller: :class:`~torch_adaptive.controller.ObserverDSCController` or
+            :class:`~torch_adaptive.multi_nussbaum.MultiNussbaumController`.
+        reference: t -> (y_r, ydot_r).
+        delay: a delay model (``forward(t)`` = tau(t), ``rate(t)`` = taudot(t), ``max_delay``).
+        history: u_pre, the input before t = 0.
+    """
+
+    def __init__(self, plant: StrictFeedbackPlant, controller: nn.Module, reference: nn.Module, delay: nn.Module,
+                 history: float = 0.0) -> None:
+        super().__init__()
+        self.plant, self.controller, self.reference, self.delay = plant, controller, reference, delay
+        self.history = float(history)
+        self.batch = plant.batch
+        self._layout: list[tuple[StatefulModule, str, int]] = []
+        names = set()
+        for module in self.modules():
+            if isinstance(module, StatefulModule):
+                for name, size in module.own_state_layout():
+                    if name in names:
+                        raise ValueError(f"state name {name!r} declared twice")
+                    names.add(name)
+                    self._layout.append((module, name, size))
+        for module, name, _ in self._layout:
+            if getattr(module, name).shape[0] != self.batch:
+                raise ValueError(f"controller: state {name!r} has batch size {getattr(module, name).shape[0]}, "
+                                 f"expected the plant's batch size {self.batch}")
+        self.reset()
+
+    # -------------------------------------------------------------- state packing
+    def state_layout(self) -> list[tuple[str, int]]:
+        """[(state name, size)] in ODE-state order; the plant's ``x`` comes first."""
+        return [("x", self.plant.order)] + [(name, size) for _, name, size in self._layout]
+
+    @property
+    def state_size(self) -> int:
+        return sum(size for _, size in self.state_layout())
+
+    def pack(self) -> Tensor:
+        """The committed states as one ODE state, (B, N)."""
+        return torch.cat([self.plant.x] + [getattr(m, name) for m, name, _ in self._layout], dim=1)
+
+    def unpack(self, state: Tensor) -> State:
+        """Views of the ODE state by name."""
+        out, start = {}, 0
+        for name, size in self.state_layout():
+            out[name] = state[:, start:start + size]
+            start += size
+        return out
+
+    def commit(self, state: Tensor) -> None:
+        """Write an ODE state back into the modules' buffers (warm start for the next run)."""
+        views = self.unpack(state)
+        self.plant.x = views["x"].clone()
+        for module, name, _ in self._layout:
+            setattr(module, name, views[name].clone())
+
+    def reset(self) -> None:
+        """Initial conditions of §7: every state to its initial value, then the filters omega_i(0)."""
+        self.plant.reset()
+        for module, _, _ in self._layout:
+            module.reset_state()
+        if "delay_integral" in dict(self.state_layout()):
+            t0 = torch.zeros((), dtype=self.plant.x.dtype)
+            tau0 = self.delay(t0).expand(self.batch)
+            self._set_initial("delay_integral", (tau0 * self.history)[:, None])  # I(0) = tau(0) u_pre
+        s = self.unpack(self.pack())
+        t0 = torch.zeros((), dtype=self.plant.x.dtype)
+        m = self._measurements(t0, s, torch.full((self.batch,), self.history, dtype=self.plant.x.dtype))
+        initialised = self.controller.initialize(t0, m.y, s, m)
+        if "filtered_ctrl" in initialised:
+            self._set_initial("filtered_ctrl", initialised["filtered_ctrl"])
+
+    def _set_initial(self, name: str, value: Tensor) -> None:
+        for module, state_name, _ in self._layout:
+            if state_name == name:
+                module.set_initial(name, value)
+
+    # -------------------------------------------------------------- the right-hand side
+    def _measurements(self, t: Tensor, s: State, u_delayed: Tensor) -> Measurements:
+        x = s["x"]
+        return Measurements(t=t, y=self.plant.output(x), u_delayed=u_delayed,
+                            taudot=self.delay.rate(t).expand(self.batch), reference=self.reference, x=x)
+
+    def evaluate(self, t: Tensor, state: Tensor, u_delayed: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        """(d state / dt (B, N), signals) at one stage; pure (writes no buffer)."""
+        s = self.unpack(state)
+        m = self._measurements(t, s, u_delayed)
+        derivs, signals = self.controller.evaluate(m, s)
+        derivs["x"] = self.plant.rhs(t, s["x"], u_delayed)  # (1)
+        try:
+            dstate = torch.cat([derivs[name] for name, _ in self.state_layout()], dim=1)
+        except KeyError as err:
+            raise RuntimeError(f"no derivative for state {err.args[0]!r}") from None
+        x_true = self.plant.transformed_state(s["x"])  # X of Remark 1
+        x_hat = signals.get("x_hat", x_true)
+        y_ref, _ = self.reference(t)
+        signals.update(
+            t=t.expand(self.batch), y=m.y, y_ref=y_ref.expand(self.batch), x=s["x"], x_hat=x_hat, X=x_true,
+            obs_err=(x_true - x_hat).abs().amax(dim=1),
+        )
+        return dstate, signals
+
+    def pushed_signal(self, signals: dict[str, Tensor]) -> Tensor:
+        """The value stored in the delay queue at a grid point: the saturated u (spec §13)."""
+        return signals["u"]

@@ -1,0 +1,159 @@
+"""Input delay: delay models tau(t) and the tensor delay queue for u(t - tau(t)) (spec §7).
+
+The queue stores the saturated control at grid points t_k = k dt (the stage-1 value of each step),
+in a preallocated (B, L) ring buffer; any Runge-Kutta stage time s reads u(s - tau_b(s)) by linear
+interpolation between grid samples, with u = u_pre at the grid points before t = 0.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import torch
+from torch import Tensor, nn
+
+
+class ConstantDelay(nn.Module):
+    """Constant delay tau_b > 0 per plant (both examples), taudot = 0.
+
+    Args:
+        delay: tau, a scalar or a (B,) tensor.
+        batch: B.
+    """
+
+    def __init__(self, delay, batch: int, dtype: torch.dtype = torch.float64) -> None:
+        super().__init__()
+        tau = torch.as_tensor(delay, dtype=dtype)
+        if tau.ndim > 1 or (tau.ndim == 1 and tau.shape[0] not in (1, batch)):
+            raise ValueError(f"delay: expected a scalar or a ({batch},) tensor, got shape {tuple(tau.shape)}")
+        tau = tau.expand(batch).clone()
+        if not bool(torch.isfinite(tau).all()) or bool((tau <= 0).any()):
+            raise ValueError(f"delay: expected finite delays tau > 0, got {tau.tolist()[:8]}")
+        self.register_buffer("tau", tau)  # (B,)
+
+    @property
+    def max_delay(self) -> float:
+        return float(self.tau.max())
+
+    def forward(self, t: Tensor) -> Tensor:
+        """tau(t): (B,)."""
+        return self.tau
+
+    def rate(self, t: Tensor) -> Tensor:
+        """taudot(t): (B,)."""
+        return torch.zeros_like(self.tau)
+
+
+class TimeVaryingDelay(nn.Module):
+    """Time-varying delay tau_b(t) with known derivative (Assumption 3).
+
+    Args:
+        delay_fn: t (0-d tensor) -> tau(t), (B,).
+        rate_fn: t -> taudot(t), (B,); taudot < 1 is required by the integral compensator.
+        max_delay: an upper bound of tau(t) over the horizon (sizes the queue).
+    """
+
+    def __init__(self, delay_fn: Callable[[Tensor], Tensor], rate_fn: Callable[[Tensor], Tensor],
+                 max_delay: float) -> None:
+        super().__init__()
+        if not (max_delay > 0 and math.isfinite(max_delay)):
+            raise ValueError(f"max_delay: expected a positive finite bound, got {max_delay!r}")
+        self.delay_fn, self.rate_fn, self._max_delay = delay_fn, rate_fn, float(max_delay)
+
+    @property
+    def max_delay(self) -> float:
+        return self._max_delay
+
+    def forward(self, t: Tensor) -> Tensor:
+        return self.delay_fn(t)
+
+    def rate(self, t: Tensor) -> Tensor:
+        return self.rate_fn(t)
+
+
+def check_delay_on_grid(delay: nn.Module, t_grid: Tensor, dt: float, capacity: int) -> None:
+    """Validate tau(t) on the integration grid before any work (spec §7: tau >= dt).
+
+    Raises:
+        ValueError: naming ``delay`` and the first offending value.
+    """
+    times = t_grid if isinstance(delay, TimeVaryingDelay) else t_grid[:1]
+    for t in times:
+        tau = delay(t)
+        rate = delay.rate(t)
+        if not bool(torch.isfinite(tau).all()):
+            raise ValueError(f"delay: expected finite tau(t), got NaN/inf at t={float(t)}")
+        if bool((tau < dt * (1 - 1e-9)).any()):
+            raise ValueError(
+                f"delay: expected tau(t) >= dt = {dt} (the queue holds grid samples and the stage at t+dt "
+                f"reads t+dt-tau), got tau={float(tau.min())} at t={float(t)}"
+            )
+        if bool((tau > (capacity - 2) * dt).any()) or bool((tau > delay.max_delay * (1 + 1e-12)).any()):
+            raise ValueError(
+                f"delay: tau(t)={float(tau.max())} at t={float(t)} is longer than the queue "
+                f"({capacity} slots of dt={dt}, max_delay={delay.max_delay})"
+            )
+        if bool((rate >= 1).any()):
+            raise ValueError(f"delay: expected taudot(t) < 1, got {float(rate.max())} at t={float(t)}")
+
+
+class DelayLine(nn.Module):
+    """Preallocated (B, L) ring buffer of the saturated control at grid points t_k = k dt.
+
+    ``push`` is called once per step, from the solver's ``callback_step`` (never inside the
+    right-hand side); ``read`` is pure and may be called at any stage time.
+
+    Args:
+        batch: B.
+        dt: the grid step.
+        max_delay: the largest delay to serve; L = ceil(max_delay / dt) + 3 slots.
+        history: u_pre, the value of u before t = 0 (scalar or (B,)).
+    """
+
+    def __init__(self, batch: int, dt: float, max_delay: float, history=0.0,
+                 dtype: torch.dtype = torch.float64, device=None) -> None:
+        super().__init__()
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"dt: expected a positive finite step, got {dt!r}")
+        if not (max_delay >= 0 and math.isfinite(max_delay)):
+            raise ValueError(f"max_delay: expected a finite delay >= 0, got {max_delay!r}")
+        self.dt = float(dt)
+        self.capacity = int(math.ceil(max_delay / dt)) + 3
+        u_pre = torch.as_tensor(history, dtype=dtype, device=device).expand(batch).clone()
+        self.register_buffer("history", u_pre)  # (B,)
+        self.register_buffer("samples", u_pre[:, None].repeat(1, self.capacity))  # (B, L)
+        self.register_buffer("count", torch.zeros((), dtype=torch.long, device=device))  # samples pushed
+        self.register_buffer("_rows", torch.arange(batch, device=device))
+
+    def reset(self) -> None:
+        """Empty the queue (u = u_pre everywhere)."""
+        self.samples.copy_(self.history[:, None].expand_as(self.samples))
+        self.count.zero_()
+
+    def push(self, u: Tensor) -> None:
+        """Store u(t_k), (B,), at grid index k = count."""
+        self.samples[:, int(self.count) % self.capacity] = u
+        self.count += 1
+
+    def read(self, t_query: Tensor) -> Tensor:
+        """u(t_query) for per-plant query times (B,), by linear interpolation (spec §7).
+
+        The grid samples at negative times are u_pre, so between -dt and 0 the value ramps from
+        u_pre to u(0) (the reading that reproduces the spec's reference numbers, see the note in
+        the README). Past the newest sample the newest one is used (reached only with weight ~0,
+        at s = t_k exactly, through rounding).
+        """
+        position = t_query / self.dt  # (B,)
+        nearest = torch.round(position)
+        # a query that is a grid point up to rounding (t_k - tau with tau a multiple of dt) reads
+        # exactly that sample
+        position = torch.where((position - nearest).abs() < 1e-7, nearest, position)
+        k0 = torch.floor(position)
+        frac = position - k0
+        newest = self.count - 1
+        k0l = torch.minimum(k0.long(), newest)
+        k1l = torch.minimum(k0l + 1, newest)
+        u0 = torch.where(k0l < 0, self.history, self.samples[self._rows, torch.remainder(k0l, self.capacity)])
+        u1 = torch.where(k1l < 0, self.history, self.samples[self._rows, torch.remainder(k1l, self.capacity)])
+        return u0 + frac * (u1 - u0)

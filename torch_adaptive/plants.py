@@ -1,0 +1,168 @@
+"""Strict-feedback plants, eq. (1), with per-plant parameters as (B,) buffers.
+
+A plant is ``rhs(t, x, u_delayed) -> (B, n)`` and ``output(x) -> (B,)``, plus the signs of its
+control coefficients for the coordinate change of Remark 1, (3)-(4). Plants know nothing of
+controllers; the loop is closed in :mod:`torch_adaptive.closed_loop`.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+
+def _param(value, batch: int, dtype: torch.dtype, name: str) -> Tensor:
+    val = torch.as_tensor(value, dtype=dtype)
+    if val.ndim > 1 or (val.ndim == 1 and val.shape[0] not in (1, batch)):
+        raise ValueError(f"{name}: expected a scalar or a ({batch},) tensor, got shape {tuple(val.shape)}")
+    if not bool(torch.isfinite(val).all()):
+        raise ValueError(f"{name}: expected finite values, got {val}")
+    return val.expand(batch).clone()
+
+
+class StrictFeedbackPlant(nn.Module):
+    """Base of the strict-feedback class (1); holds the state x as a (B, n) buffer.
+
+    Subclasses register their parameters as (B,) buffers (names in ``parameter_names``) and
+    implement :meth:`rhs` and :meth:`ctrl_coeffs`.
+    """
+
+    order: int
+    parameter_names: tuple[str, ...] = ()
+
+    def __init__(self, batch: int, x0, dtype: torch.dtype = torch.float64, **params) -> None:
+        super().__init__()
+        self.batch = batch
+        for name in self.parameter_names:
+            self.register_buffer(name, _param(params.pop(name), batch, dtype, name))
+        if params:
+            raise TypeError(f"{type(self).__name__}: unknown parameter(s) {sorted(params)}; "
+                            f"expected {list(self.parameter_names)}")
+        x0 = torch.as_tensor(x0, dtype=dtype)
+        if x0.ndim == 1:
+            x0 = x0.expand(batch, -1)
+        if x0.shape != (batch, self.order):
+            raise ValueError(f"x0: expected shape ({self.order},) or ({batch}, {self.order}), got {tuple(x0.shape)}")
+        self.register_buffer("x0", x0.clone())  # (B, n)
+        self.register_buffer("x", x0.clone())  # (B, n), committed state
+
+    def state_layout(self) -> list[tuple[str, int]]:
+        return [("x", self.order)]
+
+    def reset(self) -> None:
+        self.x = self.x0.clone()
+
+    def output(self, x: Tensor) -> Tensor:
+        """y = x_1, (B,)."""
+        return x[:, 0]
+
+    def rhs(self, t: Tensor, x: Tensor, u_delayed: Tensor) -> Tensor:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def ctrl_coeffs(self) -> Tensor:
+        """(B, n): g_1, ..., g_{n-1} and g_n := sign(G_n) of Remark 1."""
+        raise NotImplementedError
+
+    def transformed_state(self, x: Tensor) -> Tensor:
+        """X of Remark 1, (3): X_1 = x_1, X_i = x_i / (g_i ... g_n), (B, n)."""
+        g = self.ctrl_coeffs()  # (B, n)
+        tail = torch.flip(torch.cumprod(torch.flip(g, [1]), 1), [1])  # prod_{j=i..n} g_j
+        scale = torch.cat([torch.ones_like(g[:, :1]), tail[:, 1:]], dim=1)
+        return x / scale
+
+
+class Example1Plant(StrictFeedbackPlant):
+    r"""Example 1 of the paper, eq. (89) (spec §11.1).
+
+    Equation:
+        x1' = g1 x2 - x1/(1 + x1^4) + d1_amp sin(t/3)
+        x2' = b2 u(t - tau) / (a2 + tanh(1 + x1)) - x2 exp(-x1^2) - d2_amp cos(t/6)
+        y   = x1
+
+    State: x = [x1, x2]. Input: the delayed saturated control u(t - tau), u in [-10, 10].
+    Parameters ((B,) each; nominal): g1 = 0.3, b2 = 7 (its sign is the control direction of
+    G_2 = b2/(a2 + tanh(1 + x1))), a2 = 15, d1_amp = 0.2, d2_amp = 0.1.
+    Starting state: x(0) = [1.5, 1]. Reference: y_r = cos t.
+    """
+
+    order = 2
+    parameter_names = ("g1", "b2", "a2", "d1_amp", "d2_amp")
+    nominal = dict(g1=0.3, b2=7.0, a2=15.0, d1_amp=0.2, d2_amp=0.1)
+
+    def rhs(self, t: Tensor, x: Tensor, u_delayed: Tensor) -> Tensor:
+        x1, x2 = x[:, 0], x[:, 1]
+        dx1 = self.g1 * x2 - x1 / (1 + x1**4) + self.d1_amp * torch.sin(t / 3)  # (89)
+        dx2 = self.b2 * u_delayed / (self.a2 + torch.tanh(1 + x1)) - x2 * torch.exp(-x1**2) \
+            - self.d2_amp * torch.cos(t / 6)  # (89)
+        return torch.stack([dx1, dx2], dim=1)
+
+    def ctrl_coeffs(self) -> Tensor:
+        return torch.stack([self.g1, torch.sign(self.b2)], dim=1)  # g_2 = sign(G_2)
+
+
+class CSTRPlant(StrictFeedbackPlant):
+    r"""Example 2 of the paper: two CSTRs in series, eqs. (100)-(102) (spec §11.2, R21-R24).
+
+    Equation (time in minutes):
+        x1' = (F1/V2) x2 - (F2/V2) x1 - kr2 x1^2 + d1(t)/V2,   d1(t) = d1_step for t >= t_step else 0
+        x2' = (Fi/V1) u(t - tau) - (F1/V1) x2 - kr1 x2^2 + d2/V1
+        y   = x1
+
+    State: x = [C_A2, C_A1] (mol/L; x1 = C_A2 is the output). Input: u = C_Ai, the inlet
+    concentration, u in [0, 20] mol/L, delayed by tau = 0.18 min.
+    Parameters ((B,) each; nominal): V1 = V2 = 25 L, Fi = F1 = F2 = 10 L/min, kr1 = 0.428,
+    kr2 = 0.454 L/(mol min), d2 = 6 mol/min, d1_step = 5 mol/min at t_step = 20 min.
+    Starting state: x(0) = [3.10, 5.05]. Reference: y_r = 1.15.
+    """
+
+    order = 2
+    parameter_names = ("V1", "V2", "Fi", "F1", "F2", "kr1", "kr2", "d2", "d1_step", "t_step")
+    nominal = dict(V1=25.0, V2=25.0, Fi=10.0, F1=10.0, F2=10.0, kr1=0.428, kr2=0.454, d2=6.0,
+                   d1_step=5.0, t_step=20.0)
+
+    def rhs(self, t: Tensor, x: Tensor, u_delayed: Tensor) -> Tensor:
+        x1, x2 = x[:, 0], x[:, 1]
+        # load step d_1(t) at the stage time; a stage within 1e-9 of t_step (grid rounding) counts as after it
+        after = t >= self.t_step - 1e-9 * torch.clamp(self.t_step.abs(), min=1.0)
+        d1 = torch.where(after, self.d1_step, torch.zeros_like(self.d1_step))
+        dx1 = self.F1 / self.V2 * x2 - self.F2 / self.V2 * x1 - self.kr2 * x1**2 + d1 / self.V2  # (100)
+        dx2 = self.Fi / self.V1 * u_delayed - self.F1 / self.V1 * x2 - self.kr1 * x2**2 + self.d2 / self.V1
+        return torch.stack([dx1, dx2], dim=1)
+
+    def ctrl_coeffs(self) -> Tensor:
+        return torch.stack([self.F1 / self.V2, torch.sign(self.Fi / self.V1)], dim=1)
+
+
+class ChainBenchmarkPlant(StrictFeedbackPlant):
+    r"""Order-n benchmark family of the strict-feedback class (1), for tests and the cost study.
+
+    Equation (n = 2..5):
+        x_i' = g x_{i+1} - a x_i + 0.1 sin(x_1) + dist sin(t),          1 <= i <= n-1
+        x_n' = b (1 + 0.3 sin(x_1)^2) u(t - tau) - a x_n + 0.1 sin(x_1) + dist sin(t)
+        y    = x_1
+
+    State: x in R^n. Input: u(t - tau). Parameters ((B,) each; nominal): g = 1, b = 1, a = 0.5,
+    dist = 0.05. G_n = b (1 + 0.3 sin^2 x_1) never vanishes and has the sign of b.
+    Starting state: x(0) = [0.2, 0, ..., 0]. Reference: y_r = 0.5 sin(0.5 t).
+    """
+
+    parameter_names = ("g", "b", "a", "dist")
+    nominal = dict(g=1.0, b=1.0, a=0.5, dist=0.05)
+
+    def __init__(self, order: int, batch: int, x0=None, dtype: torch.dtype = torch.float64, **params) -> None:
+        if not isinstance(order, int) or order < 2:
+            raise ValueError(f"order: expected an integer n >= 2, got {order!r}")
+        self.order = order
+        if x0 is None:
+            x0 = [0.2] + [0.0] * (order - 1)
+        super().__init__(batch, x0, dtype=dtype, **params)
+
+    def rhs(self, t: Tensor, x: Tensor, u_delayed: Tensor) -> Tensor:
+        common = -self.a[:, None] * x + (0.1 * torch.sin(x[:, 0]) + self.dist * torch.sin(t))[:, None]
+        coupling = torch.cat([self.g[:, None] * x[:, 1:],
+                              (self.b * (1 + 0.3 * torch.sin(x[:, 0]) ** 2) * u_delayed)[:, None]], dim=1)
+        return coupling + common  # (1)
+
+    def ctrl_coeffs(self) -> Tensor:
+        g = self.g[:, None].expand(-1, self.order - 1)
+        return torch.cat([g, torch.sign(self.b)[:, None]], dim=1)
