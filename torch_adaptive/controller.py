@@ -71,13 +71,15 @@ class ObserverDSCController(StatefulModule):
         adapt_gain: gamma_1..gamma_n, (B, n). adapt_gain_step1: gamma_s1, (B,). adapt_gain_input: gamma_H, (B,).
         w_step1_init: W_s1(0). weights_ref: W^0. zeta0: zeta(0).
         cross_term: ``"z1"`` (c_prev = z_1 for n = 2, (91)) or ``"z1sq_z2"`` (variant ``cross_z1sq``).
+        leak_step1: sigma of the W_s1 law (42) alone (default: ``leak``); spec §12 studies sigma_s1 = 0.
     """
 
     def __init__(self, order: int, batch: int, observer: NNObserver, step1_regressor: GridRBF,
                  dsc_filter: nn.Module, last_step: nn.Module, delay_comp: nn.Module, sat_aux: nn.Module,
                  nussbaum: NussbaumFunction, saturation: Saturation, surface_gain: Tensor, nussbaum_rate: Tensor,
                  leak: Tensor, adapt_gain: Tensor, adapt_gain_step1: Tensor, adapt_gain_input: Tensor,
-                 w_step1_init=0.0, weights_ref: float = 0.0, zeta0=0.0, cross_term: str = "z1") -> None:
+                 w_step1_init=0.0, weights_ref: float = 0.0, zeta0=0.0, cross_term: str = "z1",
+                 leak_step1: Tensor | None = None) -> None:
         super().__init__()
         if cross_term not in ("z1", "z1sq_z2"):
             raise ValueError(f"cross_term: expected 'z1' or 'z1sq_z2', got {cross_term!r}")
@@ -92,14 +94,17 @@ class ObserverDSCController(StatefulModule):
         self.register_buffer("surface_gain", surface_gain.clone())  # C_i, (B, n)
         self.register_buffer("nussbaum_rate", nussbaum_rate.clone())  # K, (B,)
         self.register_buffer("leak", leak.clone())  # sigma, (B,)
+        self.register_buffer("leak_step1", (leak if leak_step1 is None else leak_step1).clone())  # sigma of (42)
         self.register_buffer("adapt_gain", adapt_gain.clone())  # gamma_i, (B, n)
         self.register_buffer("adapt_gain_step1", adapt_gain_step1.clone())  # gamma_s1, (B,)
         self.register_buffer("adapt_gain_input", adapt_gain_input.clone())  # gamma_H, (B,)
         self.declare_state("zeta", full(batch, 1, zeta0, dtype))
 
     # ------------------------------------------------------------------ steps 1..n-1
-    def _law(self, s: State, name: str, basis: Tensor, surface: Tensor, gain: Tensor) -> Tensor:
-        return sigma_modification(s[name], basis, surface, gain, self.leak, self.weights_ref)
+    def _law(self, s: State, name: str, basis: Tensor, surface: Tensor, gain: Tensor,
+             leak: Tensor | None = None) -> Tensor:
+        leak = self.leak if leak is None else leak
+        return sigma_modification(s[name], basis, surface, gain, leak, self.weights_ref)  # (41)
 
     def steps(self, t: Tensor, y: Tensor, s: State, m: Measurements, upto: int) -> StepsContext:
         """Steps 1..upto (upto <= n-1): surfaces, virtual controls, their adaptation laws. Pure."""
@@ -118,7 +123,8 @@ class ObserverDSCController(StatefulModule):
         ctx = StepsContext(obs, e1, {1: z1}, {1: gain * beta1}, nussbaum_gain=gain)  # alpha_1 (39)
         ctx.zeta_dot = z1 * beta1 / self.nussbaum_rate  # (40)
         ctx.weight_derivs["w_obs_1"] = self._law(s, "w_obs_1", obs.basis_of(1), z1, gamma[:, 0])  # (41)
-        ctx.weight_derivs["w_step1"] = self._law(s, "w_step1", basis_s1, z1, self.adapt_gain_step1)  # (42)
+        ctx.weight_derivs["w_step1"] = self._law(s, "w_step1", basis_s1, z1, self.adapt_gain_step1,
+                                               self.leak_step1)  # (42)
         # steps 2..upto, (51)-(52), (60)-(61)
         for i in range(2, upto + 1):
             omega, omega_dot = self.dsc_filter.track(
@@ -193,7 +199,7 @@ class ObserverDSCController(StatefulModule):
         derivs.update(gain_derivs)
         signals = {
             "v": v, "u": u, "z1": z1, "zn": z_n, "zeta": s["zeta"][:, 0], "nussbaum": ctx.nussbaum_gain,
-            "lambda": lam, "h_hat": h_hat, "I": integral, "x_hat": x_hat, "e1": e1, "M": M,
+            "lambda": lam, "h_hat": h_hat, "I": integral, "x_hat": x_hat, "e1": e1, "M": M, "c_prev": c_prev,
         }
         signals.update(gain_signals)
         return derivs, signals

@@ -5,7 +5,8 @@ parameter may be a scalar (all plants) or a (B,) tensor (one value a plant), so 
 plants or a design search runs as one batch. Names follow the spec: ``K``, ``C_1``, ``pi_2``,
 ``sigma``, ``gamma_s1``, ``gamma_1``, ``gamma_S``, ``gamma_H``, ``beta``, ``vartheta``, ``k_1``, ``W0``,
 ``K_2``; grids ``lo``, ``hi``, ``width``, ``nodes``, ``nodes_S``; initial values ``xhat0_i``, ``x0_i``,
-``W_s1_0``, ``W_1_0``, ``W_f_0`` (W_i(0), i >= 2), ``W_S_0``, ``W_H_0``, ``zeta0``; actuator and delay
+``W_s1_0``, ``W_1_0``, ``W_f_0`` (W_i(0), i >= 2), ``W_S_0``, ``W_H_0``, ``zeta0``; ``sigma_s1``, the leak of
+the W_s1 law alone (None: equal to ``sigma``); actuator and delay
 ``u_min``, ``u_max``, ``tau``, ``u_pre``; and the plant's own parameters (see each plant's docstring).
 """
 
@@ -24,7 +25,7 @@ from .references import ConstantReference, CosineReference, SineReference
 from .variants import build_controller, design_of
 
 SCALAR_NAMES = ("lo", "hi", "width", "nodes", "nodes_S", "W0", "u_pre")
-_COMMON = dict(W0=0.08, W_s1_0=0.1, W_1_0=0.13, W_f_0=0.13, W_S_0=0.0, W_H_0=0.5, zeta0=0.0, u_pre=0.0,
+_COMMON = dict(sigma_s1=None, W0=0.08, W_s1_0=0.1, W_1_0=0.13, W_f_0=0.13, W_S_0=0.0, W_H_0=0.5, zeta0=0.0, u_pre=0.0,
                nodes=4, nodes_S=4)
 
 
@@ -143,6 +144,8 @@ def build_example(example: str | ExampleSpec, variant: str = "proposed", batch: 
     spec = get_example(example)
     design = design_of(variant)
     params = resolve_parameters(spec, overrides)
+    if params.get("sigma_s1") is None:
+        params["sigma_s1"] = params["sigma"]  # the W_s1 law's leak follows sigma unless set (spec §12)
     params.update(design.forced)
 
     def param(name: str) -> Tensor:

@@ -65,7 +65,7 @@ VARIANTS: dict[str, Design] = {
     "no_lambda": replace(PROPOSED, sat_aux="none"),  # (e2)
     "N_z2sin": replace(PROPOSED, nussbaum="z2sin"),  # (f1)
     "N_expcos": replace(PROPOSED, nussbaum="expcos"),  # (f2)
-    "no_sigma": replace(PROPOSED, forced={"sigma": 0.0}),  # (f3)
+    "no_sigma": replace(PROPOSED, forced={"sigma": 0.0, "sigma_s1": 0.0}),  # (f3): sigma = 0 in every law
     "cross_z1sq": replace(PROPOSED, cross_term="z1sq_z2", orders=(2,)),  # (f4)
     "exact_hdot": replace(PROPOSED, residual="exact"),  # (f5)
     "CH_hatI": replace(PROPOSED, ch_form="literal"),  # (f6)
@@ -148,4 +148,5 @@ def build_controller(design: Design, order: int, batch: int, param: Callable[[st
         surface_gain=vector("C", 1), nussbaum_rate=param("K"), leak=param("sigma"), adapt_gain=vector("gamma", 1),
         adapt_gain_step1=param("gamma_s1"), adapt_gain_input=param("gamma_H"), w_step1_init=param("W_s1_0"),
         weights_ref=scalar("W0"), zeta0=param("zeta0"), cross_term=design.cross_term,
+        leak_step1=param("sigma_s1"),
     )
