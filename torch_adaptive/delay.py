@@ -136,24 +136,40 @@ class DelayLine(nn.Module):
         self.samples[:, int(self.count) % self.capacity] = u
         self.count += 1
 
-    def read(self, t_query: Tensor) -> Tensor:
+    def read(self, t_query: Tensor, pending: Tensor | None = None) -> Tensor:
         """u(t_query) for per-plant query times (B,), by linear interpolation (spec §7).
 
-        The grid samples at negative times are u_pre, so between -dt and 0 the value ramps from
-        u_pre to u(0) (the reading that reproduces the spec's reference numbers, see the note in
-        the README). Past the newest sample the newest one is used (reached only with weight ~0,
-        at s = t_k exactly, through rounding).
+        ``pending``, if given, is the sample at grid index ``count`` (u(t_k) of the step being
+        taken, not pushed yet); see :func:`read_queue`.
         """
-        position = t_query / self.dt  # (B,)
-        nearest = torch.round(position)
-        # a query that is a grid point up to rounding (t_k - tau with tau a multiple of dt) reads
-        # exactly that sample
-        position = torch.where((position - nearest).abs() < 1e-7, nearest, position)
-        k0 = torch.floor(position)
-        frac = position - k0
-        newest = self.count - 1
-        k0l = torch.minimum(k0.long(), newest)
-        k1l = torch.minimum(k0l + 1, newest)
-        u0 = torch.where(k0l < 0, self.history, self.samples[self._rows, torch.remainder(k0l, self.capacity)])
-        u1 = torch.where(k1l < 0, self.history, self.samples[self._rows, torch.remainder(k1l, self.capacity)])
-        return u0 + frac * (u1 - u0)
+        return read_queue(self.samples, self.count, self.history, self._rows, self.dt, t_query, pending)
+
+
+def read_queue(samples: Tensor, count: Tensor, history: Tensor, rows: Tensor, dt: float, t_query: Tensor,
+               pending: Tensor | None = None) -> Tensor:
+    """Pure read of a (B, L) ring buffer holding grid samples 0..count-1 (spec §7).
+
+    The grid samples at negative times are u_pre (``history``), so between -dt and 0 the value
+    ramps from u_pre to u(0) (the reading that reproduces the spec's reference numbers). A query
+    that is a grid point up to rounding (t_k - tau with tau a multiple of dt) reads exactly that
+    sample. Past the newest sample: ``pending`` (the sample at index ``count``) if given, else the
+    newest one (reached only with weight ~0, at s = t_k exactly, through rounding).
+    """
+    capacity = samples.shape[1]
+    position = t_query / dt  # (B,)
+    nearest = torch.round(position)
+    position = torch.where((position - nearest).abs() < 1e-7, nearest, position)
+    k0 = torch.floor(position)
+    frac = position - k0
+    newest = count if pending is not None else count - 1
+    k0l = torch.minimum(k0.long(), newest)
+    k1l = torch.minimum(k0l + 1, newest)
+
+    def sample(k: Tensor) -> Tensor:
+        stored = samples[rows, torch.remainder(k, capacity)]
+        if pending is not None:
+            stored = torch.where(k == count, pending, stored)
+        return torch.where(k < 0, history, stored)
+
+    u0, u1 = sample(k0l), sample(k1l)
+    return u0 + frac * (u1 - u0)

@@ -27,12 +27,14 @@ import torch
 import torchdiffeq
 from torch import Tensor
 
-from .delay import DelayLine, check_delay_on_grid
+from .delay import DelayLine, check_delay_on_grid, read_queue
 from .metrics import OnlineMetrics
 from .results import SimResult
 
 SOLVERS = ("rk4", "euler", "midpoint")
-PATHS = ("torchdiffeq", "fused")
+PATHS = ("torchdiffeq", "fused", "compiled", "auto")
+METRIC_SIGNALS = ("z1", "u", "v", "nussbaum", "nussbaum2", "zeta", "zeta2", "lambda", "obs_err")
+AUTO_COMPILE_PLANT_STEPS = 2_000_000  # "auto" compiles when B * steps reaches this (compiling costs ~30-60 s)
 DEFAULT_RECORD = ("y", "y_ref", "v", "u", "x", "x_hat", "zeta", "nussbaum", "lambda", "z1", "zeta2", "h_hat", "I")
 
 
@@ -69,15 +71,23 @@ class _Monitor:
 
             self.bar = tqdm(total=steps, desc="simulate", unit="step", mininterval=0.5)
 
-    def check(self, t: float, state: Tensor) -> Tensor:
-        """Freeze plants whose state is non-finite or beyond the bound (in place); return the state."""
-        bad = ~torch.isfinite(state).all(dim=1) | (state.abs().nan_to_num(math.inf).amax(dim=1) > self.bound)
+    def check(self, t: float, state: Tensor, bad: Tensor | None = None) -> Tensor:
+        """Freeze plants whose state is non-finite or beyond the bound (in place); return the state.
+
+        ``bad`` is the (B,) divergence flag of ``state`` if the caller computed it already.
+        """
+        if bad is None:
+            bad = _diverged(state, self.bound)
         newly = bad & self.active
         if bool(newly.any()):
             state[newly] = self.last_good[newly]
             self.t_div[newly] = t
             self.active &= ~newly
-        self.last_good = state.clone()
+            self.last_good = state.clone()
+        elif not bool(self.active.all()):
+            self.last_good = state.clone()
+        else:
+            self.last_good = state
         return state
 
     def observe(self, k: int, t: float, signals: dict[str, Tensor]) -> None:
@@ -141,7 +151,46 @@ def _rk_step(f, method: str, t0: Tensor, t1: Tensor, y0: Tensor, k1: Tensor) -> 
     return y0 + (k1 + 3 * (k2 + k3) + k4) * dt * 0.125
 
 
-def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str = "fused",
+def _diverged(state: Tensor, bound: float) -> Tensor:
+    """(B,) True where a state entry is non-finite or |entry| > bound (NaN compares False)."""
+    return ~(state.abs() <= bound).all(dim=1)
+
+
+def _fused_step(system, queue: DelayLine, method: str, keep: tuple[str, ...], bound: float, compiled: bool):
+    """One whole Runge-Kutta step as a pure function, optionally compiled (cached on the system).
+
+    Stage 1 is evaluated once: its u(t_k) is handed to the later stages' queue reads as the
+    ``pending`` sample (the monitor pushes it after the step), so the scheme is the one of the
+    torchdiffeq path with one evaluation fewer.
+    """
+    history, rows, dt = queue.history, queue._rows, queue.dt
+
+    def step(t0: Tensor, t1: Tensor, state: Tensor, samples: Tensor, count: Tensor, active: Tensor):
+        def read(t: Tensor, pending: Tensor | None) -> Tensor:
+            return read_queue(samples, count, history, rows, dt, t - system.delay(t), pending)
+
+        d0, signals = system.evaluate(t0, state, read(t0, None))
+        pending = system.pushed_signal(signals)
+
+        def f(t: Tensor, y: Tensor) -> Tensor:
+            d, _ = system.evaluate(t, y, read(t, pending))
+            return torch.where(active[:, None], d, torch.zeros_like(d))
+
+        k1 = torch.where(active[:, None], d0, torch.zeros_like(d0))
+        new_state = _rk_step(f, method, t0, t1, state, k1)
+        kept = {k: v for k, v in signals.items() if k in keep}
+        return new_state.t().contiguous(), _diverged(new_state, bound), kept
+
+    if not compiled:
+        return step
+    cache = system.__dict__.setdefault("_compiled_steps", {})
+    key = (method, keep, queue.samples.shape, dt, queue.samples.dtype, bound)
+    if key not in cache:
+        cache[key] = torch.compile(step, fullgraph=True, dynamic=False)
+    return cache[key]
+
+
+def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str = "auto",
              record_every: float | None = 0.05, record: tuple[str, ...] = DEFAULT_RECORD,
              transient: float = 0.0, divergence_bound: float = 1e6, progress: bool = False,
              commit: bool = True) -> SimResult:
@@ -152,7 +201,10 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         t_end: T, a whole number of steps.
         dt: the step.
         method: ``"rk4"`` (torchdiffeq's 3/8 rule), ``"euler"`` or ``"midpoint"``.
-        path: ``"fused"`` (default, fastest) or ``"torchdiffeq"`` (the reference).
+        path: ``"auto"`` (default: ``"compiled"`` for long batched runs, else ``"fused"``), ``"fused"``
+            (our own loop, eager), ``"compiled"`` (the fused step through ``torch.compile``; the first
+            call of a shape compiles, ~30-60 s, later calls and processes reuse the on-disk cache) or
+            ``"torchdiffeq"`` (the reference).
         record_every: recording interval (a multiple of dt); None records the start and end only.
         record: names of the signals to record.
         transient: T_tr of the metrics (spec §9).
@@ -178,6 +230,8 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         stride = round(record_every / dt)
         if stride < 1 or abs(stride * dt - record_every) > 1e-9 * max(1.0, record_every):
             raise ValueError(f"record_every: expected a positive multiple of dt={dt}, got {record_every!r}")
+    if path == "auto":
+        path = "compiled" if system.batch * steps >= AUTO_COMPILE_PLANT_STEPS else "fused"
     queue = DelayLine(system.batch, dt, system.delay.max_delay, system.history, dtype=dtype, device=device)
     check_delay_on_grid(system.delay, grid, dt, queue.capacity)
     metrics = OnlineMetrics(system.batch, dt, t_end, transient, dtype, device)
@@ -190,21 +244,18 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
                                           options={"grid_constructor": lambda f, y0, t: grid})
             state = solution[-1]
         else:
-            state = state0.clone()
-            active_mask = monitor.active
-
-            def f(t, y):
-                u_delayed = queue.read(t - system.delay(t))
-                d, _ = system.evaluate(t, y, u_delayed)
-                return torch.where(active_mask[:, None], d, torch.zeros_like(d))
-
+            step = _fused_step(system, queue, method, tuple(record) + METRIC_SIGNALS, divergence_bound,
+                               compiled=path == "compiled")
+            # internally feature-major, (N, B): every per-plant signal is a contiguous row, so the
+            # generated loops vectorise along the plants; the step sees the (B, N) view .t()
+            state_fm = state0.t().contiguous()
+            bad = _diverged(state0, divergence_bound)
             for k in range(steps):
-                t0, t1 = grid[k], grid[k + 1]
-                state = monitor.check(k * dt, state)
-                d0, signals = system.evaluate(t0, state, queue.read(t0 - system.delay(t0)))
-                monitor.observe(k, k * dt, signals)
-                k1 = torch.where(active_mask[:, None], d0, torch.zeros_like(d0))
-                state = _rk_step(f, method, t0, t1, state, k1)
+                state = monitor.check(k * dt, state_fm.t(), bad)
+                state_fm, bad, signals = step(grid[k], grid[k + 1], state, queue.samples, queue.count,
+                                              monitor.active)
+                monitor.observe(k, k * dt, signals)  # pushes u(t_k) after the step: the stages used `pending`
+            state = state_fm.t()
         # the last grid point t_K = T: check, evaluate, account (no push)
         state = monitor.check(steps * dt, state.clone())
         t_last = grid[-1]

@@ -1,0 +1,499 @@
+r"""Design checks of the paper's design procedure (steps 1-4 after eq. (88)), as data.
+
+Each check is a pure function of the example's parameters returning a dataclass or a pandas
+DataFrame; :func:`run_design_checks` collects them and ``torch-adaptive check`` prints them.
+
+* Step 1: the observer gains k make s^n + k_1 s^{n-1} + ... + k_n Hurwitz (:func:`observer_polynomial_check`).
+* Step 2: inequality (76) has a solution P > 0 (:func:`riccati_lmi_check`).
+* Step 3: the networks (8) and their node counts r_i (:func:`network_table`).
+* Step 4: the guideline inequalities sigma/gamma_i >= (5/2) r_i, pi_{j+1} < 2,
+  sigma/gamma_H >= (1/2 + 2 u_m) r_H (spec R2, R27; :func:`guideline_table`).
+* Numerics: the DSC filter time constants and the observer poles against the RK4 step
+  (:func:`step_size_table`); the input that exact tracking of the reference needs against the
+  actuator limits (:func:`reference_feasibility`).
+
+Inequality (76), with A the observer matrix of (18) (first column -k, ones on the superdiagonal),
+c := 3 (4/3 + u_m) = 4 + 3 u_m and gbar' the known bound on |g'|:
+
+    A^T P + P A + c P P + (gbar'^2 / 4) I <= -Q,   P = P^T > 0.
+
+It is a Riccati inequality with a *positive* quadratic term, i.e. the bounded-real lemma with
+B B^T = c I and C^T C = Q + (gbar'^2/4) I: for Hurwitz A it has a solution P > 0 if and only if
+
+    || C (sI - A)^{-1} B ||_inf = sqrt(c) sup_w sigma_max( (Q + gbar'^2/4 I)^{1/2} (jwI - A)^{-1} ) < 1
+
+(strict form; the boundary case = 1 aside), equivalently iff the Hamiltonian matrix
+H = [[A, c I], [-(Q + gbar'^2/4 I), -A^T]] has no eigenvalue on the imaginary axis. When it holds, the
+stabilising solution of the Riccati *equation* A^T P + P A + c P P + Q + gbar'^2/4 I = 0, taken from
+H's stable invariant subspace (ordered real Schur form, scipy), is such a P (it satisfies (76) with
+equality, and P > 0 because A^T P + P A < 0 with A Hurwitz). No SDP solver is needed.
+
+Because A^{-1} e_1 = e_2 for every gain vector (n >= 2), sup_w sigma_max((jwI - A)^{-1}) >= 1, so
+(76) can only be solvable (for some Q > 0 and some observer gains) if gbar'^2 (4 + 3 u_m) < 4.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+RK4_REAL_AXIS_LIMIT = 2.785293563405282  # RK4 stable on z = lambda dt real iff -2.785 < z <= 0
+
+
+# ----------------------------------------------------------------------------------- step 1
+def observer_matrix(observer_gain) -> np.ndarray:
+    """A of the error dynamics (18): A[:, 0] = -k, A[i, i+1] = 1, (n, n)."""
+    k = np.asarray(observer_gain, dtype=float).reshape(-1)
+    n = k.size
+    A = np.zeros((n, n))
+    A[:, 0] = -k
+    A[np.arange(n - 1), np.arange(1, n)] = 1.0
+    return A
+
+
+@dataclass(frozen=True)
+class ObserverPolynomialCheck:
+    """Design step 1: is s^n + k_1 s^{n-1} + ... + k_n Hurwitz?
+
+    Attributes:
+        gains: k_1..k_n. roots: the polynomial's roots (= eigenvalues of A).
+        positive: every k_i > 0 (step 1 asks for a positive vector). hurwitz: every root has Re < 0.
+    """
+
+    gains: tuple[float, ...]
+    roots: tuple[complex, ...]
+    positive: bool
+    hurwitz: bool
+
+    @property
+    def passed(self) -> bool:
+        return self.positive and self.hurwitz
+
+
+def observer_polynomial_check(observer_gain) -> ObserverPolynomialCheck:
+    """Design step 1 / eq. (16): roots of s^n + k_1 s^{n-1} + ... + k_n."""
+    k = np.asarray(observer_gain, dtype=float).reshape(-1)
+    roots = np.roots(np.concatenate([[1.0], k]))
+    roots = roots[np.argsort(-roots.real)]
+    return ObserverPolynomialCheck(tuple(float(v) for v in k), tuple(complex(r) for r in roots),
+                                   bool(np.all(k > 0)), bool(np.all(roots.real < 0)))
+
+
+# ----------------------------------------------------------------------------------- step 2
+@dataclass
+class RiccatiLMICheck:
+    """Design step 2: feasibility of inequality (76) and the P found.
+
+    Attributes:
+        feasible: a P = P^T > 0 satisfying (76) exists for the given Q.
+        hinf_norm: || (Q + gbar'^2/4 I)^{1/2} (sI - A)^{-1} sqrt(c) ||_inf (inf if A is not Hurwitz);
+            feasible iff < 1.
+        peak_frequency: the w where that norm is attained.
+        hamiltonian_eigenvalues: eigenvalues of H (imaginary-axis ones mean infeasible).
+        P: the stabilising Riccati solution (None if infeasible). P_eigenvalues: its eigenvalues.
+        residual_max_eig: largest eigenvalue of A^T P + P A + c P P + gbar'^2/4 I + Q (<= 0 means (76) holds).
+        hinf_norm_q0: the same norm for Q -> 0; feasible for *some* Q > 0 iff < 1.
+        q_max: the largest q with Q = q I feasible (0 if none; by bisection on the norm).
+        gain_free_bound: gbar' sqrt(c)/2, a lower bound of hinf_norm_q0 for every observer gain.
+        quad_coeff: c = 3 (4/3 + u_m). g_bar: gbar'. u_m: max(|u_min|, |u_max|). q: the Q = q I used.
+        method: how feasibility was decided (one sentence).
+    """
+
+    feasible: bool
+    hinf_norm: float
+    peak_frequency: float
+    hamiltonian_eigenvalues: np.ndarray
+    P: np.ndarray | None
+    P_eigenvalues: np.ndarray | None
+    residual_max_eig: float
+    hinf_norm_q0: float
+    q_max: float
+    gain_free_bound: float
+    quad_coeff: float
+    g_bar: float
+    u_m: float
+    q: float
+    method: str = field(default=(
+        "bounded-real lemma: (76) <=> ||(Q + gbar'^2/4 I)^(1/2) (sI - A)^(-1) sqrt(c)||_inf < 1 "
+        "(frequency sweep + local refinement), cross-checked by the Hamiltonian "
+        "[[A, cI], [-(Q + gbar'^2/4 I), -A^T]] having no imaginary-axis eigenvalue; P is the stabilising "
+        "Riccati solution from its stable invariant subspace (ordered Schur, scipy.linalg.schur)"))
+
+
+def _hinf_norm(A: np.ndarray, c: float, Qeff: np.ndarray) -> tuple[float, float]:
+    """sup_w sigma_max(Qeff^{1/2} (jwI - A)^{-1}) sqrt(c) and its argmax w (A Hurwitz)."""
+    from scipy.linalg import sqrtm
+    from scipy.optimize import minimize_scalar
+
+    n = A.shape[0]
+    C = np.real(sqrtm(Qeff))
+    eye = np.eye(n)
+
+    def gains(w: np.ndarray) -> np.ndarray:  # sqrt(c) sigma_max(C (jwI - A)^{-1}) for each w, batched
+        resolvent = np.linalg.inv(1j * w[:, None, None] * eye - A)
+        return math.sqrt(c) * np.linalg.svd(C @ resolvent, compute_uv=False)[:, 0]
+
+    def gain(w: float) -> float:
+        return float(gains(np.array([w]))[0])
+
+    scale = max(1.0, float(np.max(np.abs(np.linalg.eigvals(A)))))
+    grid = np.concatenate([[0.0], np.logspace(-4, 3, 1400) * scale])
+    values = gains(grid)
+    i = int(np.argmax(values))
+    best_w, best = float(grid[i]), float(values[i])
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+    if hi > lo:
+        res = minimize_scalar(lambda w: -gain(w), bounds=(lo, hi), method="bounded",
+                              options={"xatol": 1e-10 * scale})
+        if -res.fun > best:
+            best_w, best = float(res.x), float(-res.fun)
+    return best, best_w
+
+
+def _stabilizing_riccati(A: np.ndarray, c: float, Qeff: np.ndarray) -> np.ndarray | None:
+    """P with A^T P + P A + c P P + Qeff = 0 and A + c P Hurwitz, from H's stable subspace."""
+    from scipy.linalg import schur
+
+    n = A.shape[0]
+    H = np.block([[A, c * np.eye(n)], [-Qeff, -A.T]])
+    T, Z, sdim = schur(H, output="real", sort="lhp")
+    if sdim != n:
+        return None
+    U1, U2 = Z[:n, :n], Z[n:, :n]
+    if np.linalg.cond(U1) > 1e12:
+        return None
+    P = U2 @ np.linalg.inv(U1)
+    return 0.5 * (P + P.T)
+
+
+def riccati_lmi_check(observer_gain, u_m: float, g_bar: float, q: float = 1.0) -> RiccatiLMICheck:
+    r"""Design step 2: does A^T P + P A + 3(4/3 + u_m) P P + (gbar'^2/4) I <= -Q, eq. (76), have P > 0?
+
+    Method (module docstring): the bounded-real lemma; the H-infinity norm by a frequency sweep,
+    cross-checked by the imaginary-axis eigenvalues of the Hamiltonian; P from the ordered Schur form.
+
+    Args:
+        observer_gain: k_1..k_n (A as in (18)).
+        u_m: the saturation bound of the analysis, max(|u_min|, |u_max|) (R2).
+        g_bar: gbar', the known bound on |g'| (Assumption 2).
+        q: Q = q I (step 2: "select a positive symmetric Q").
+
+    Returns:
+        A :class:`RiccatiLMICheck`.
+    """
+    if not q > 0:
+        raise ValueError(f"Q: expected q > 0 for Q = q I, got {q!r}")
+    A = observer_matrix(observer_gain)
+    n = A.shape[0]
+    c = 3.0 * (4.0 / 3.0 + u_m)  # 4 + 3 u_m
+    base = (g_bar**2 / 4.0) * np.eye(n)
+    Qeff = base + q * np.eye(n)
+    H = np.block([[A, c * np.eye(n)], [-Qeff, -A.T]])
+    h_eigs = np.linalg.eigvals(H)
+    gain_free = g_bar * math.sqrt(c) / 2.0
+    hurwitz = bool(np.all(np.linalg.eigvals(A).real < 0))
+    if not hurwitz:
+        return RiccatiLMICheck(False, math.inf, math.nan, h_eigs, None, None, math.nan, math.inf, 0.0, gain_free,
+                               c, g_bar, u_m, q)
+    norm, w_peak = _hinf_norm(A, c, Qeff)
+    norm_q0, _ = _hinf_norm(A, c, base + 1e-12 * np.eye(n))
+    scale = max(1.0, float(np.max(np.abs(h_eigs))))
+    imaginary = bool(np.any(np.abs(h_eigs.real) < 1e-9 * scale))
+    feasible = norm < 1.0 and not imaginary
+    P = P_eigs = None
+    residual = math.nan
+    if feasible:
+        P = _stabilizing_riccati(A, c, Qeff)
+        if P is None:
+            feasible = False
+        else:
+            P_eigs = np.linalg.eigvalsh(P)
+            R = A.T @ P + P @ A + c * P @ P + base + q * np.eye(n)
+            residual = float(np.max(np.linalg.eigvalsh(0.5 * (R + R.T))))
+            feasible = bool(P_eigs.min() > 0)
+    q_max = 0.0
+    if norm_q0 < 1.0:  # the norm grows with q: bisect for norm(q) = 1
+        lo, hi = 0.0, max(q, 1.0)
+        while _hinf_norm(A, c, base + hi * np.eye(n))[0] < 1.0 and hi < 1e12:
+            lo, hi = hi, 2.0 * hi
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if _hinf_norm(A, c, base + mid * np.eye(n))[0] < 1.0 else (lo, mid)
+            if hi - lo <= 1e-9 * max(hi, 1e-12):
+                break
+        q_max = lo
+    return RiccatiLMICheck(feasible, norm, w_peak, h_eigs, P, P_eigs, residual, norm_q0, q_max, gain_free, c,
+                           g_bar, u_m, q)
+
+
+# ----------------------------------------------------------------------------------- step 3
+def network_nodes(order: int, nodes_per_dim: int, nodes_per_dim_S: int | None = None) -> dict[str, int]:
+    """Node counts r of the networks of spec §2: W_s1 (q), W_i (q^max(i,2)), W_H (q^n), W_S (q_S^(n+2))."""
+    q, qs = int(nodes_per_dim), int(nodes_per_dim if nodes_per_dim_S is None else nodes_per_dim_S)
+    nodes = {"W_s1": q}
+    for i in range(1, order + 1):
+        nodes[f"W_{i}"] = q ** max(i, 2)
+    nodes["W_H"] = q**order
+    nodes["W_S"] = qs ** (order + 2)
+    return nodes
+
+
+def network_table(order: int, params: dict):
+    """Design step 3: the RBF networks (8), their inputs, node counts and the shared grid."""
+    import pandas as pd
+
+    nodes = network_nodes(order, int(params.get("nodes", 4)), int(params.get("nodes_S", params.get("nodes", 4))))
+    hats = ", ".join(f"Xhat_{j}" for j in range(2, order + 1))
+    inputs = {"W_s1": "[y]", "W_H": f"[y, {hats}]", "W_S": f"[y, {hats}, Hhat, I]"}
+    for i in range(1, order + 1):
+        inputs[f"W_{i}"] = "[y, " + ", ".join(f"Xhat_{j}" for j in range(2, max(i, 2) + 1)) + "]"
+    estimates = {"W_s1": "F_1(X_1)  (31)", "W_1": "Fbar_1 = (g'-1) X_2 + F_1  (11)", "W_H": "H  (11)",
+                 "W_S": "the delay term (66)"}
+    rows = []
+    for name, r in nodes.items():
+        rows.append({"network": name, "estimates": estimates.get(name, f"F_{name[2:]}  (11)"),
+                     "input": inputs[name], "nodes r": r,
+                     "grid": f"linspace({params.get('lo')}, {params.get('hi')}, 4)^d, width {params.get('width')}"})
+    return pd.DataFrame(rows)
+
+
+# ----------------------------------------------------------------------------------- step 4
+def guideline_table(order: int, params: dict):
+    """Design step 4 (after (88); spec R27): each guideline inequality with its two sides.
+
+    Rows: sigma/gamma_i >= (5/2) r_i for i = 1..n; pi_{j+1} < 2 for j = 1..n-1;
+    sigma/gamma_H >= (1/2 + 2 u_m) r_H with u_m = max(|u_min|, |u_max|) (R2).
+
+    Returns:
+        DataFrame with columns ``guideline``, ``lhs``, ``relation``, ``rhs``, ``passed``.
+    """
+    import pandas as pd
+
+    nodes = network_nodes(order, int(params.get("nodes", 4)))
+    sigma = float(params["sigma"])
+    u_m = max(abs(float(params["u_min"])), abs(float(params["u_max"])))
+    rows = []
+    for i in range(1, order + 1):
+        gamma = float(params[f"gamma_{i}"])
+        lhs = sigma / gamma if gamma != 0 else math.inf
+        rhs = 2.5 * nodes[f"W_{i}"]
+        rows.append({"guideline": f"sigma/gamma_{i} >= (5/2) r_{i}", "lhs": lhs, "relation": ">=", "rhs": rhs,
+                     "passed": lhs >= rhs, "detail": f"{sigma:g}/{gamma:g} vs 2.5*{nodes[f'W_{i}']}"})
+    for j in range(1, order):
+        pi = float(params[f"pi_{j + 1}"])
+        rows.append({"guideline": f"pi_{j + 1} < 2", "lhs": pi, "relation": "<", "rhs": 2.0, "passed": pi < 2.0,
+                     "detail": "DSC filter time constant (27)"})
+    gamma_h = float(params["gamma_H"])
+    lhs = sigma / gamma_h if gamma_h != 0 else math.inf
+    rhs = (0.5 + 2.0 * u_m) * nodes["W_H"]
+    rows.append({"guideline": "sigma/gamma_H >= (1/2 + 2 u_m) r_H", "lhs": lhs, "relation": ">=", "rhs": rhs,
+                 "passed": lhs >= rhs, "detail": f"{sigma:g}/{gamma_h:g} vs (0.5 + 2*{u_m:g})*{nodes['W_H']}"})
+    return pd.DataFrame(rows)
+
+
+# ----------------------------------------------------------------------------------- numerics
+def rk4_amplification(z: complex) -> complex:
+    """R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24; classical RK4 and the 3/8 rule are stable iff |R| <= 1."""
+    return 1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24
+
+
+def step_size_table(order: int, params: dict, dt: float):
+    """The RK4 step against the fast linear modes: DSC filters omegadot = -omega/pi and the observer poles.
+
+    Rows: for each pi_i, dt/pi_i against the RK4 real-axis limit 2.785 and pi_i/dt (steps per time
+    constant); for each observer pole p, dt |p| and |R(p dt)| (RK4 stable iff <= 1); tau/dt (the
+    delay queue needs tau >= dt, the torchdiffeq path tau >= 2 dt, spec §7).
+    """
+    import pandas as pd
+
+    rows = []
+    for i in range(2, order + 1):
+        pi = float(params[f"pi_{i}"])
+        ratio = dt / pi if pi > 0 else math.inf
+        rows.append({"mode": f"DSC filter pi_{i} = {pi:g}", "quantity": "dt/pi", "value": ratio,
+                     "limit": f"< {RK4_REAL_AXIS_LIMIT:.3f}", "passed": ratio < RK4_REAL_AXIS_LIMIT,
+                     "note": f"{pi / dt:.1f} steps per time constant" if pi > 0 else "pi <= 0"})
+    roots = observer_polynomial_check([params[f"k_{i}"] for i in range(1, order + 1)]).roots
+    for p in roots:
+        amp = abs(rk4_amplification(p * dt))
+        rows.append({"mode": f"observer pole {p.real:.4g}{p.imag:+.4g}j", "quantity": "dt*|p|", "value": dt * abs(p),
+                     "limit": "|R(p dt)| <= 1", "passed": amp <= 1.0,
+                     "note": f"|R(p dt)| = {amp:.4f}; 1/|p| = {1 / abs(p):.4g}" if abs(p) > 0 else "pole at 0"})
+    tau = float(params["tau"])
+    rows.append({"mode": f"input delay tau = {tau:g}", "quantity": "tau/dt", "value": tau / dt, "limit": ">= 2",
+                 "passed": tau / dt >= 2 - 1e-9, "note": "delay queue: tau >= dt (fused), >= 2 dt (torchdiffeq)"})
+    return pd.DataFrame(rows)
+
+
+# ----------------------------------------------------------------------------------- the reference
+@dataclass
+class ReferenceFeasibility:
+    """The input that exact tracking of y_r needs, against the actuator range [u_min, u_max].
+
+    Attributes:
+        t: times of the check.
+        u_received: the input the plant must receive at t, u(t - tau) (Example 1: the inverse of (89)).
+        u_required: the actuator output that delivers it, u(t) = u_received(t + tau).
+        u_min, u_max: actuator limits.
+        max_abs_received, frac_outside_received: max |u_received| and the fraction of the grid with
+            u_received outside [u_min, u_max] (the numbers of spec R19).
+        max_abs_u, frac_outside: the same for u_required (the actuator's own time axis).
+        summary: one line.
+        x_required: the state path of exact tracking, (T, n).
+    """
+
+    t: np.ndarray
+    u_received: np.ndarray
+    u_required: np.ndarray
+    u_min: float
+    u_max: float
+    max_abs_received: float
+    frac_outside_received: float
+    max_abs_u: float
+    frac_outside: float
+    summary: str
+    x_required: np.ndarray | None = None
+
+
+def exact_tracking_input_example1(t, params: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    r"""Plant inversion of Example 1 (89) along x_1 = y_r = cos t (spec R19).
+
+    x_2 = (ydot_r + x_1/(1 + x_1^4) - d1_amp sin(t/3)) / g_1,
+    u_d = (xdot_2 + x_2 exp(-x_1^2) + d2_amp cos(t/6)) (a_2 + tanh(1 + x_1)) / b_2,
+    with xdot_2 from differentiating the closed form. u_d(t) = u(t - tau) is the input the plant
+    must receive at t; the actuator must therefore output u(t) = u_d(t + tau).
+
+    Args:
+        t: times.
+        params: the example's parameters (g1, b2, a2, d1_amp, d2_amp).
+
+    Returns:
+        (u_d(t), x_1(t), x_2(t)): the input the plant must receive at t and the state path.
+    """
+    s = np.asarray(t, dtype=float)
+    g1, b2, a2 = float(params["g1"]), float(params["b2"]), float(params["a2"])
+    d1, d2 = float(params["d1_amp"]), float(params["d2_amp"])
+    c, sn = np.cos(s), np.sin(s)
+    x1, x1_dot, x1_ddot = c, -sn, -c  # x_1 = y_r = cos t
+    w = c / (1 + c**4)  # x_1/(1 + x_1^4)
+    w_dot = -sn * (1 - 3 * c**4) / (1 + c**4) ** 2  # its time derivative along x_1 = cos t
+    x2 = (x1_dot + w - d1 * np.sin(s / 3)) / g1  # (89), first row solved for x_2
+    x2_dot = (x1_ddot + w_dot - d1 / 3 * np.cos(s / 3)) / g1
+    u_d = (x2_dot + x2 * np.exp(-x1**2) + d2 * np.cos(s / 6)) * (a2 + np.tanh(1 + x1)) / b2  # (89), row 2
+    return u_d, x1, x2
+
+
+def reference_feasibility(example: str, params: dict, t_end: float, dt: float = 1e-3) -> ReferenceFeasibility | None:
+    """Can the actuator produce the input exact tracking needs? (Example 1: R19; Example 2: steady states.)
+
+    Example 1: the inverse of (89) along cos t on [0, t_end] (spec R19: max |u| = 16.1, |u| > 10
+    during 32 % of the time, for the input the plant receives). Example 2: the steady-state inlet
+    concentration C_Ai for y = y_r before and after the load step (spec §11.2: 9.57 and 6.50 mol/L,
+    C_A1 = 2.651 and 2.151). Other examples: None.
+    """
+    u_min, u_max = float(params["u_min"]), float(params["u_max"])
+    if example == "example1":
+        tau = float(params["tau"])
+        t = np.arange(0.0, t_end + 0.5 * dt, dt)
+        received, x1, x2 = exact_tracking_input_example1(t, params)
+        required, _, _ = exact_tracking_input_example1(t + tau, params)  # u(t) = u_d(t + tau)
+
+        def stats(u):
+            return float(np.max(np.abs(u))), float(np.mean((u > u_max) | (u < u_min)))
+
+        (m_rec, f_rec), (m_req, f_req) = stats(received), stats(required)
+        verdict = "exact tracking is impossible" if max(f_rec, f_req) > 0 else "inside the range"
+        summary = (f"exact tracking of y_r = cos t needs max |u(t - tau)| = {m_rec:.1f}, outside "
+                   f"[{u_min:g}, {u_max:g}] {100 * f_rec:.0f} % of [0, {t_end:g}] (actuator output u(t) = "
+                   f"u_d(t + tau): max {m_req:.1f}, {100 * f_req:.0f} %): {verdict}")
+        return ReferenceFeasibility(t, received, required, u_min, u_max, m_rec, f_rec, m_req, f_req, summary,
+                                    np.stack([x1, x2], axis=1))
+    if example == "example2":
+        y = 1.15
+        F1, F2, Fi = float(params["F1"]), float(params["F2"]), float(params["Fi"])
+        V1, V2 = float(params["V1"]), float(params["V2"])
+        kr1, kr2, d2, d1 = float(params["kr1"]), float(params["kr2"]), float(params["d2"]), float(params["d1_step"])
+        t_step = float(params["t_step"])
+        values = []
+        for load in (0.0, d1):
+            ca1 = (F2 / V2 * y + kr2 * y**2 - load / V2) / (F1 / V2)  # dC_A2/dt = 0, (100)
+            cai = (F1 / V1 * ca1 + kr1 * ca1**2 - d2 / V1) / (Fi / V1)  # dC_A1/dt = 0, (100)
+            values.append((ca1, cai))
+        t = np.array([0.0, t_step])
+        u = np.array([v[1] for v in values])
+        frac = float(np.mean((u > u_max) | (u < u_min)))
+        summary = (f"steady state at y = {y}: C_A1 = {values[0][0]:.3f}, C_Ai = {values[0][1]:.2f} (d_1 = 0); "
+                   f"C_A1 = {values[1][0]:.3f}, C_Ai = {values[1][1]:.2f} (d_1 = {d1:g}, t >= {t_step:g}); "
+                   + ("inside" if frac == 0 else "OUTSIDE") + f" [{u_min:g}, {u_max:g}]")
+        m = float(np.max(np.abs(u)))
+        return ReferenceFeasibility(t, u, u, u_min, u_max, m, frac, m, frac, summary,
+                                    np.array([[y, v[0]] for v in values]))
+    return None
+
+
+# ----------------------------------------------------------------------------------- all of it
+@dataclass
+class DesignReport:
+    """Every design check of one example and parameter set (see the module docstring)."""
+
+    example: str
+    params: dict
+    dt: float
+    observer: ObserverPolynomialCheck
+    lmi: RiccatiLMICheck
+    networks: object  # DataFrame
+    guidelines: object  # DataFrame
+    step_sizes: object  # DataFrame
+    reference: ReferenceFeasibility | None
+
+    @property
+    def passed(self) -> bool:
+        """All of steps 1, 2 and 4 hold (the numerics and the reference are reported, not required)."""
+        return bool(self.observer.passed and self.lmi.feasible and self.guidelines["passed"].all())
+
+
+def control_coefficient_bound(example: str, params: dict) -> float:
+    """|g'| = |g_1 ... g_{n-1} sign(G_n)| of the nominal plant (Remark 1), the least admissible gbar'."""
+    import torch
+
+    from .examples import get_example
+
+    spec = get_example(example)
+    plant_params = {k: params[k] for k in spec.plant_params}
+    x0 = torch.zeros(1, spec.order, dtype=torch.float64)
+    plant = spec.plant(1, x0, torch.float64, **plant_params)
+    return float(plant.ctrl_coeffs().prod(dim=1).abs()[0])
+
+
+def run_design_checks(example: str, params: dict, *, dt: float | None = None, q: float = 1.0,
+                      g_bar: float | None = None, t_end: float | None = None) -> DesignReport:
+    """All design checks for ``example`` with resolved parameters ``params`` (spec names).
+
+    Args:
+        example: ``"example1"`` or ``"example2"`` (or a chain benchmark name).
+        params: resolved parameters (:func:`torch_adaptive.config.resolve`).
+        dt: the integration step (default: the example's).
+        q: Q = q I in (76).
+        g_bar: gbar' of (76) (default: |g'| of the nominal plant).
+        t_end: horizon of the reference check (default: the example's).
+    """
+    from .examples import get_example
+
+    spec = get_example(example)
+    n = spec.order
+    dt = spec.dt if dt is None else float(dt)
+    t_end = spec.t_end if t_end is None else float(t_end)
+    gains = [float(params[f"k_{i}"]) for i in range(1, n + 1)]
+    u_m = max(abs(float(params["u_min"])), abs(float(params["u_max"])))
+    g_bar = control_coefficient_bound(spec.name, params) if g_bar is None else float(g_bar)
+    return DesignReport(
+        example=spec.name, params=params, dt=dt,
+        observer=observer_polynomial_check(gains),
+        lmi=riccati_lmi_check(gains, u_m, g_bar, q),
+        networks=network_table(n, params),
+        guidelines=guideline_table(n, params),
+        step_sizes=step_size_table(n, params, dt),
+        reference=reference_feasibility(spec.name, params, t_end),
+    )
