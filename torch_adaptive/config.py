@@ -75,7 +75,8 @@ def load_config(path) -> dict:
             raise ValueError(f"--config {path}: '{key}' must be a table ([{key}]), got {config[key]!r}")
     unknown = sorted(set(config.get("run", {})) - set(RUN_KEYS))
     if unknown:
-        raise ValueError(f"--config {path}: unknown key(s) {unknown} in [run]; expected some of {list(RUN_KEYS)}")
+        raise ValueError(f"--config {path}: unknown key(s) {unknown} in [run]; expected some of "
+                         f"{list(RUN_KEYS)}")
     for key, value in config.get("run", {}).items():
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
             raise ValueError(f"--config {path}: [run] {key} must be a number, got {value!r}")
@@ -129,7 +130,8 @@ def resolve(example: str, config: dict | None, sets: dict) -> dict:
     """The example's parameters: defaults, then the config's ``[parameters]``, then ``--set``.
 
     Args:
-        example: ``"example1"`` or ``"example2"`` (any name :func:`~torch_adaptive.examples.get_example` knows).
+        example: ``"example1"`` or ``"example2"`` (any name that
+            :func:`~torch_adaptive.examples.get_example` knows).
         config: a loaded configuration (:func:`load_config`) or None.
         sets: parsed ``--set`` items (:func:`parse_set`).
 
@@ -189,8 +191,8 @@ def git_revision(cwd=None) -> str:
     """``git rev-parse HEAD`` of the package's checkout, or ``"unknown"``."""
     cwd = Path(cwd) if cwd is not None else Path(__file__).resolve().parent
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10,
-                             check=False)
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True,
+                             timeout=10, check=False)
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     revision = out.stdout.strip()

@@ -149,6 +149,8 @@ def _hinf_norm(A: np.ndarray, c: float, Qeff: np.ndarray) -> tuple[float, float]
                               options={"xatol": 1e-10 * scale})
         if -res.fun > best:
             best_w, best = float(res.x), float(-res.fun)
+    if best_w < 1e-6 * scale:  # the peak is the static gain
+        best_w, best = 0.0, max(best, gain(0.0))
     return best, best_w
 
 
@@ -195,8 +197,8 @@ def riccati_lmi_check(observer_gain, u_m: float, g_bar: float, q: float = 1.0) -
     gain_free = g_bar * math.sqrt(c) / 2.0
     hurwitz = bool(np.all(np.linalg.eigvals(A).real < 0))
     if not hurwitz:
-        return RiccatiLMICheck(False, math.inf, math.nan, h_eigs, None, None, math.nan, math.inf, 0.0, gain_free,
-                               c, g_bar, u_m, q)
+        return RiccatiLMICheck(False, math.inf, math.nan, h_eigs, None, None, math.nan, math.inf, 0.0,
+                               gain_free, c, g_bar, u_m, q)
     norm, w_peak = _hinf_norm(A, c, Qeff)
     norm_q0, _ = _hinf_norm(A, c, base + 1e-12 * np.eye(n))
     scale = max(1.0, float(np.max(np.abs(h_eigs))))
@@ -244,7 +246,8 @@ def network_table(order: int, params: dict):
     """Design step 3: the RBF networks (8), their inputs, node counts and the shared grid."""
     import pandas as pd
 
-    nodes = network_nodes(order, int(params.get("nodes", 4)), int(params.get("nodes_S", params.get("nodes", 4))))
+    q = int(params.get("nodes", 4))
+    nodes = network_nodes(order, q, int(params.get("nodes_S", q)))
     hats = ", ".join(f"Xhat_{j}" for j in range(2, order + 1))
     inputs = {"W_s1": "[y]", "W_H": f"[y, {hats}]", "W_S": f"[y, {hats}, Hhat, I]"}
     for i in range(1, order + 1):
@@ -255,7 +258,8 @@ def network_table(order: int, params: dict):
     for name, r in nodes.items():
         rows.append({"network": name, "estimates": estimates.get(name, f"F_{name[2:]}  (11)"),
                      "input": inputs[name], "nodes r": r,
-                     "grid": f"linspace({params.get('lo')}, {params.get('hi')}, 4)^d, width {params.get('width')}"})
+                     "grid": f"linspace({params.get('lo')}, {params.get('hi')}, 4)^d, width "
+                             f"{params.get('width')}"})
     return pd.DataFrame(rows)
 
 
@@ -283,13 +287,14 @@ def guideline_table(order: int, params: dict):
                      "passed": lhs >= rhs, "detail": f"{sigma:g}/{gamma:g} vs 2.5*{nodes[f'W_{i}']}"})
     for j in range(1, order):
         pi = float(params[f"pi_{j + 1}"])
-        rows.append({"guideline": f"pi_{j + 1} < 2", "lhs": pi, "relation": "<", "rhs": 2.0, "passed": pi < 2.0,
-                     "detail": "DSC filter time constant (27)"})
+        rows.append({"guideline": f"pi_{j + 1} < 2", "lhs": pi, "relation": "<", "rhs": 2.0,
+                     "passed": pi < 2.0, "detail": "DSC filter time constant (27)"})
     gamma_h = float(params["gamma_H"])
     lhs = sigma / gamma_h if gamma_h != 0 else math.inf
     rhs = (0.5 + 2.0 * u_m) * nodes["W_H"]
     rows.append({"guideline": "sigma/gamma_H >= (1/2 + 2 u_m) r_H", "lhs": lhs, "relation": ">=", "rhs": rhs,
-                 "passed": lhs >= rhs, "detail": f"{sigma:g}/{gamma_h:g} vs (0.5 + 2*{u_m:g})*{nodes['W_H']}"})
+                 "passed": lhs >= rhs,
+                 "detail": f"{sigma:g}/{gamma_h:g} vs (0.5 + 2*{u_m:g})*{nodes['W_H']}"})
     return pd.DataFrame(rows)
 
 
@@ -318,12 +323,16 @@ def step_size_table(order: int, params: dict, dt: float):
     roots = observer_polynomial_check([params[f"k_{i}"] for i in range(1, order + 1)]).roots
     for p in roots:
         amp = abs(rk4_amplification(p * dt))
-        rows.append({"mode": f"observer pole {p.real:.4g}{p.imag:+.4g}j", "quantity": "dt*|p|", "value": dt * abs(p),
+        label = f"{p.real:.4g}" if p.imag == 0 else f"{p.real:.4g}{p.imag:+.4g}j"
+        rows.append({"mode": f"observer pole {label}", "quantity": "dt*|p|", "value": dt * abs(p),
                      "limit": "|R(p dt)| <= 1", "passed": amp <= 1.0,
-                     "note": f"|R(p dt)| = {amp:.4f}; 1/|p| = {1 / abs(p):.4g}" if abs(p) > 0 else "pole at 0"})
+                     "note": (f"|R(p dt)| = {amp:.4f}; 1/|p| = {1 / abs(p):.4g}" if abs(p) > 0
+                              else "pole at 0")})
     tau = float(params["tau"])
-    rows.append({"mode": f"input delay tau = {tau:g}", "quantity": "tau/dt", "value": tau / dt, "limit": ">= 2",
-                 "passed": tau / dt >= 2 - 1e-9, "note": "delay queue: tau >= dt (fused), >= 2 dt (torchdiffeq)"})
+    rows.append({"mode": f"input delay tau = {tau:g}", "quantity": "tau/dt", "value": tau / dt,
+                 "limit": ">= 2",
+                 "passed": tau / dt >= 2 - 1e-9, "note": "delay queue: tau >= dt (fused), >= 2 dt "
+                                                         "(torchdiffeq)"})
     return pd.DataFrame(rows)
 
 
@@ -385,7 +394,8 @@ def exact_tracking_input_example1(t, params: dict) -> tuple[np.ndarray, np.ndarr
     return u_d, x1, x2
 
 
-def reference_feasibility(example: str, params: dict, t_end: float, dt: float = 1e-3) -> ReferenceFeasibility | None:
+def reference_feasibility(example: str, params: dict, t_end: float,
+                          dt: float = 1e-3) -> ReferenceFeasibility | None:
     """Can the actuator produce the input exact tracking needs? (Example 1: R19; Example 2: steady states.)
 
     Example 1: the inverse of (89) along cos t on [0, t_end] (spec R19: max |u| = 16.1, |u| > 10
@@ -414,7 +424,8 @@ def reference_feasibility(example: str, params: dict, t_end: float, dt: float = 
         y = 1.15
         F1, F2, Fi = float(params["F1"]), float(params["F2"]), float(params["Fi"])
         V1, V2 = float(params["V1"]), float(params["V2"])
-        kr1, kr2, d2, d1 = float(params["kr1"]), float(params["kr2"]), float(params["d2"]), float(params["d1_step"])
+        kr1, kr2 = float(params["kr1"]), float(params["kr2"])
+        d2, d1 = float(params["d2"]), float(params["d1_step"])
         t_step = float(params["t_step"])
         values = []
         for load in (0.0, d1):
@@ -424,7 +435,8 @@ def reference_feasibility(example: str, params: dict, t_end: float, dt: float = 
         t = np.array([0.0, t_step])
         u = np.array([v[1] for v in values])
         frac = float(np.mean((u > u_max) | (u < u_min)))
-        summary = (f"steady state at y = {y}: C_A1 = {values[0][0]:.3f}, C_Ai = {values[0][1]:.2f} (d_1 = 0); "
+        summary = (f"steady state at y = {y}: C_A1 = {values[0][0]:.3f}, C_Ai = {values[0][1]:.2f} (d_1 = "
+                   "0); "
                    f"C_A1 = {values[1][0]:.3f}, C_Ai = {values[1][1]:.2f} (d_1 = {d1:g}, t >= {t_step:g}); "
                    + ("inside" if frac == 0 else "OUTSIDE") + f" [{u_min:g}, {u_max:g}]")
         m = float(np.max(np.abs(u)))

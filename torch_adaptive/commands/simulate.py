@@ -1,0 +1,87 @@
+"""``torch-adaptive simulate``: one run of an example, written as CSV, metrics, manifest and figures.
+
+    torch-adaptive simulate {example1,example2} [--variant NAME] [--dt DT] [--T T] [--plants N]
+                            [--set NAME=VALUE ...] [--config FILE] --out DIR
+
+writes ``DIR/<example>.csv`` (plant 0, every ``record_every`` = 0.05 time units: t, y, y_ref, v, u,
+x1..xn, xhat1..xhatn, X1..Xn, zeta, nussbaum, lambda, z1, h_hat, I), ``DIR/<example>_metrics.csv``
+(spec §9, one row a plant), ``DIR/manifest.json`` + ``DIR/config.toml`` and the paper's figures
+(Figs 1-5 or 7-11) as PNGs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import add_example_argument, add_parameter_arguments, add_run_arguments, nonnegative_float, resolve_run
+
+PROGRESS_MIN_STEPS = 2000  # show a progress bar on runs at least this long
+RECORD = ("y", "y_ref", "v", "u", "x", "x_hat", "X", "zeta", "nussbaum", "lambda", "z1", "zeta2", "h_hat",
+          "I")
+SUMMARY_METRICS = ("bounded", "rms_z1", "rms_z1_late", "z1_final", "tv_u", "frac_sat", "n_sign_N",
+                   "peak_zeta",
+                   "rms_obs_err_tr")
+
+
+def register(subparsers) -> None:
+    """Add the ``simulate`` parser."""
+    parser = subparsers.add_parser("simulate", help="simulate an example; write CSV, metrics, manifest, "
+                                                    "figures",
+                                   description=__doc__.split("\n\n")[0],
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_example_argument(parser)
+    add_run_arguments(parser)
+    add_parameter_arguments(parser)
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    parser.add_argument("--transient", type=nonnegative_float, default=None,
+                        help="T_tr of the metrics (default: the example's, 5 s / 10 min)")
+    parser.add_argument("--no-figures", dest="figures", action="store_false", help="skip the PNG figures")
+    parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Validate everything, simulate, write the outputs; return 0."""
+    setup = resolve_run(args)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+
+    from ..examples import build_example
+
+    system = build_example(setup.example, setup.variant, batch=setup.plants, overrides=setup.params)
+    # --- all inputs valid: the work starts here
+    from .. import report
+    from ..config import write_manifest
+    from ..simulate import simulate
+
+    out.mkdir(parents=True, exist_ok=True)
+    progress = getattr(args, "progress", True) and setup.steps >= PROGRESS_MIN_STEPS
+    result = simulate(system, setup.T, setup.dt, record_every=setup.record_every, transient=setup.transient,
+                      record=RECORD, progress=progress)
+    frame = result.to_frame(plant=0)
+    csv_path = out / f"{setup.example}.csv"
+    frame.to_csv(csv_path, index=False, float_format="%.10g")
+    metrics = result.metrics_frame()
+    metrics.insert(1, "example", setup.example)
+    metrics.insert(2, "variant", setup.variant)
+    metrics_path = out / f"{setup.example}_metrics.csv"
+    metrics.to_csv(metrics_path, index=False, float_format="%.10g")
+    write_manifest(out, setup.layout(), command=getattr(args, "command_line", None))
+    figures = {}
+    if getattr(args, "figures", True):
+        figures = report.write_example_figures(frame, out, setup.example, u_min=float(setup.params["u_min"]),
+                                               u_max=float(setup.params["u_max"]))
+    wall = result.info.get("wall_s", float("nan"))
+    print(f"{setup.example} / {setup.variant}: {setup.plants} plant(s), T = {setup.T:g}, dt = {setup.dt:g} "
+          f"({setup.steps} steps) in {wall:.1f} s")
+    shown = [m for m in SUMMARY_METRICS if m in metrics.columns]
+    print(metrics[["plant", *shown]].head(8).to_markdown(index=False, tablefmt="simple", floatfmt=".4g"))
+    if setup.plants > 8:
+        print(f"... {setup.plants - 8} more plants in {metrics_path.name}")
+    print(f"wrote {csv_path} ({len(frame)} rows), {metrics_path.name}, manifest.json, config.toml"
+          + (f", {len(figures)} figures" if figures else ""))
+    sys.stdout.flush()
+    return 0

@@ -1,0 +1,172 @@
+"""Population ablations: every variant of spec §8 over the same random population of plants.
+
+:func:`plan_ablation` draws the population once (:mod:`~torch_adaptive.studies.population`;
+plant 0 is the nominal plant, so its row equals ``simulate``'s for the same variant and dt) and
+splits it, for each variant, into chunks for :func:`~torch_adaptive.studies.sweep.run_sweep`.
+:func:`collect_ablation` assembles the per-plant long table and :func:`write_ablation` writes:
+
+* ``per_plant.csv``: one row a (variant, plant): the sampled parameters and every metric of spec §9;
+* ``summary.{md,csv,tex}``: a row a variant: failure rate, mean ± std over the bounded plants of the
+  main metrics, CVaR of rms_z1 over the worst 10 % (:mod:`~torch_adaptive.studies.summary`);
+* ``figures/box_<metric>.png`` (a box plot a main metric across variants, bounded plants) and
+  ``figures/nominal_trajectories.png`` (the nominal plant under every variant).
+
+With ``tuned`` (variant -> design parameters, e.g. from ``tune``'s ``best.toml``) each variant runs
+with its own tuned set; the population (plant parameters, initial states, delays) is the same.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .population import population_spec, sample_population
+from .summary import MAIN_METRICS, format_summary, summarize_population, write_tables
+from .sweep import ChunkTask, StudyRun, default_run, read_trajectory, split_rows, stable_hash
+
+DEFAULT_PLANTS = 64
+DEFAULT_CHUNK = 64
+
+
+@dataclass
+class AblationPlan:
+    """An ablation, ready to run.
+
+    Attributes:
+        example: the example. variants: the variants, in table order. seed: the population's seed.
+        out_dir: the output folder. run: horizon and step.
+        base: variant -> the nominal overrides it runs with (configuration, then its tuned set).
+        population: the sampled table (column ``plant`` and the sampled parameters).
+        tasks: variant -> its chunks.
+    """
+
+    example: str
+    variants: list[str]
+    seed: int
+    out_dir: Path
+    run: StudyRun
+    base: dict
+    population: object
+    tasks: dict = field(default_factory=dict)
+    tuned: dict = field(default_factory=dict)
+
+    @property
+    def all_tasks(self) -> list[ChunkTask]:
+        """Every chunk of every variant."""
+        return [t for v in self.variants for t in self.tasks[v]]
+
+    def describe(self) -> dict:
+        """The study's settings for the manifest (``[ablation]`` table)."""
+        return {"variants": list(self.variants), "plants": len(self.population), "seed": self.seed,
+                "transient": self.run.transient, "path": self.run.path,
+                "population": population_spec(self.example).describe(),
+                "tuned": {v: dict(p) for v, p in self.tuned.items()}}
+
+
+def plan_ablation(example: str, out_dir, *, variants=None, n_plants: int = DEFAULT_PLANTS, seed: int = 0,
+                  base: dict | None = None, tuned: dict | None = None, run: StudyRun | None = None,
+                  chunk_size: int = DEFAULT_CHUNK) -> AblationPlan:
+    """Draw the population and split each variant's run into chunks (nothing is simulated).
+
+    Args:
+        example: ``"example1"`` or ``"example2"``.
+        out_dir: the output folder (chunks under ``chunks/<variant>/``).
+        variants: names of spec §8 (default: all, in the order of :data:`~torch_adaptive.variants.VARIANTS`).
+        n_plants: N >= 1.
+        seed: the population's seed.
+        base: nominal overrides (spec name -> value), e.g. from ``--config`` / ``--set``.
+        tuned: variant -> design overrides applied on top of ``base`` for that variant.
+        run: horizon and step (default :func:`~torch_adaptive.studies.sweep.default_run`).
+        chunk_size: plants a chunk.
+
+    Raises:
+        ValueError: for an unknown variant, N < 1, chunk size < 1, or a parameter the example rejects.
+    """
+    from ..examples import build_example, resolve_parameters
+    from ..variants import VARIANTS
+
+    variants = list(VARIANTS) if variants is None else list(variants)
+    unknown = [v for v in variants if v not in VARIANTS]
+    if unknown:
+        raise ValueError(f"--variants: unknown variant(s) {unknown}; expected some of {list(VARIANTS)}")
+    if not variants:
+        raise ValueError("--variants: expected at least one variant")
+    if not isinstance(chunk_size, int) or chunk_size < 1:
+        raise ValueError(f"--chunk-size {chunk_size!r}: expected an integer >= 1")
+    run = run or default_run(example)
+    base = dict(base or {})
+    tuned = dict(tuned or {})
+    from ..examples import get_example
+
+    nominal = resolve_parameters(get_example(example), base)
+    population = sample_population(example, n_plants, seed, nominal, run.dt)
+    sampled_names = [c for c in population.columns if c != "plant"]
+    per_variant = {}
+    for variant in variants:
+        params = {k: v for k, v in base.items() if k not in sampled_names}
+        params.update(tuned.get(variant, {}))
+        build_example(example, variant, batch=1, overrides=params)  # validate before any work
+        per_variant[variant] = params
+    out = Path(out_dir)
+    config_hash = stable_hash({"population": population_spec(example).describe(), "index": "plant"})
+    plan = AblationPlan(example, variants, seed, out, run, per_variant, population, tuned=tuned)
+    ranges = split_rows(n_plants, chunk_size)
+    for variant in variants:
+        plan.tasks[variant] = [
+            ChunkTask(study="ablation", example=example, variant=variant, index_name="plant", start=start,
+                      stop=stop, run=run, base=per_variant[variant],
+                      sampled={name: tuple(population[name].iloc[start:stop].tolist()) for name in sampled_names},
+                      seed=seed, config_hash=config_hash, chunk_dir=str(out / "chunks" / variant),
+                      keep_trajectory=True)
+            for start, stop in ranges]
+    return plan
+
+
+def collect_ablation(plan: AblationPlan, outcome):
+    """The per-plant long table (variant, plant, sampled parameters, metrics) of a finished sweep."""
+    return outcome.frame_of(plan.all_tasks)
+
+
+def nominal_trajectories(plan: AblationPlan) -> dict:
+    """variant -> the recorded series of plant 0 (variants whose first chunk failed are absent)."""
+    out = {}
+    for variant in plan.variants:
+        frame = read_trajectory(plan.tasks[variant][0])
+        if frame is not None:
+            out[variant] = frame
+    return out
+
+
+def write_ablation(plan: AblationPlan, frame, *, figures: bool = True) -> list[tuple[Path, str]]:
+    """Write the per-plant table, the summary (md/csv/tex) and the figures; return [(path, description)]."""
+    from ..variants import ROW_LABELS
+
+    out = plan.out_dir
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[tuple[Path, str]] = []
+    per_plant = out / "per_plant.csv"
+    frame.to_csv(per_plant, index=False, float_format="%.17g")
+    n = len(plan.population)
+    what = f"{plan.example}, {n} plants (seed {plan.seed}), T = {plan.run.t_end:g}, dt = {plan.run.dt:g}"
+    written.append((per_plant, f"{what}: every metric of every plant under every variant (long format)"))
+    if len(frame):
+        summary = summarize_population(frame)
+        display = format_summary(summary, labels=ROW_LABELS)
+        caption = (f"Ablation on {what}, transient {plan.run.transient:g}: failure rate, mean ± std over the "
+                   f"bounded plants, CVaR of rms_z1 over the worst 10 % of the bounded plants"
+                   + (" (tuned sets)" if plan.tuned else ""))
+        paths = write_tables(summary, display, out / "summary", caption)
+        written.append((paths["md"], f"{what}: summary a variant (mean ± std, failure rate, CVaR); "
+                                     ".csv / .tex beside it"))
+    if figures and len(frame):
+        from .figures import nominal_trajectory_plot, population_boxplots
+
+        for metric, path in population_boxplots(frame, MAIN_METRICS, out / "figures", plan.variants,
+                                                title=plan.example).items():
+            written.append((path, f"{plan.example}: box plot of {metric} across variants (bounded plants)"))
+        trajectories = nominal_trajectories(plan)
+        if trajectories:
+            path = nominal_trajectory_plot(trajectories, out / "figures" / "nominal_trajectories.png",
+                                           title=f"{plan.example}: nominal plant under each variant")
+            written.append((path, f"{plan.example}: y, u and zeta of the nominal plant under each variant"))
+    return written
