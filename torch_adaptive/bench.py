@@ -241,21 +241,24 @@ def _markdown(frame, cx, info: dict) -> str:
     if b1024 is not None:
         per_plant = b1024["T40_projected_s"] / 1024
         ratio = info["scipy_per_plant_s"] / per_plant
-        target_lines.append(f"- W2 at B = 1024, full horizon, float64: {b1024['T40_projected_s']:.1f} s "
-                            f"({b1024['us_per_plant_step']:.2f} us per plant-step; target 30 s / 1.5 us: "
-                            f"{'met' if b1024['T40_projected_s'] <= 30 else 'missed by %.1fx' % (b1024['T40_projected_s'] / 30)}).")
-        target_lines.append(f"- scipy `solve_ivp` (RK45, rtol 1e-6), one plant at a time: {info['scipy_per_plant_s']:.3f} s "
-                            f"per plant for T = 40 ({info['scipy_steps']} adaptive steps over T = {info['scipy_T']:g}); "
+        t40 = b1024["T40_projected_s"]
+        verdict = "met" if t40 <= 30 else f"missed by {t40 / 30:.1f}x"
+        target_lines.append(f"- W2 at B = 1024, full horizon, float64: {t40:.1f} s "
+                            f"({b1024['us_per_plant_step']:.2f} us per plant-step; target 30 s / 1.5 us: {verdict}).")
+        target_lines.append(f"- scipy `solve_ivp` (RK45, rtol 1e-6), one plant at a time: "
+                            f"{info['scipy_per_plant_s']:.3f} s per plant for T = 40 ({info['scipy_steps']} adaptive "
+                            f"steps over T = {info['scipy_T']:g}); "
                             f"the batched library at B = 1024: {per_plant:.3f} s per plant, ratio {ratio:.2f}x "
                             f"(target >= 15x: {'met' if ratio >= 15 else 'missed'}).")
     b8192 = row("W2", "compiled", 8192)
     if b1024 is not None and b8192 is not None:
         r = b8192["us_per_plant_step"] / b1024["us_per_plant_step"]
-        target_lines.append(f"- per-plant cost at B = 8192 / B = 1024: {r:.2f} (target <= 1.3: {'met' if r <= 1.3 else 'missed'}).")
+        verdict = "met" if r <= 1.3 else "missed"
+        target_lines.append(f"- per-plant cost at B = 8192 / B = 1024: {r:.2f} (target <= 1.3: {verdict}).")
     mem = row("memory")
     if mem is not None:
-        target_lines.append(f"- peak resident memory at B = {int(mem['batch'])}, T = {mem['T']:g}, recording every 0.05: "
-                            f"{mem['peak_rss_mb']:.0f} MB (target <= 2 GB at B = 8192).")
+        target_lines.append(f"- peak resident memory at B = {int(mem['batch'])}, T = {mem['T']:g}, recording every "
+                            f"0.05: {mem['peak_rss_mb']:.0f} MB (target <= 2 GB at B = 8192).")
     f32, f64 = row("dtype", dtype="float32"), row("dtype", dtype="float64")
     if f32 is not None:
         target_lines.append(f"- float32 vs float64 at B = {int(f32['batch'])}: {f32['us_per_plant_step']:.2f} vs "

@@ -61,11 +61,15 @@ class ClosedLoop(nn.Module):
         """The committed states as one ODE state, (B, N)."""
         return torch.cat([self.plant.x] + [getattr(m, name) for m, name, _ in self._layout], dim=1)
 
-    def unpack(self, state: Tensor) -> State:
-        """Views of the ODE state by name."""
+    def unpack(self, state: Tensor, feature_major: bool = False) -> State:
+        """Views of the ODE state by name, each (B, size).
+
+        ``feature_major``: ``state`` is stored (N, B); the views are then transposed slices, so each
+        per-plant signal is a contiguous row and compiled loops vectorise along the plants.
+        """
         out, start = {}, 0
         for name, size in self.state_layout():
-            out[name] = state[:, start:start + size]
+            out[name] = state[start:start + size].t() if feature_major else state[:, start:start + size]
             start += size
         return out
 
@@ -103,14 +107,21 @@ class ClosedLoop(nn.Module):
         return Measurements(t=t, y=self.plant.output(x), u_delayed=u_delayed,
                             taudot=self.delay.rate(t).expand(self.batch), reference=self.reference, x=x)
 
-    def evaluate(self, t: Tensor, state: Tensor, u_delayed: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
-        """(d state / dt (B, N), signals) at one stage; pure (writes no buffer)."""
-        s = self.unpack(state)
+    def evaluate(self, t: Tensor, state: Tensor, u_delayed: Tensor,
+                 feature_major: bool = False) -> tuple[Tensor, dict[str, Tensor]]:
+        """(d state / dt, signals) at one stage; pure (writes no buffer).
+
+        ``state`` and the derivative are (B, N), or (N, B) with ``feature_major``.
+        """
+        s = self.unpack(state, feature_major)
         m = self._measurements(t, s, u_delayed)
         derivs, signals = self.controller.evaluate(m, s)
         derivs["x"] = self.plant.rhs(t, s["x"], u_delayed)  # (1)
         try:
-            dstate = torch.cat([derivs[name] for name, _ in self.state_layout()], dim=1)
+            if feature_major:
+                dstate = torch.cat([derivs[name].t() for name, _ in self.state_layout()], dim=0)
+            else:
+                dstate = torch.cat([derivs[name] for name, _ in self.state_layout()], dim=1)
         except KeyError as err:
             raise RuntimeError(f"no derivative for state {err.args[0]!r}") from None
         x_true = self.plant.transformed_state(s["x"])  # X of Remark 1

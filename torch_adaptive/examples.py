@@ -63,7 +63,8 @@ EXAMPLE1 = ExampleSpec(
 )
 
 EXAMPLE2 = ExampleSpec(
-    name="example2", order=2, plant=CSTRPlant, plant_params=dict(CSTRPlant.nominal), reference=lambda: ConstantReference(1.15),
+    name="example2", order=2, plant=CSTRPlant, plant_params=dict(CSTRPlant.nominal),
+    reference=lambda: ConstantReference(1.15),
     params=dict(_COMMON, lo=-8.0, hi=8.0, width=6.0, k_1=12.0, k_2=19.5, K=45.0, K_2=45.0, C_1=7.0, C_2=5.0,
                 pi_2=0.65, sigma=6.8, gamma_s1=0.15, gamma_1=0.1, gamma_2=0.1, gamma_S=0.1, gamma_H=0.015,
                 beta=1.5, vartheta=1.0, tau=0.18, u_min=0.0, u_max=20.0, x0_1=3.10, x0_2=5.05, xhat0_1=2.10,

@@ -55,7 +55,7 @@ class MultiNussbaumController(StatefulModule):
         self.declare_state("zetas", full(batch, order, 0.0, dtype))
 
     def _virtual_controls(self, t: Tensor, x: Tensor, s: State, m: Measurements, upto: int):
-        n, C, K = self.order, self.surface_gain, self.nussbaum_rates
+        n, C = self.order, self.surface_gain
         y_ref, y_ref_dot = m.reference(t)
         zetas = s["zetas"]
         z, beta, alpha, omega_dot, bases, f_hat = {}, {}, {}, {1: y_ref_dot + 0 * x[:, 0]}, {}, {}

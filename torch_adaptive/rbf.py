@@ -44,22 +44,24 @@ def separable_grid_basis(z: Tensor, axes: list[Tensor], width: float | Tensor) -
     m * q exponentials replace q^m (16 instead of 256 for m = 4, q = 4). Same numbers as
     :func:`gaussian_basis` on :func:`grid_centers` (row-major product order).
 
+    The product is formed node-major, (r, B), and returned as its (B, r) transpose: the plants
+    are then the contiguous (vectorised) dimension, also inside compiled code.
+
     Args:
         z: inputs, (B, m).
         axes: m tensors of per-axis center coordinates, each (q_i,).
-        width: w (scalar or (B,)).
+        width: w, a scalar shared by all plants.
 
     Returns:
         The basis S(Z), (B, prod q_i).
     """
     w = torch.as_tensor(width, dtype=z.dtype, device=z.device)
-    if w.ndim == 1:
-        w = w[:, None]
+    batch = z.shape[0]
     basis = None
     for q, axis in enumerate(axes):
-        factor = torch.exp(-((z[:, q : q + 1] - axis[None, :]) ** 2) / w**2)  # (B, q_i), eq. (8)
-        basis = factor if basis is None else (basis[:, :, None] * factor[:, None, :]).reshape(z.shape[0], -1)
-    return basis
+        factor = torch.exp(-((z[:, q][None, :] - axis[:, None]) ** 2) / w**2)  # (q_i, B), eq. (8)
+        basis = factor if basis is None else (basis[:, None, :] * factor[None, :, :]).reshape(-1, batch)
+    return basis.t()
 
 
 class GridRBF(nn.Module):
@@ -152,8 +154,8 @@ class RBFApproximator(StatefulModule):
         return getattr(self, self.state_name)
 
     def forward(self, weights: Tensor, basis: Tensor) -> Tensor:
-        """W^T S, eq. (7): (B, r), (B, r) -> (B,)."""
-        return (weights * basis).sum(-1)
+        """W^T S, eq. (7): (B, r), (B, r) -> (B,) (reduced node-major, plants contiguous)."""
+        return (weights.t() * basis.t()).sum(0)
 
 
 def sigma_modification(weights: Tensor, basis: Tensor, error: Tensor, gain: Tensor, leak: Tensor,
@@ -164,5 +166,6 @@ def sigma_modification(weights: Tensor, basis: Tensor, error: Tensor, gain: Tens
         weights: W, (B, r). basis: S, (B, r). error: the surface z_i, (B,).
         gain: gamma, (B,). leak: sigma, (B,). weights_ref: W^0.
     """
-    return (gain * error)[:, None] * basis - leak[:, None] * (weights - weights_ref)
+    law = (gain * error)[None, :] * basis.t() - leak[None, :] * (weights.t() - weights_ref)  # (r, B)
+    return law.t()
 

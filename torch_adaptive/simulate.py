@@ -165,21 +165,22 @@ def _fused_step(system, queue: DelayLine, method: str, keep: tuple[str, ...], bo
     """
     history, rows, dt = queue.history, queue._rows, queue.dt
 
-    def step(t0: Tensor, t1: Tensor, state: Tensor, samples: Tensor, count: Tensor, active: Tensor):
+    def step(t0: Tensor, t1: Tensor, state_fm: Tensor, samples: Tensor, count: Tensor, active: Tensor):
+        """(N, B) state at t0 -> ((N, B) state at t1, (B,) divergence flags, stage-1 signals)."""
         def read(t: Tensor, pending: Tensor | None) -> Tensor:
             return read_queue(samples, count, history, rows, dt, t - system.delay(t), pending)
 
-        d0, signals = system.evaluate(t0, state, read(t0, None))
+        d0, signals = system.evaluate(t0, state_fm, read(t0, None), feature_major=True)
         pending = system.pushed_signal(signals)
 
         def f(t: Tensor, y: Tensor) -> Tensor:
-            d, _ = system.evaluate(t, y, read(t, pending))
-            return torch.where(active[:, None], d, torch.zeros_like(d))
+            d, _ = system.evaluate(t, y, read(t, pending), feature_major=True)
+            return torch.where(active[None, :], d, torch.zeros_like(d))
 
-        k1 = torch.where(active[:, None], d0, torch.zeros_like(d0))
-        new_state = _rk_step(f, method, t0, t1, state, k1)
+        k1 = torch.where(active[None, :], d0, torch.zeros_like(d0))
+        new_state = _rk_step(f, method, t0, t1, state_fm, k1)
         kept = {k: v for k, v in signals.items() if k in keep}
-        return new_state.t().contiguous(), _diverged(new_state, bound), kept
+        return new_state, _diverged(new_state.t(), bound), kept
 
     if not compiled:
         return step
@@ -247,12 +248,12 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
             step = _fused_step(system, queue, method, tuple(record) + METRIC_SIGNALS, divergence_bound,
                                compiled=path == "compiled")
             # internally feature-major, (N, B): every per-plant signal is a contiguous row, so the
-            # generated loops vectorise along the plants; the step sees the (B, N) view .t()
+            # generated loops vectorise along the plants (ClosedLoop.evaluate(feature_major=True))
             state_fm = state0.t().contiguous()
             bad = _diverged(state0, divergence_bound)
             for k in range(steps):
-                state = monitor.check(k * dt, state_fm.t(), bad)
-                state_fm, bad, signals = step(grid[k], grid[k + 1], state, queue.samples, queue.count,
+                monitor.check(k * dt, state_fm.t(), bad)  # in place on the (B, N) view
+                state_fm, bad, signals = step(grid[k], grid[k + 1], state_fm, queue.samples, queue.count,
                                               monitor.active)
                 monitor.observe(k, k * dt, signals)  # pushes u(t_k) after the step: the stages used `pending`
             state = state_fm.t()
