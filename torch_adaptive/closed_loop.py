@@ -33,6 +33,12 @@ class ClosedLoop(nn.Module):
         self.plant, self.controller, self.reference, self.delay = plant, controller, reference, delay
         self.history = float(history)
         self.batch = plant.batch
+        dtype = plant.x.dtype
+        # committed time and delay history (a warm start continues both)
+        self.register_buffer("clock", torch.zeros((), dtype=dtype))
+        self.register_buffer("input_history", torch.empty(self.batch, 0, dtype=dtype))  # (B, L)
+        self.register_buffer("input_count", torch.zeros((), dtype=torch.long))
+        self.register_buffer("input_dt", torch.full((), float("nan"), dtype=dtype))
         self._layout: list[tuple[StatefulModule, str, int]] = []
         names = set()
         for module in self.modules():
@@ -80,8 +86,37 @@ class ClosedLoop(nn.Module):
         for module, name, _ in self._layout:
             setattr(module, name, views[name].clone())
 
+    def store_input_history(self, queue, clock: float) -> None:
+        """Keep the delay queue and the time at the end of a committed run (for a warm start)."""
+        self.clock = torch.tensor(clock, dtype=self.clock.dtype)
+        self.input_history = queue.samples.clone()
+        self.input_count = queue.count.clone()
+        self.input_dt = torch.tensor(queue.dt, dtype=self.clock.dtype)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        key = prefix + "input_history"
+        if key in state_dict:  # its length depends on dt and the delay: take the saved one's shape
+            self.input_history = torch.empty_like(state_dict[key])
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def restore_input_history(self, queue) -> None:
+        """Refill a fresh queue with the stored history (no-op after build/reset)."""
+        if self.input_history.numel() == 0:
+            return
+        if abs(float(self.input_dt) - queue.dt) > 1e-12 * queue.dt or self.input_history.shape != queue.samples.shape:
+            raise ValueError(f"dt: a warm start continues the delay history recorded with dt={float(self.input_dt)}; "
+                             f"use the same dt (got {queue.dt}) or call reset() first")
+        queue.samples.copy_(self.input_history)
+        queue.count.copy_(self.input_count)
+
     def reset(self) -> None:
-        """Initial conditions of §7: every state to its initial value, then the filters omega_i(0)."""
+        """Initial conditions of §7: every state to its initial value, then the filters omega_i(0).
+
+        Also the clock back to t = 0 and an empty delay history (u = u_pre).
+        """
+        self.clock = torch.zeros((), dtype=self.clock.dtype)
+        self.input_history = torch.empty(self.batch, 0, dtype=self.clock.dtype)
+        self.input_count = torch.zeros((), dtype=torch.long)
         self.plant.reset()
         for module, _, _ in self._layout:
             module.reset_state()

@@ -38,7 +38,7 @@ AUTO_COMPILE_PLANT_STEPS = 2_000_000  # "auto" compiles when B * steps reaches t
 DEFAULT_RECORD = ("y", "y_ref", "v", "u", "x", "x_hat", "zeta", "nussbaum", "lambda", "z1", "zeta2", "h_hat", "I")
 
 
-def _grid(t_end: float, dt: float, dtype: torch.dtype, device) -> tuple[int, Tensor]:
+def _grid(t_end: float, dt: float, dtype: torch.dtype, device, t_start: float = 0.0) -> tuple[int, Tensor]:
     if not (isinstance(dt, (int, float)) and dt > 0 and math.isfinite(dt)):
         raise ValueError(f"dt: expected a positive finite step, got {dt!r}")
     if not (isinstance(t_end, (int, float)) and t_end > 0 and math.isfinite(t_end)):
@@ -46,7 +46,7 @@ def _grid(t_end: float, dt: float, dtype: torch.dtype, device) -> tuple[int, Ten
     steps = round(t_end / dt)
     if steps < 1 or abs(steps * dt - t_end) > 1e-9 * max(1.0, t_end):
         raise ValueError(f"t_end: expected a whole number of steps dt={dt}, got t_end={t_end} ({t_end / dt} steps)")
-    return steps, torch.arange(steps + 1, dtype=dtype, device=device) * dt  # t_k = k dt
+    return steps, t_start + torch.arange(steps + 1, dtype=dtype, device=device) * dt  # t_k = t_0 + k dt
 
 
 class _Monitor:
@@ -129,7 +129,7 @@ class _TorchdiffeqFunc(torch.nn.Module):
 
     def callback_step(self, t0: Tensor, y0: Tensor, dt: Tensor) -> None:
         k = self.monitor.k
-        t = k * self.monitor.dt
+        t = self.monitor.t_start + k * self.monitor.dt
         self.monitor.check(t, y0)  # in place: frozen plants restart from their last finite state
         with torch.no_grad():
             _, signals = self.system.evaluate(t0, y0, self.queue.read(t0 - self.system.delay(t0)))
@@ -199,7 +199,9 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
 
     Args:
         system: a :class:`~torch_adaptive.closed_loop.ClosedLoop` (or the same protocol).
-        t_end: T, a whole number of steps.
+        t_end: the horizon T, a whole number of steps; the run covers [t_0, t_0 + T], where t_0 is the
+            system's committed clock (0 after building or ``reset()``; after a committed run, its end:
+            a second call continues the trajectory, delay history included).
         dt: the step.
         method: ``"rk4"`` (torchdiffeq's 3/8 rule), ``"euler"`` or ``"midpoint"``.
         path: ``"auto"`` (default: ``"compiled"`` for long batched runs, else ``"fused"``), ``"fused"``
@@ -224,7 +226,8 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         raise ValueError(f"divergence_bound: expected > 0, got {divergence_bound!r}")
     state0 = system.pack()
     dtype, device = state0.dtype, state0.device
-    steps, grid = _grid(t_end, dt, dtype, device)
+    t_start = float(system.clock) if hasattr(system, "clock") else 0.0
+    steps, grid = _grid(t_end, dt, dtype, device, t_start)
     if record_every is None:
         stride = steps
     else:
@@ -235,8 +238,11 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         path = "compiled" if system.batch * steps >= AUTO_COMPILE_PLANT_STEPS else "fused"
     queue = DelayLine(system.batch, dt, system.delay.max_delay, system.history, dtype=dtype, device=device)
     check_delay_on_grid(system.delay, grid, dt, queue.capacity)
+    if hasattr(system, "restore_input_history"):
+        system.restore_input_history(queue)  # a warm start continues the delay history
     metrics = OnlineMetrics(system.batch, dt, t_end, transient, dtype, device)
     monitor = _Monitor(system, queue, steps, dt, stride, record, metrics, divergence_bound, state0, progress)
+    monitor.t_start = t_start
     started = time.perf_counter()
     with torch.no_grad():
         if path == "torchdiffeq":
@@ -252,20 +258,22 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
             state_fm = state0.t().contiguous()
             bad = _diverged(state0, divergence_bound)
             for k in range(steps):
-                monitor.check(k * dt, state_fm.t(), bad)  # in place on the (B, N) view
+                monitor.check(t_start + k * dt, state_fm.t(), bad)  # in place on the (B, N) view
                 state_fm, bad, signals = step(grid[k], grid[k + 1], state_fm, queue.samples, queue.count,
                                               monitor.active)
-                monitor.observe(k, k * dt, signals)  # pushes u(t_k) after the step: the stages used `pending`
+                monitor.observe(k, t_start + k * dt, signals)  # pushes u(t_k) after the step (stages used `pending`)
             state = state_fm.t()
         # the last grid point t_K = T: check, evaluate, account (no push)
-        state = monitor.check(steps * dt, state.clone())
+        state = monitor.check(t_start + steps * dt, state.clone())
         t_last = grid[-1]
         _, signals = system.evaluate(t_last, state, queue.read(t_last - system.delay(t_last)))
-        monitor.observe(steps, steps * dt, signals)
+        monitor.observe(steps, t_start + steps * dt, signals)
     monitor.close()
     wall = time.perf_counter() - started
     if commit:
         system.commit(state)
+        if hasattr(system, "store_input_history"):
+            system.store_input_history(queue, t_start + steps * dt)
     bounded = monitor.active.clone()
     return SimResult(
         t=torch.tensor(monitor.rec_t, dtype=dtype), series=monitor.series,
