@@ -68,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
 
     # ------------------------------------------------------------------ Controller
     # alpha_1 = N(zeta) (C_1 z_1 + 5 z_1 + W_S1^T S_S1(y) - ydot_r) (93), zetadot = z_1 beta_1 / K (94),
-    # pi_2 omegadot_2 + omega_2 = alpha_1 (92), v from (91) with (Wdot_H^T S_H) I in C_H (R7), lambda from (63)
+    # pi_2 omegadot_2 + omega_2 = alpha_1 (92), v from (91) with (Wdot_H^T S_H) I in C_H (R7),
+    # lambda from (63)
     guidelines = guideline_table(2, params)
     for row in guidelines.itertuples():
         print(f"guideline {row.guideline}: {row.lhs:.4g} {row.relation} {row.rhs:.4g} -> "

@@ -70,7 +70,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{[round(r.real, 3) for r in poly.roots]}, Hurwitz = {poly.hurwitz}")
 
     # ------------------------------------------------------------------ Controller
-    # z_1 = y - y_r, alpha_1 = N(zeta) ((C_1 + 5) z_1 + W_s1^T S_s1(y) - ydot_r), zetadot = z_1 beta_1 / K (39)-(40)
+    # z_1 = y - y_r, alpha_1 = N(zeta) ((C_1 + 5) z_1 + W_s1^T S_s1(y) - ydot_r) (39),
+    # zetadot = z_1 beta_1 / K (40)
     # pi_2 omegadot_2 + omega_2 = alpha_1 (27);  z_2 = Xhat_2 - omega_2 - lambda + Hhat I (26)
     # v = -Hhat/(Hhat^2 + vartheta) M - beta lambda sign(Hhat), u = sat(v) (71); lambda from (63)
     guidelines = guideline_table(2, params)

@@ -100,9 +100,8 @@ def _metric_rows(result, plant: int, spec_numbers: dict | None = None):
         if key not in result.metrics:
             continue
         value = float(result.metrics[key][plant])
-        if key == "bounded":
-            value = "yes" if value else "no"
-        rows.append({"metric": key, "this library": value,
+        name = "bounded (1 = yes)" if key == "bounded" else key
+        rows.append({"metric": name, "this library": value,
                      "spec §12 (full horizon)": (spec_numbers or {}).get(key, "")})
     return pd.DataFrame(rows)
 

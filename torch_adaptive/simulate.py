@@ -97,6 +97,11 @@ class _Monitor:
         self.metrics.update(t, signals, self.active)
         if k % self.stride == 0 or k == self.steps:
             if not self.series:
+                if self.record_names is None:
+                    self.record_names = tuple(n for n in DEFAULT_RECORD if n in signals)
+                missing = [n for n in self.record_names if n not in signals]
+                if missing:
+                    raise ValueError(f"record: unknown signal(s) {missing}; this system produces {sorted(signals)}")
                 for name in self.record_names:
                     if name in signals:
                         value = signals[name]
@@ -192,7 +197,7 @@ def _fused_step(system, queue: DelayLine, method: str, keep: tuple[str, ...], bo
 
 
 def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str = "auto",
-             record_every: float | None = 0.05, record: tuple[str, ...] = DEFAULT_RECORD,
+             record_every: float | None = 0.05, record: tuple[str, ...] | None = None,
              transient: float = 0.0, divergence_bound: float = 1e6, progress: bool = False,
              commit: bool = True) -> SimResult:
     """Integrate B delay systems on [0, t_end] with a fixed step.
@@ -209,7 +214,8 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
             call of a shape compiles, ~30-60 s, later calls and processes reuse the on-disk cache) or
             ``"torchdiffeq"`` (the reference).
         record_every: recording interval (a multiple of dt); None records the start and end only.
-        record: names of the signals to record.
+        record: names of the signals to record (None: those of ``DEFAULT_RECORD`` the system has; a
+            name the system does not produce raises ValueError at the first step).
         transient: T_tr of the metrics (spec §9).
         divergence_bound: a plant with max |state| above this is frozen and flagged (spec §7: 1e6).
         progress: show a progress bar.
@@ -251,7 +257,8 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
                                           options={"grid_constructor": lambda f, y0, t: grid})
             state = solution[-1]
         else:
-            step = _fused_step(system, queue, method, tuple(record) + METRIC_SIGNALS, divergence_bound,
+            step = _fused_step(system, queue, method, tuple(record or DEFAULT_RECORD) + METRIC_SIGNALS,
+                               divergence_bound,
                                compiled=path == "compiled")
             # internally feature-major, (N, B): every per-plant signal is a contiguous row, so the
             # generated loops vectorise along the plants (ClosedLoop.evaluate(feature_major=True))

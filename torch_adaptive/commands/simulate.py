@@ -18,8 +18,8 @@ from pathlib import Path
 from . import add_example_argument, add_parameter_arguments, add_run_arguments, nonnegative_float, resolve_run
 
 PROGRESS_MIN_STEPS = 2000  # show a progress bar on runs at least this long
-RECORD = ("y", "y_ref", "v", "u", "x", "x_hat", "X", "zeta", "nussbaum", "lambda", "z1", "zeta2", "h_hat",
-          "I")
+RECORD = ("y", "y_ref", "v", "u", "x", "x_hat", "X", "zeta", "nussbaum", "lambda", "z1", "h_hat", "I")
+SECOND_NUSSBAUM = ("zeta2", "nussbaum2")  # recorded for the designs with a second Nussbaum state
 SUMMARY_METRICS = ("bounded", "rms_z1", "rms_z1_late", "z1_final", "tv_u", "frac_sat", "n_sign_N",
                    "peak_zeta",
                    "rms_obs_err_tr")
@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     progress = getattr(args, "progress", True) and setup.steps >= PROGRESS_MIN_STEPS
     result = simulate(system, setup.T, setup.dt, record_every=setup.record_every, transient=setup.transient,
-                      record=RECORD, progress=progress)
+                      record=_record_names(system), progress=progress)
     frame = result.to_frame(plant=0)
     csv_path = out / f"{setup.example}.csv"
     frame.to_csv(csv_path, index=False, float_format="%.10g")
@@ -85,3 +85,9 @@ def run(args: argparse.Namespace) -> int:
           + (f", {len(figures)} figures" if figures else ""))
     sys.stdout.flush()
     return 0
+
+
+def _record_names(loop) -> tuple[str, ...]:
+    """RECORD, plus the second Nussbaum state's signals for the designs that have one."""
+    has_second = any(name in ("zeta_last", "zetas") for name, _ in loop.state_layout())
+    return RECORD + (SECOND_NUSSBAUM if has_second else ())
