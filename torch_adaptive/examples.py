@@ -160,7 +160,7 @@ def build_example(example: str | ExampleSpec, variant: str = "proposed", batch: 
         return value.expand(batch).clone()
 
     def scalar(name: str) -> float:
-        value = torch.as_tensor(params[name])
+        value = torch.as_tensor(params[name], dtype=torch.float64)  # float64: W0 = 0.08 is not a float32
         if value.numel() != 1:
             raise ValueError(f"{name}: a grid or reference-weight parameter must be one scalar for all plants")
         return float(value)
