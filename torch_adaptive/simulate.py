@@ -266,8 +266,11 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
             bad = _diverged(state0, divergence_bound)
             for k in range(steps):
                 monitor.check(t_start + k * dt, state_fm.t(), bad)  # in place on the (B, N) view
-                state_fm, bad, signals = step(grid[k], grid[k + 1], state_fm, queue.samples, queue.count,
-                                              monitor.active)
+                # after the first (guarded, maybe compiling) call every call has the same shapes, dtypes and
+                # closure: evaluate only the guards that tell graphs apart (torch.compiler.set_stance)
+                with torch.compiler.set_stance(skip_guard_eval_unsafe=path == "compiled" and k > 0):
+                    state_fm, bad, signals = step(grid[k], grid[k + 1], state_fm, queue.samples, queue.count,
+                                                  monitor.active)
                 monitor.observe(k, t_start + k * dt, signals)  # pushes u(t_k) after the step (stages used `pending`)
             state = state_fm.t()
         # the last grid point t_K = T: check, evaluate, account (no push)
