@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import os
 import sys
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import pytest
@@ -46,17 +46,26 @@ def short_horizon(example: str, variant: str) -> float:
     return (SHORT_T_NO_DSC if variant == "no_dsc" else SHORT_T)[example]
 
 
-@lru_cache(maxsize=None)
+@cache
 def cached_run(example: str, variant: str, t_end: float, dt: float, path: str = "fused"):
     """One library run of ``example`` under ``variant``, recorded every step (memoised)."""
     from torch_adaptive.examples import build_example
     from torch_adaptive.simulate import simulate
 
     loop = build_example(example, variant)
-    return simulate(loop, t_end, dt, record_every=dt, record=RECORD_ALL, path=path, commit=False)
+    record = tuple(name for name in RECORD_ALL if name in available_signals(loop))
+    return simulate(loop, t_end, dt, record_every=dt, record=record, path=path, commit=False)
 
 
-@lru_cache(maxsize=None)
+def available_signals(system) -> set[str]:
+    """Names of the signals a delay system emits (one evaluation at t = 0 from its committed state)."""
+    state = system.pack()
+    t0 = torch.zeros((), dtype=state.dtype)
+    _, signals = system.evaluate(t0, state, torch.zeros(state.shape[0], dtype=state.dtype))
+    return set(signals)
+
+
+@cache
 def cached_reference(example: str, variant: str, t_end: float, dt: float):
     """The independent numpy implementation (tests/reference/spec_reference.py), every step."""
     from reference.spec_reference import simulate_reference
@@ -82,6 +91,43 @@ def method_of_steps(t, b: float, tau: float, history: float = 1.0) -> np.ndarray
         term = np.where(arg >= 0, (b**j) * np.clip(arg, 0, None) ** j / math.factorial(j), 0.0)
         out = out + term
     return history * out
+
+
+# ------------------------------------------------------------------------------------------------
+# Delay systems of the simulate() protocol
+# ------------------------------------------------------------------------------------------------
+class FeatureMajor(torch.nn.Module):
+    """Wraps a five-member delay system (batch, delay, history, pack/commit, evaluate, pushed_signal) and
+    adds the optional ``feature_major`` keyword that simulate()'s fused path passes to ``evaluate``
+    (state and derivative (N, B) instead of (B, N)). The numerical tests use it so that they test the
+    numerics; test_simulate.py::test_plain_protocol_system_on_every_path tests the plain protocol."""
+
+    def __init__(self, inner):
+        super().__init__()
+        self.inner = inner
+        self.batch, self.delay, self.history = inner.batch, inner.delay, inner.history
+
+    def pack(self):
+        return self.inner.pack()
+
+    def commit(self, state):
+        self.inner.commit(state)
+
+    def evaluate(self, t, state, u_delayed, feature_major: bool = False):
+        if not feature_major:
+            return self.inner.evaluate(t, state, u_delayed)
+        dstate, signals = self.inner.evaluate(t, state.t(), u_delayed)
+        return dstate.t(), signals
+
+    def pushed_signal(self, signals):
+        return self.inner.pushed_signal(signals)
+
+
+def linear_dde(**kwargs):
+    """torch_adaptive.dde.LinearDDE(**kwargs) usable on every simulate() path."""
+    from torch_adaptive.dde import LinearDDE
+
+    return FeatureMajor(LinearDDE(**kwargs))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -111,10 +157,11 @@ class SignalSystem(torch.nn.Module):
     def commit(self, state):
         self.y = state.clone()
 
-    def evaluate(self, t, state, u_delayed):
-        y = state[:, 0]
+    def evaluate(self, t, state, u_delayed, feature_major: bool = False):
+        y = state[0] if feature_major else state[:, 0]
         k = int(round(float(t) / self.dt))
-        return (self.rate * y)[:, None], self.signals_fn(t, y, k)
+        dy = (self.rate * y)[None, :] if feature_major else (self.rate * y)[:, None]
+        return dy, self.signals_fn(t, y, k)
 
     def pushed_signal(self, signals):
         return signals["u"]

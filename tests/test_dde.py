@@ -10,10 +10,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from conftest import method_of_steps
+from conftest import linear_dde, method_of_steps
 from scipy.integrate import solve_ivp
 
-from torch_adaptive.dde import LinearDDE
 from torch_adaptive.simulate import simulate
 
 
@@ -42,7 +41,7 @@ def classic_errors():
     out, sols = {}, {}
     for path in ("fused", "torchdiffeq"):
         for dt in (0.02, 0.01, 0.005):
-            t, y = run(LinearDDE(a=0.0, b=-1.0, delay=1.0, history=1.0), 5.0, dt, path)
+            t, y = run(linear_dde(a=0.0, b=-1.0, delay=1.0, history=1.0), 5.0, dt, path)
             out[path, dt] = np.abs(y[:, 0] - method_of_steps(t, -1.0, 1.0)).max()
             sols[path, dt] = y[:, 0]
     return out, sols
@@ -77,14 +76,14 @@ BS = (-1.0, -0.5, -2.0)
 def batch_of_delays():
     """Three plants with their own delay and gain in one batch, at two steps."""
     b, tau = torch.tensor(BS, dtype=torch.float64), torch.tensor(TAUS, dtype=torch.float64)
-    return {dt: run(LinearDDE(a=0.0, b=b, delay=tau, history=1.0, batch=3), 5.0, dt) for dt in (0.01, 0.005)}
+    return {dt: run(linear_dde(a=0.0, b=b, delay=tau, history=1.0, batch=3), 5.0, dt) for dt in (0.01, 0.005)}
 
 
 @pytest.mark.parametrize("i", range(3))
 def test_batch_of_delays_equals_each_alone(batch_of_delays, i):
     """Plant i inside the batch == plant i simulated alone (queue rows never mix): 1e-14."""
     t, yb = batch_of_delays[0.01]
-    _, ya = run(LinearDDE(a=0.0, b=BS[i], delay=TAUS[i], history=1.0), 5.0, 0.01)
+    _, ya = run(linear_dde(a=0.0, b=BS[i], delay=TAUS[i], history=1.0), 5.0, 0.01)
     assert np.abs(yb[:, i] - ya[:, 0]).max() <= 1e-14
 
 
@@ -110,7 +109,7 @@ def method_of_steps_ivp(a: float, b: float, tau: float, history: float, t_end: f
     def y_at(t):
         if t <= 0:
             return history
-        for t0, t1, sol in segments:
+        for _, t1, sol in segments:
             if t <= t1 + 1e-15:
                 return sol(t)[0]
         raise AssertionError("history query beyond the solved range")
@@ -135,7 +134,7 @@ def test_nonzero_a_and_history_against_scipy_method_of_steps(path):
     refs = [method_of_steps_ivp(a[i], -1.0, tau[i], 2.0, 5.0) for i in range(2)]
     errs = {}
     for dt in (0.01, 0.005):
-        dde = LinearDDE(a=torch.tensor(a, dtype=torch.float64), b=-1.0, delay=torch.tensor(tau, dtype=torch.float64),
+        dde = linear_dde(a=torch.tensor(a, dtype=torch.float64), b=-1.0, delay=torch.tensor(tau, dtype=torch.float64),
                         history=2.0, batch=2)
         t, y = run(dde, 5.0, dt, path)
         errs[dt] = np.array([np.abs(y[:, i] - refs[i](t)).max() for i in range(2)])
@@ -146,6 +145,6 @@ def test_nonzero_a_and_history_against_scipy_method_of_steps(path):
 def test_delay_equal_to_step_is_allowed_and_accurate():
     """tau = dt is the smallest delay the queue serves (spec §7): the stage at t + dt reads u(t_k)."""
     for path in ("fused", "torchdiffeq"):
-        t, y = run(LinearDDE(a=0.0, b=-1.0, delay=0.01, history=1.0), 1.0, 0.01, path)
+        t, y = run(linear_dde(a=0.0, b=-1.0, delay=0.01, history=1.0), 1.0, 0.01, path)
         # y' = -y(t - 0.01) ~ y' = -y: exact method-of-steps solution, O(dt^2) interpolation error
         assert np.abs(y[:, 0] - method_of_steps(t, -1.0, 0.01)).max() < 1e-4

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 import torch
+from conftest import linear_dde
 
-from torch_adaptive.dde import LinearDDE
 from torch_adaptive.delay import ConstantDelay, DelayLine, TimeVaryingDelay, check_delay_on_grid
 from torch_adaptive.simulate import simulate
 
@@ -67,6 +67,14 @@ def test_beyond_newest_sample_uses_newest():
     q = filled_queue([1.0, 3.0])
     assert q.read(t(0.1)).item() == 3.0
     assert q.read(t(0.15)).item() == 3.0
+
+
+def test_pending_sample_is_read_past_the_newest():
+    """read(t, pending): the not-yet-pushed u(t_k) at index count serves the later RK stages (fused path)."""
+    q = filled_queue([1.0, 3.0])
+    assert q.read(t(0.15), pending=t(5.0)).item() == pytest.approx(4.0, abs=1e-14)  # between 3 and the pending 5
+    assert q.read(t(0.2), pending=t(5.0)).item() == 5.0
+    assert q.read(t(0.05), pending=t(5.0)).item() == pytest.approx(2.0, abs=1e-14)  # older samples unaffected
 
 
 def test_ring_wraps_around():
@@ -145,7 +153,7 @@ def test_time_varying_delay_exact_solution(path):
     B = 2
     d = TimeVaryingDelay(lambda s: (0.5 + 0.5 * s) * torch.ones(B, dtype=F64),
                          lambda s: 0.5 * torch.ones(B, dtype=F64), max_delay=2.0)
-    r = simulate(LinearDDE(a=0.0, b=-1.0, delay=d, history=1.0, batch=B), 3.0, 0.01, record_every=0.01, path=path)
+    r = simulate(linear_dde(a=0.0, b=-1.0, delay=d, history=1.0, batch=B), 3.0, 0.01, record_every=0.01, path=path)
     tt = r.t.numpy()
     exact = np.where(tt <= 1, 1 - tt, -(tt - 1) + (tt - 1) ** 2 / 4)
     assert np.abs(r.series["y"][:, 0].numpy() - exact).max() < 1e-12
@@ -154,7 +162,7 @@ def test_time_varying_delay_exact_solution(path):
 
 def test_time_varying_delay_is_not_just_the_constant_one():
     """Same run with tau = 0.5 constant differs by O(1) (so the test above exercises tau(t))."""
-    r = simulate(LinearDDE(a=0.0, b=-1.0, delay=0.5, history=1.0), 3.0, 0.01, record_every=0.01)
+    r = simulate(linear_dde(a=0.0, b=-1.0, delay=0.5, history=1.0), 3.0, 0.01, record_every=0.01)
     tt = r.t.numpy()
     exact_tv = np.where(tt <= 1, 1 - tt, -(tt - 1) + (tt - 1) ** 2 / 4)
     assert np.abs(r.series["y"][:, 0].numpy() - exact_tv).max() > 0.1

@@ -63,11 +63,9 @@ def test_derivative_matches_autograd(name):
 @given(start=st.floats(-100, 100))
 def test_changes_sign_on_every_period(name, period, start):
     """N takes both signs on any window of one period of its oscillating factor (Nussbaum's mechanism)."""
-    z = torch.linspace(start, start + period * 1.01, 2001, dtype=torch.float64)
     if name == "expcos":
-        z = z[(z.abs() < 30)]  # exp(z^2/2) overflows beyond ~37
-        if z.numel() < 10:
-            return
+        start = start % 50 - 25  # windows inside [-25, 29.1]: exp(z^2/2) overflows beyond ~37
+    z = torch.linspace(start, start + period * 1.01, 2001, dtype=torch.float64)
     values = nussbaum_function(name)(z)
     assert bool((values > 0).any()) and bool((values < 0).any())
 
@@ -113,7 +111,8 @@ def test_nominal_sign_at_start_is_wrong_for_positive_direction():
     z = torch.tensor([0.5, 1.5, math.pi / 2 + 1e-3, 2.13], dtype=torch.float64)
     assert (f(z) > 0).tolist() == [True, True, False, False]
     # §12 quotes N(2.13) = -2.39 for the final zeta ~ 2.13 (rounded): N is -2.39 within zeta in [2.12, 2.135]
-    assert f(torch.tensor(2.12, dtype=torch.float64)).item() > -2.39 > f(torch.tensor(2.135, dtype=torch.float64)).item()
+    lo, hi = (f(torch.tensor(z, dtype=torch.float64)).item() for z in (2.12, 2.135))
+    assert lo > -2.39 > hi
 
 
 def test_unknown_name_rejected():

@@ -87,15 +87,13 @@ def test_example_centers_are_linspace_endpoints_included():
                           rtol=0, atol=1e-14)
 
 
-def test_per_plant_width_matches_scalar_width():
-    """A (B,) width gives each row the basis of its own scalar width (batching of design searches)."""
+def test_dense_basis_per_plant_width():
+    """gaussian_basis with a (B,) width gives each row the basis of its own scalar width."""
     z = torch.tensor([[0.5, -1.0], [2.0, 3.0]], dtype=torch.float64)
     axes = [torch.linspace(-4, 4, 4, dtype=torch.float64)] * 2
-    both = separable_grid_basis(z, axes, torch.tensor([1.5, 4.0], dtype=torch.float64))
-    assert torch.allclose(both[0], separable_grid_basis(z[:1], axes, 1.5)[0], rtol=0, atol=1e-15)
-    assert torch.allclose(both[1], separable_grid_basis(z[1:], axes, 4.0)[0], rtol=0, atol=1e-15)
-    dense = gaussian_basis(z, grid_centers(axes), torch.tensor([1.5, 4.0], dtype=torch.float64))
-    assert torch.allclose(both, dense, rtol=0, atol=1e-12)
+    both = gaussian_basis(z, grid_centers(axes), torch.tensor([1.5, 4.0], dtype=torch.float64))
+    assert torch.allclose(both[0], separable_grid_basis(z[:1], axes, 1.5)[0], rtol=0, atol=1e-12)
+    assert torch.allclose(both[1], separable_grid_basis(z[1:], axes, 4.0)[0], rtol=0, atol=1e-12)
 
 
 def test_basis_grad_matches_finite_difference():

@@ -8,10 +8,9 @@ import math
 import numpy as np
 import pytest
 import torch
-from conftest import rk4_factor
+from conftest import linear_dde, rk4_factor
 from scipy.integrate import solve_ivp
 
-from torch_adaptive.dde import LinearDDE
 from torch_adaptive.delay import ConstantDelay
 from torch_adaptive.examples import build_example
 from torch_adaptive.simulate import simulate
@@ -35,9 +34,11 @@ class VanDerPol(torch.nn.Module):
     def commit(self, state):
         self.x = state.clone()
 
-    def evaluate(self, t, s, u_delayed):
-        x, v = s[:, 0], s[:, 1]
-        return torch.stack([v, self.mu * (1 - x**2) * v - x], 1), {"u": x, "y": x, "x": s}
+    def evaluate(self, t, s, u_delayed, feature_major=False):
+        sb = s.t() if feature_major else s  # (B, 2)
+        x, v = sb[:, 0], sb[:, 1]
+        d = torch.stack([v, self.mu * (1 - x**2) * v - x], 1)
+        return (d.t() if feature_major else d), {"u": x, "y": x, "x": sb}
 
     def pushed_signal(self, signals):
         return signals["u"]
@@ -81,13 +82,26 @@ def test_no_delay_linear_system_against_solve_ivp(path):
     closed form agree; RK4's relative error T |a|^5 dt^4 / 120 = 1.3e-11 for a = -2 at dt = 2e-3
     (8e-9 at dt = 0.01, which this test rejects): rtol 1e-10."""
     a = torch.tensor([-0.7, 0.4, -2.0], dtype=F64)
-    r = simulate(LinearDDE(a=a, b=0.0, delay=0.3, history=1.0, batch=3), 3.0, 2e-3, record_every=0.01, path=path)
+    r = simulate(linear_dde(a=a, b=0.0, delay=0.3, history=1.0, batch=3), 3.0, 2e-3, record_every=0.01, path=path)
     tt = r.t.numpy()
     for i in range(3):
-        ref = solve_ivp(lambda t, y, ai=a[i].item(): ai * y, (0, 3.0), [1.0], method="DOP853", rtol=1e-12,
-                        atol=1e-14, t_eval=tt).y[0]
-        assert np.allclose(ref, np.exp(a[i].item() * tt), rtol=1e-11, atol=0)
+        ai = a[i].item()
+        ref = solve_ivp(lambda t, y, ai=ai: ai * y, (0, 3.0), [1.0], method="DOP853", rtol=1e-12, atol=1e-14,
+                        t_eval=tt).y[0]
+        assert np.allclose(ref, np.exp(ai * tt), rtol=1e-11, atol=0)
         assert np.allclose(r.series["y"][:, i].numpy(), ref, rtol=1e-10, atol=0)
+
+
+@pytest.mark.parametrize("path", [
+    "fused", "auto", "torchdiffeq",
+])
+def test_plain_protocol_system_on_every_path(path):
+    """simulate() integrates 'anything with the same five members' (its docstring): the library's own
+    LinearDDE, y' = -y(t - 1), y = 1 before 0, gives 1 - t on [0, 1] exactly (history constant)."""
+    from torch_adaptive.dde import LinearDDE
+
+    r = simulate(LinearDDE(a=0.0, b=-1.0, delay=1.0, history=1.0), 1.0, 0.01, record_every=0.01, path=path)
+    assert np.allclose(r.series["y"][:, 0].numpy(), 1 - r.t.numpy(), rtol=0, atol=1e-13)
 
 
 # ------------------------------------------------------------------------------------------------ batching
@@ -128,10 +142,10 @@ def test_divergence_isolation_linear():
     dt = 0.01
     a = torch.tensor([-1.0, 50.0, -2.0], dtype=F64)
     b = torch.tensor([-0.5, 0.0, -1.0], dtype=F64)
-    r = simulate(LinearDDE(a=a, b=b, delay=0.3, batch=3), 1.0, dt, record_every=dt)
+    r = simulate(linear_dde(a=a, b=b, delay=0.3, batch=3), 1.0, dt, record_every=dt)
     a_ok = a.clone()
     a_ok[1] = -3.0
-    r_ok = simulate(LinearDDE(a=a_ok, b=b, delay=0.3, batch=3), 1.0, dt, record_every=dt)
+    r_ok = simulate(linear_dde(a=a_ok, b=b, delay=0.3, batch=3), 1.0, dt, record_every=dt)
     R = rk4_factor(50 * dt)
     k_div = next(k for k in range(1, 100) if R**k > 1e6)
     assert r.bounded.tolist() == [True, False, True]
@@ -183,7 +197,7 @@ def test_divergence_isolation_example2():
 
 
 def test_divergence_bound_is_configurable():
-    r = simulate(LinearDDE(a=1.0, b=0.0, delay=0.3), 3.0, 0.01, divergence_bound=10.0)
+    r = simulate(linear_dde(a=1.0, b=0.0, delay=0.3), 3.0, 0.01, divergence_bound=10.0)
     assert not r.bounded.item()
     assert r.t_div.item() == pytest.approx(math.ceil(math.log(10.0) / math.log(rk4_factor(0.01)) - 1e-9) * 0.01,
                                            abs=1e-12)

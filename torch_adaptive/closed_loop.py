@@ -18,6 +18,8 @@ from .plants import StrictFeedbackPlant
 class ClosedLoop(nn.Module):
     """Plant (1) under a controller, with the delayed saturated input u(t - tau(t)).
 
+    ``evaluate`` also works on a feature-major (N, B) state (``supports_feature_major``).
+
     Args:
         plant: a strict-feedback plant with per-plant parameters.
         controller: :class:`~torch_adaptive.controller.ObserverDSCController` or
@@ -26,6 +28,8 @@ class ClosedLoop(nn.Module):
         delay: a delay model (``forward(t)`` = tau(t), ``rate(t)`` = taudot(t), ``max_delay``).
         history: u_pre, the input before t = 0.
     """
+
+    supports_feature_major = True
 
     def __init__(self, plant: StrictFeedbackPlant, controller: nn.Module, reference: nn.Module, delay: nn.Module,
                  history: float = 0.0) -> None:

@@ -130,6 +130,20 @@ def resolve_parameters(example: ExampleSpec, overrides: dict | None = None) -> d
     return params
 
 
+def _check_signs(params: dict, order: int) -> None:
+    """Design constants that must be positive (or non-negative), by spec name, before any work."""
+    positive = ["K", "K_2", "vartheta", "width"] + [f"pi_{i}" for i in range(2, order + 1)]
+    nonnegative = ["sigma", "sigma_s1", "beta", "gamma_s1", "gamma_S", "gamma_H"] + [
+        f"gamma_{i}" for i in range(1, order + 1)]
+    for names, ok, expected in ((positive, lambda v: v > 0, "> 0"), (nonnegative, lambda v: v >= 0, ">= 0")):
+        for name in names:
+            if params.get(name) is None:
+                continue
+            value = torch.as_tensor(params[name], dtype=torch.float64)
+            if not bool(ok(value).all()):
+                raise ValueError(f"{name}: expected {expected}, got {value.flatten()[:4].tolist()}")
+
+
 def build_example(example: str | ExampleSpec, variant: str = "proposed", batch: int = 1,
                   overrides: dict | None = None, dtype: torch.dtype = torch.float64) -> ClosedLoop:
     """The closed loop of an example under a variant, for B plants.
@@ -166,6 +180,7 @@ def build_example(example: str | ExampleSpec, variant: str = "proposed", batch: 
         return float(value)
 
     n = spec.order
+    _check_signs(params, n)
     plant_params = {k: param(k) for k in spec.plant_params}
     x0 = torch.stack([param(f"x0_{i}") for i in range(1, n + 1)], dim=1)
     plant = spec.plant(batch, x0, dtype, **plant_params)

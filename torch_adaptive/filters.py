@@ -35,7 +35,7 @@ class FirstOrderFilter(StatefulModule):
             raise ValueError(f"filter_tau: expected shape ({order - 1},) or ({batch}, {order - 1}), "
                              f"got {tuple(pi.shape)}")
         if not bool((pi > 0).all()):
-            raise ValueError(f"filter_tau: expected time constants pi_i > 0, got {pi.min().item()}")
+            raise ValueError(f"pi_2..pi_n (filter_tau): expected time constants > 0, got {pi.min().item()}")
         self.register_buffer("filter_tau", pi.clone())  # pi_i, (B, n-1)
         self.declare_state("filtered_ctrl", torch.zeros(batch, order - 1, dtype=dtype))
 

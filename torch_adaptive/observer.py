@@ -24,7 +24,7 @@ def check_hurwitz(gains: Tensor) -> None:
         roots = np.roots(np.concatenate([[1.0], row]))
         if not np.all(roots.real < 0):
             raise ValueError(
-                f"observer_gain: expected k_1..k_n making s^n + k_1 s^(n-1) + ... + k_n Hurwitz, got "
+                f"k_1..k_n (observer_gain): expected gains making s^n + k_1 s^(n-1) + ... + k_n Hurwitz, got "
                 f"k = {row.tolist()} with roots {np.round(roots, 6).tolist()}"
             )
 

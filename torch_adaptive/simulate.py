@@ -3,7 +3,8 @@
 ``simulate(system, t_end, dt)`` integrates any *delay system* (a
 :class:`~torch_adaptive.closed_loop.ClosedLoop`, or anything with the same five members:
 ``batch``, ``delay``, ``history``, ``pack()``/``commit()``, ``evaluate(t, state, u_delayed)`` and
-``pushed_signal(signals)``) for B plants at once.
+``pushed_signal(signals)``) for B plants at once. A system whose ``evaluate`` also takes
+``feature_major=True`` (state and derivative (N, B)) says so with ``supports_feature_major = True``.
 
 Scheme (normative, spec §7): at each grid point t_k = k dt the system is evaluated at (t_k, y_k)
 and the saturated control u(t_k) is pushed into the queue; the stages of step k then read
@@ -20,6 +21,7 @@ no batch reduction mixes plants, so its neighbours are unaffected.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 
@@ -169,17 +171,23 @@ def _fused_step(system, queue: DelayLine, method: str, keep: tuple[str, ...], bo
     torchdiffeq path with one evaluation fewer.
     """
     history, rows, dt = queue.history, queue._rows, queue.dt
+    if getattr(system, "supports_feature_major", False):
+        evaluate = functools.partial(system.evaluate, feature_major=True)
+    else:  # a plain five-member system: give it (B, N) views of the (N, B) state
+        def evaluate(t: Tensor, state_fm: Tensor, u_delayed: Tensor):
+            d, signals = system.evaluate(t, state_fm.t(), u_delayed)
+            return d.t(), signals
 
     def step(t0: Tensor, t1: Tensor, state_fm: Tensor, samples: Tensor, count: Tensor, active: Tensor):
         """(N, B) state at t0 -> ((N, B) state at t1, (B,) divergence flags, stage-1 signals)."""
         def read(t: Tensor, pending: Tensor | None) -> Tensor:
             return read_queue(samples, count, history, rows, dt, t - system.delay(t), pending)
 
-        d0, signals = system.evaluate(t0, state_fm, read(t0, None), feature_major=True)
+        d0, signals = evaluate(t0, state_fm, read(t0, None))
         pending = system.pushed_signal(signals)
 
         def f(t: Tensor, y: Tensor) -> Tensor:
-            d, _ = system.evaluate(t, y, read(t, pending), feature_major=True)
+            d, _ = evaluate(t, y, read(t, pending))
             return torch.where(active[None, :], d, torch.zeros_like(d))
 
         k1 = torch.where(active[None, :], d0, torch.zeros_like(d0))
