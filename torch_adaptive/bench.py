@@ -56,6 +56,52 @@ def _run(cfg: dict, env_extra: dict | None = None) -> dict:
     raise RuntimeError(f"benchmark run {cfg} failed:\n{proc.stderr[-3000:]}")
 
 
+_CALIBRATE = r"""
+import json, time, torch
+torch.set_num_threads(1)
+n, b = 316, 1024
+x, y = torch.rand(n, b, dtype=torch.float64), torch.rand(n, b, dtype=torch.float64)
+axpy = torch.compile(lambda a, c: a * 1.0001 + c * 0.5)
+expo = torch.compile(lambda a: torch.exp(-a * a))
+out = {}
+for name, fn, args in (("axpy", axpy, (x, y)), ("exp", expo, (x,))):
+    fn(*args); fn(*args)
+    started = time.perf_counter()
+    for _ in range(200):
+        fn(*args)
+    out[name + "_s"] = (time.perf_counter() - started) / 200
+print("RESULT " + json.dumps(out))
+"""
+
+
+def _calibrate() -> dict:
+    """Time of one compiled pass over a (316, 1024) float64 array: axpy (3 arrays moved) and exp."""
+    proc = subprocess.run([sys.executable, "-c", _CALIBRATE], capture_output=True, text=True, check=False,
+                          env=dict(os.environ, OMP_NUM_THREADS="1"))
+    for line in proc.stdout.splitlines():
+        if line.startswith("RESULT "):
+            return json.loads(line[7:])
+    raise RuntimeError(f"calibration failed:\n{proc.stderr[-2000:]}")
+
+
+def _work_model() -> dict:
+    """Per plant-step work of W2, counted from the state layout (an estimate, documented in the report).
+
+    Per evaluation and per adaptive weight: ~2 flops for the basis (separable product), 2 for W^T S and
+    4 for the law gamma z S - sigma (W - W0); 4 evaluations a step; the RK4 (3/8) combinations cost
+    ~15 flops per state entry a step. Exponentials: 4 per axis and network input, per evaluation.
+    """
+    from .examples import build_example
+
+    loop = build_example("example2", "proposed", 1)
+    layout = dict(loop.state_layout())
+    weights = sum(size for name, size in layout.items() if name.startswith("w_"))
+    states = loop.state_size
+    flops = 4 * 8 * weights + 15 * states
+    exps = 4 * 4 * (4 + 2 + 1)  # W_S (4 axes), the shared S (2 axes), S_s1 (1 axis); 4 evaluations
+    return {"states": states, "weights": weights, "flops": flops, "exps": exps, "bytes_state": 8 * states}
+
+
 def _parallel(cfg: dict, processes: int) -> float:
     """(slowest integration wall time, whole wall time) of ``processes`` simultaneous runs of ``cfg``.
 
@@ -167,6 +213,7 @@ def run_benchmarks(out_dir: Path | str, *, quick: bool = False, progress: bool =
     scipy_per_plant = sum(r["wall_s"] for r in scipy_runs) / scipy_n * (W2_T / scipy_t)
     bar.update()
     complexity = _complexity(orders, ("proposed", "no_dsc"), 64, cx_steps)
+    calibration = _calibrate()
     bar.update()
     bar.close()
     frame = pd.DataFrame(rows)
@@ -178,7 +225,7 @@ def run_benchmarks(out_dir: Path | str, *, quick: bool = False, progress: bool =
     cx.to_csv(out_dir / "benchmarks_complexity.csv", index=False)
     info = dict(cold_compile_s=cold["compile_s"], warm_compile_s=warm["compile_s"], scipy_per_plant_s=scipy_per_plant,
                 scipy_steps=scipy_runs[0]["steps"], scipy_T=scipy_t, f32_max_dev_y=f32_dev, f32_T=f32_t,
-                quick=quick)
+                quick=quick, calibration=calibration, work=_work_model())
     _plot(frame, cx, out_dir / "benchmarks.png")
     (out_dir / "benchmarks.md").write_text(_markdown(frame, cx, info))
     return out_dir / "benchmarks.md"
@@ -208,6 +255,37 @@ def _plot(frame, cx, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def _bounds_section(frame, info: dict) -> list[str]:
+    """What bounds the step: passes over the state, bytes moved, flops per second (measured + modelled)."""
+    sel = frame[(frame.kind == "W2") & (frame.path == "compiled")].sort_values("batch")
+    if not len(sel):
+        return []
+    best = sel.iloc[-1] if len(sel) else None
+    cal, work = info["calibration"], info["work"]
+    pass_s = cal["axpy_s"] / (316 * 1024)  # seconds per state entry for one streaming pass (3 arrays)
+    step_per_plant = best["us_per_plant_step"] * 1e-6
+    passes = step_per_plant / (pass_s * work["states"])
+    gflops = work["flops"] / step_per_plant / 1e9
+    lines = ["## What bounds the step", "",
+             f"Per plant, W2 has {work['states']} states ({work['bytes_state']} bytes in float64), "
+             f"{work['weights']} of them adaptive weights. Counted work per plant-step (model in "
+             f"`bench._work_model`): ~{work['flops']:,} flops and ~{work['exps']} exponentials.", "",
+             f"Calibration in this run: one compiled streaming pass a*x + b*y over a (316, 1024) float64 array "
+             f"takes {cal['axpy_s'] * 1e3:.3f} ms ({3 * 8 * 316 * 1024 / cal['axpy_s'] / 1e9:.1f} GB/s), an "
+             f"elementwise exp pass {cal['exp_s'] * 1e3:.3f} ms.", "",
+             f"At B = {int(best['batch'])} a W2 plant-step costs {best['us_per_plant_step']:.2f} us = the time of "
+             f"~{passes:.0f} such passes over the plant's state, i.e. ~{gflops:.2f} GFLOP/s of useful work: the "
+             "step is bound by memory traffic and per-kernel loop overhead (the compiled step is ~90 loop nests, "
+             "each streaming (r, B) or (N, B) arrays), not by arithmetic. A stage fused into one loop over the "
+             "plants, with each plant's 316 states kept in registers/L1, would need ~2 passes a step (read the "
+             "state, write the next): at the calibrated bandwidth that is "
+             f"~{2 * pass_s * work['states'] * 1e6:.2f} us per plant-step of memory traffic, plus "
+             f"~{work['flops'] / 8e9 * 1e6:.2f} us of arithmetic at 8 GFLOP/s (AVX2 FMA peak on one core is "
+             "several times that). The 30 s target (1.5 us) is within reach of such a fused stage; the aim of "
+             "10 s (0.49 us per plant-step at B = 1024) needs the arithmetic vectorised near peak as well.", ""]
+    return lines
 
 
 def _markdown(frame, cx, info: dict) -> str:
@@ -269,6 +347,7 @@ def _markdown(frame, cx, info: dict) -> str:
         target_lines.append(f"- two processes of one thread, B/2 plants each: {par['wall_s']:.1f} s against "
                             f"{f64['wall_s']:.1f} s in one process ({f64['wall_s'] / par['wall_s']:.2f}x).")
     lines += ["## Targets", ""] + target_lines + [""]
+    lines += _bounds_section(frame, info)
     lines += ["## Explosion of complexity", "",
               "Eager cost per step on the order-n benchmark family (B = 64): `no_dsc` forms each virtual "
               "control's total derivative by nested forward-mode AD (one nesting per step of the recursion), "
