@@ -59,6 +59,11 @@ class ClosedLoop(nn.Module):
         self.reset()
 
     # -------------------------------------------------------------- state packing
+    @property
+    def compilable(self) -> bool:
+        """False if a part cannot go through ``torch.compile`` (``no_dsc``'s nested forward-mode AD)."""
+        return all(getattr(module, "compilable", True) for module in self.modules())
+
     def state_layout(self) -> list[tuple[str, int]]:
         """[(state name, size)] in ODE-state order; the plant's ``x`` comes first."""
         return [("x", self.plant.order)] + [(name, size) for _, name, size in self._layout]

@@ -48,7 +48,13 @@ class FirstOrderFilter(StatefulModule):
 
 
 class ExactDerivative(nn.Module):
-    """No filter (variant ``no_dsc``): omega_i := alpha_{i-1}, omegadot_i := d alpha_{i-1}/dt (§8(b))."""
+    """No filter (variant ``no_dsc``): omega_i := alpha_{i-1}, omegadot_i := d alpha_{i-1}/dt (§8(b)).
+
+    Not compilable: torch.compile cannot trace the nested ``torch.func.jvp`` (the simulator's
+    ``"auto"`` path then stays eager).
+    """
+
+    compilable = False
 
     def track(self, i: int, alpha_prev: Tensor, s: State, exact_rate: Callable[[], Tensor]) -> tuple[Tensor, Tensor]:
         return alpha_prev, exact_rate()

@@ -36,7 +36,7 @@ from .results import SimResult
 SOLVERS = ("rk4", "euler", "midpoint")
 PATHS = ("torchdiffeq", "fused", "compiled", "auto")
 METRIC_SIGNALS = ("z1", "u", "v", "nussbaum", "nussbaum2", "zeta", "zeta2", "lambda", "obs_err")
-AUTO_COMPILE_PLANT_STEPS = 2_000_000  # "auto" compiles when B * steps reaches this (compiling costs ~30-60 s)
+AUTO_COMPILE_PLANT_STEPS = 1_000_000  # "auto" compiles when B * steps reaches this (compiling costs ~20-40 s)
 DEFAULT_RECORD = ("y", "y_ref", "v", "u", "x", "x_hat", "zeta", "nussbaum", "lambda", "z1", "zeta2", "h_hat", "I")
 
 
@@ -248,8 +248,12 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         stride = round(record_every / dt)
         if stride < 1 or abs(stride * dt - record_every) > 1e-9 * max(1.0, record_every):
             raise ValueError(f"record_every: expected a positive multiple of dt={dt}, got {record_every!r}")
+    compilable = getattr(system, "compilable", True)
     if path == "auto":
-        path = "compiled" if system.batch * steps >= AUTO_COMPILE_PLANT_STEPS else "fused"
+        path = "compiled" if compilable and system.batch * steps >= AUTO_COMPILE_PLANT_STEPS else "fused"
+    elif path == "compiled" and not compilable:
+        raise ValueError("path: 'compiled' is not available for this system (no_dsc's nested forward-mode AD "
+                         "cannot be traced by torch.compile); use 'fused' or 'auto'")
     queue = DelayLine(system.batch, dt, system.delay.max_delay, system.history, dtype=dtype, device=device)
     check_delay_on_grid(system.delay, grid, dt, queue.capacity)
     if hasattr(system, "restore_input_history"):
