@@ -62,7 +62,7 @@ class ClosedLoop(nn.Module):
     @property
     def compilable(self) -> bool:
         """False if a part cannot go through ``torch.compile`` (``no_dsc``'s nested forward-mode AD)."""
-        return all(getattr(module, "compilable", True) for module in self.modules())
+        return all(getattr(module, "compilable", True) for module in self.modules() if module is not self)
 
     def state_layout(self) -> list[tuple[str, int]]:
         """[(state name, size)] in ODE-state order; the plant's ``x`` comes first."""
