@@ -156,7 +156,7 @@ def run_benchmarks(out_dir: Path | str, *, quick: bool = False, progress: bool =
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    if quick:  # one batch size for every compiled run (one compile, then the warm cache)
+    if quick:  # CI: eager runs only, plus one cold and one warm compile
         scaling = [(64, 0.2)]
         big_b, big_t, eager_t, par_b, par_t, scipy_t, scipy_n, f32_t = 64, 0.1, 0.1, 64, 0.2, 4.0, 1, 0.2
         orders, cx_steps = (2, 3), 2
@@ -169,14 +169,17 @@ def run_benchmarks(out_dir: Path | str, *, quick: bool = False, progress: bool =
     bar = tqdm(total=tasks, desc="bench", disable=not progress)
 
     def w2(batch, t_end, path="compiled", dtype="float64", **extra):
+        if quick and path == "compiled":  # CI: only the compile measurement below compiles
+            path = "fused"
         cfg = dict(batch=batch, T=t_end, dt=W2_DT, path=path, dtype=dtype, **extra)
         return _run(cfg)
 
     # cold and warm compile, apart: a fresh inductor cache, then the same cache in a new process
     with tempfile.TemporaryDirectory() as cache:
         env = {"TORCHINDUCTOR_CACHE_DIR": cache}
-        cold = _run(dict(batch=64, T=2 * W2_DT, dt=W2_DT, path="compiled"), env)
-        warm = _run(dict(batch=64, T=2 * W2_DT, dt=W2_DT, path="compiled"), env)
+        compile_b = 8 if quick else 64
+        cold = _run(dict(batch=compile_b, T=2 * W2_DT, dt=W2_DT, path="compiled"), env)
+        warm = _run(dict(batch=compile_b, T=2 * W2_DT, dt=W2_DT, path="compiled"), env)
     bar.update()
     for batch, t_end in scaling:
         r = w2(batch, t_end)
@@ -313,7 +316,8 @@ def _markdown(frame, cx, info: dict) -> str:
             "plant_steps_per_s", "T40_projected_s", "peak_rss_mb"]
     lines += [frame[cols].to_markdown(index=False, floatfmt=".4g"), ""]
     lines += [f"Compile: cold {info['cold_compile_s']:.1f} s (empty inductor cache), warm "
-              f"{info['warm_compile_s']:.1f} s (same cache, new process); both at B = 64.", ""]
+              f"{info['warm_compile_s']:.1f} s (same cache, new process); "
+              f"{'B = 8; quick mode times the eager fused path elsewhere' if info['quick'] else 'both at B = 64'}.", ""]
     b1024 = row("W2", "compiled", 1024)
     target_lines = []
     if b1024 is not None:

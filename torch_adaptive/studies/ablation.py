@@ -35,7 +35,9 @@ class AblationPlan:
     Attributes:
         example: the example. variants: the variants, in table order. seed: the population's seed.
         out_dir: the output folder. run: horizon and step.
-        base: variant -> the nominal overrides it runs with (configuration, then its tuned set).
+        overrides: the nominal overrides of every variant (configuration: ``--config``, ``--set``).
+        variant_params: variant -> the overrides it runs with (``overrides`` less the sampled
+            parameters, then its tuned set).
         population: the sampled table (column ``plant`` and the sampled parameters).
         tasks: variant -> its chunks.
     """
@@ -45,7 +47,8 @@ class AblationPlan:
     seed: int
     out_dir: Path
     run: StudyRun
-    base: dict
+    overrides: dict
+    variant_params: dict
     population: object
     tasks: dict = field(default_factory=dict)
     tuned: dict = field(default_factory=dict)
@@ -82,7 +85,7 @@ def plan_ablation(example: str, out_dir, *, variants=None, n_plants: int = DEFAU
     Raises:
         ValueError: for an unknown variant, N < 1, chunk size < 1, or a parameter the example rejects.
     """
-    from ..examples import build_example, resolve_parameters
+    from ..examples import build_example, get_example, resolve_parameters
     from ..variants import VARIANTS
 
     variants = list(VARIANTS) if variants is None else list(variants)
@@ -96,8 +99,6 @@ def plan_ablation(example: str, out_dir, *, variants=None, n_plants: int = DEFAU
     run = run or default_run(example)
     base = dict(base or {})
     tuned = dict(tuned or {})
-    from ..examples import get_example
-
     nominal = resolve_parameters(get_example(example), base)
     population = sample_population(example, n_plants, seed, nominal, run.dt)
     sampled_names = [c for c in population.columns if c != "plant"]
@@ -109,7 +110,7 @@ def plan_ablation(example: str, out_dir, *, variants=None, n_plants: int = DEFAU
         per_variant[variant] = params
     out = Path(out_dir)
     config_hash = stable_hash({"population": population_spec(example).describe(), "index": "plant"})
-    plan = AblationPlan(example, variants, seed, out, run, per_variant, population, tuned=tuned)
+    plan = AblationPlan(example, variants, seed, out, run, base, per_variant, population, tuned=tuned)
     ranges = split_rows(n_plants, chunk_size)
     for variant in variants:
         plan.tasks[variant] = [
@@ -127,13 +128,25 @@ def collect_ablation(plan: AblationPlan, outcome):
     return outcome.frame_of(plan.all_tasks)
 
 
-def nominal_trajectories(plan: AblationPlan) -> dict:
-    """variant -> the recorded series of plant 0 (variants whose first chunk failed are absent)."""
+def nominal_trajectories(plan: AblationPlan, frame=None) -> dict:
+    """variant -> the recorded series of plant 0 (variants whose first chunk failed are absent).
+
+    With ``frame`` (the per-plant table), a diverged nominal plant's series is cut at its t_div
+    (the simulator freezes it there).
+    """
+    import math
+
     out = {}
     for variant in plan.variants:
-        frame = read_trajectory(plan.tasks[variant][0])
+        series = read_trajectory(plan.tasks[variant][0])
+        if series is None:
+            continue
         if frame is not None:
-            out[variant] = frame
+            row = frame[(frame["variant"] == variant) & (frame["plant"] == 0)]
+            t_div = float(row["t_div"].iloc[0]) if len(row) else math.nan
+            if math.isfinite(t_div):
+                series = series[series["t"] <= t_div]
+        out[variant] = series
     return out
 
 
@@ -164,9 +177,12 @@ def write_ablation(plan: AblationPlan, frame, *, figures: bool = True) -> list[t
         for metric, path in population_boxplots(frame, MAIN_METRICS, out / "figures", plan.variants,
                                                 title=plan.example).items():
             written.append((path, f"{plan.example}: box plot of {metric} across variants (bounded plants)"))
-        trajectories = nominal_trajectories(plan)
+        from ..report import TIME_LABELS
+
+        trajectories = nominal_trajectories(plan, frame)
         if trajectories:
             path = nominal_trajectory_plot(trajectories, out / "figures" / "nominal_trajectories.png",
-                                           title=f"{plan.example}: nominal plant under each variant")
+                                           title=f"{plan.example}: nominal plant under each variant (cut at t_div)",
+                                           time_label=TIME_LABELS.get(plan.example, "t"))
             written.append((path, f"{plan.example}: y, u and zeta of the nominal plant under each variant"))
     return written

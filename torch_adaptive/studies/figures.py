@@ -76,12 +76,14 @@ def population_boxplots(frame, metrics: Sequence[str], out_dir, variants: Sequen
     return paths
 
 
-def nominal_trajectory_plot(trajectories: Mapping[str, object], path, title: str = "") -> Path:
+def nominal_trajectory_plot(trajectories: Mapping[str, object], path, title: str = "", time_label: str = "t") -> Path:
     """y (with y_ref), u and zeta of the nominal plant, one line a variant, on three stacked panels.
 
     Args:
         trajectories: variant -> DataFrame of ``SimResult.to_frame(0)`` (columns t, y, y_ref, u, zeta).
         path: the PNG.
+        title: the figure's title.
+        time_label: the label of the time axis.
     """
     fig, axes = _figure(rows=3, width=8.0, height=2.6, sharex=True)
     ax_y, ax_u, ax_z = axes[:, 0]
@@ -100,7 +102,7 @@ def nominal_trajectory_plot(trajectories: Mapping[str, object], path, title: str
     ax_y.set_ylabel("y")
     ax_u.set_ylabel("u = sat(v)")
     ax_z.set_ylabel("zeta")
-    ax_z.set_xlabel("t")
+    ax_z.set_xlabel(time_label)
     ax_y.legend(fontsize=7, ncol=4, loc="best")
     if title:
         ax_y.set_title(title)

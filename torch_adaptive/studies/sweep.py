@@ -13,13 +13,13 @@ to ``<chunk_dir>/<start>-<stop>_<key>.csv``, and reads every chunk back from dis
   fixed by the study before chunking, a plant's trajectory does not depend on the other plants
   of its batch (no batch reduction mixes plants), the chunks run on the eager ``"fused"`` path
   by default (whose per-plant arithmetic does not depend on the batch size), and the CSV files
-  keep full float64 precision (``%.17g``, read back with ``float_precision="round_trip"``);
+  keep full float64 precision (``%.17g``, read back exactly by :func:`read_csv_exact`);
 * a diverging plant is just a row with ``bounded = False`` (the simulator freezes it), and a
   chunk that raises is reported in :attr:`SweepOutcome.failures` while the others finish.
 
 Executors (:func:`open_executor`): ``"process"`` (default; a ``ProcessPoolExecutor`` with the
-``spawn`` start method, one worker per core, one torch thread per worker), ``"thread"``,
-``"serial"`` (in the calling thread) and ``"dask"`` (``dask.distributed.LocalCluster`` on
+``spawn`` start method, one worker per core, one torch thread per worker), ``"thread"`` and
+``"serial"`` (in the calling process, one torch thread while open) and ``"dask"`` (``dask.distributed.LocalCluster`` on
 localhost, one single-threaded worker process per core, through ``client.get_executor()``).
 """
 
@@ -187,14 +187,19 @@ def simulate_chunk(task: ChunkTask):
     from ..examples import build_example
     from ..simulate import simulate
 
+    # A batch of one takes another summation order in the simulator's reductions over the network
+    # nodes (a (r, 1) tensor is reduced as a contiguous vector), which changes the last bits; a chunk
+    # of one row is therefore run as two copies of it, and the copy dropped.
+    batch = max(2, task.size)
     overrides = dict(task.base)
     for name, values in task.sampled.items():
-        overrides[name] = torch.tensor([float(v) for v in values], dtype=torch.float64)
-    loop = build_example(task.example, task.variant, batch=task.size, overrides=overrides)
+        values = [float(v) for v in values]
+        overrides[name] = torch.tensor(values * (batch // len(values)), dtype=torch.float64)
+    loop = build_example(task.example, task.variant, batch=batch, overrides=overrides)
     run = task.run
     result = simulate(loop, run.t_end, run.dt, record_every=run.record_every if task.has_trajectory else None,
                       transient=run.transient, path=run.path, commit=False)
-    metrics = result.metrics_frame()
+    metrics = result.metrics_frame().iloc[:task.size].copy()
     metrics = metrics.rename(columns={"plant": task.index_name})
     metrics[task.index_name] += task.start
     metrics.insert(0, "variant", task.variant)
@@ -213,9 +218,15 @@ def _write_atomic(frame, path: Path) -> None:
 
 
 def read_csv_exact(path):
-    """Read a CSV written by this module, floats bit for bit (``float_precision="round_trip"``)."""
+    """Read a CSV written by this module, floats bit for bit.
+
+    pandas >= 3 parses floats exactly by default (and deprecates ``float_precision``); older
+    versions need ``float_precision="round_trip"``.
+    """
     import pandas as pd
 
+    if int(pd.__version__.split(".")[0]) >= 3:
+        return pd.read_csv(path)
     return pd.read_csv(path, float_precision="round_trip")
 
 
@@ -340,6 +351,19 @@ class SerialExecutor(Executor):
         return future
 
 
+@contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """One torch intra-op thread inside the block (the serial and thread executors), restored after."""
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
 def init_worker(threads: int = 1) -> None:
     """Worker initializer: one torch thread a worker (the per-step tensors are small)."""
     import torch
@@ -369,22 +393,35 @@ def open_executor(kind: str = "process", workers: int | None = None) -> Iterator
         raise ValueError(f"--workers {workers!r}: expected an integer >= 1")
     workers = workers or default_workers()
     if kind == "serial":
-        yield SerialExecutor()
+        with one_torch_thread():
+            yield SerialExecutor()
+    elif kind == "dask":
+        with dask_executor(workers) as pool:
+            yield pool
     elif kind == "thread":
         from concurrent.futures import ThreadPoolExecutor
 
-        with ThreadPoolExecutor(max_workers=workers) as pool:
+        with one_torch_thread(), _shut_down_on_exit(ThreadPoolExecutor(max_workers=workers)) as pool:
             yield pool
-    elif kind == "process":
+    else:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=init_worker) as pool:
+        context = multiprocessing.get_context("spawn")  # no fork of a process that has torch's threads
+        with _shut_down_on_exit(ProcessPoolExecutor(max_workers=workers, mp_context=context,
+                                                    initializer=init_worker)) as pool:
             yield pool
-    else:
-        with dask_executor(workers) as pool:
-            yield pool
+
+
+@contextmanager
+def _shut_down_on_exit(pool: Executor) -> Iterator[Executor]:
+    """Wait for the pool on a normal exit; on an error (e.g. Ctrl-C) cancel the queued chunks at once."""
+    try:
+        yield pool
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)  # the finished chunks are on disk already
+        raise
+    pool.shutdown(wait=True)
 
 
 @contextmanager

@@ -180,12 +180,12 @@ def plan_tuning(example: str, variant: str, n_samples: int, out_dir, *, seed: in
         chunk_size: candidates a chunk (default: ceil(N / workers), at most 128).
         workers: the executor's workers (sets the default chunk size).
     """
-    from ..examples import build_example, resolve_parameters
+    from ..examples import build_example, get_example, resolve_parameters
     from .sweep import default_run
 
     run = run or default_run(example)
     base = dict(base or {})
-    nominal = {k: v for k, v in resolve_parameters(_spec(example), base).items()}
+    nominal = resolve_parameters(get_example(example), base)
     build_example(example, variant, batch=1, overrides=base)  # validates names and values before any work
     candidates = draw_candidates(variant, n_samples, seed, nominal, method)
     if chunk_size is None:
@@ -201,12 +201,6 @@ def plan_tuning(example: str, variant: str, n_samples: int, out_dir, *, seed: in
             run=run, sampled={name: tuple(rows[name].tolist()) for name in plan.parameters}, base=shared,
             seed=seed, config_hash=config_hash, chunk_dir=str(out / "chunks")))
     return plan
-
-
-def _spec(example: str):
-    from ..examples import get_example
-
-    return get_example(example)
 
 
 def collect_tuning(plan: TuningPlan, outcome):
@@ -228,9 +222,9 @@ def best_config(plan: TuningPlan, ranked) -> dict:
     return {"example": plan.example, "variant": plan.variant,
             "run": {"T": plan.run.t_end, "dt": plan.run.dt},
             "parameters": params,
-            "search": {"candidate": int(best["candidate"]), "score_rms_z1": float(best["score"]),
-                       "samples": len(plan.candidates), "method": plan.method, "seed": plan.seed,
-                       "transient": plan.run.transient}}
+            "tune": {"candidate": int(best["candidate"]), "score_rms_z1": float(best["score"]),
+                     "samples": len(plan.candidates), "method": plan.method, "seed": plan.seed,
+                     "transient": plan.run.transient}}
 
 
 def write_tuning(plan: TuningPlan, ranked, *, top: int = 20) -> list[tuple[Path, str]]:

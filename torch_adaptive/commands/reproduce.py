@@ -1,0 +1,331 @@
+"""``torch-adaptive reproduce``: every result of the project into one folder, indexed by its README.md.
+
+    torch-adaptive reproduce [--quick] [--out reports] [--executor {process,thread,serial,dask}]
+                             [--workers W] [--seed S]
+
+Steps (each with a progress bar; a step that fails is reported and the others still run):
+
+1. the paper's examples (``torch_adaptive.reproduction.write_reproduction_report``: reproduction.md);
+2. the studies, all chunks in one sweep on one executor: the ablations of every variant of spec §8
+   on both examples over a random population (``ablation/<example>/``), and the paired design
+   searches of ``proposed`` and ``multi_nussbaum`` on both examples with their comparison table
+   (spec §12 "Tuned comparison"; ``tuning/<example>/``);
+3. the benchmarks (``torch_adaptive.bench.run_benchmarks``), skipped with a message if that module
+   is not installed.
+
+Full mode: 64 plants a population, 256 candidates a design, full horizons (T = 20 s / 40 min), dt =
+1e-3 s (Example 1) and 1e-2 min (Example 2, spec §7). ``--quick`` (CI): 4 plants, 8 candidates,
+T = 0.5 s / 4 min. Finished chunks are kept under the output folder, so a rerun after an
+interruption continues where it stopped. Exit status 0 when every step succeeded, else 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import positive_int
+
+EXAMPLES = ("example1", "example2")
+TUNED_DESIGNS = ("proposed", "multi_nussbaum")
+
+
+@dataclass(frozen=True)
+class ReproduceSettings:
+    """Sizes of the studies of one mode.
+
+    Attributes:
+        plants: population size of each ablation. samples: candidates of each design search.
+        horizons: example -> T (None: the example's own).
+        tune_chunk: candidates a chunk.
+    """
+
+    plants: int
+    samples: int
+    horizons: dict = field(default_factory=dict)
+    tune_chunk: int = 128
+
+
+FULL = ReproduceSettings(plants=64, samples=256, horizons={"example1": None, "example2": None})
+QUICK = ReproduceSettings(plants=4, samples=8, horizons={"example1": 0.5, "example2": 4.0})
+
+
+def register(subparsers) -> None:
+    """Add the ``reproduce`` parser."""
+    from ..studies.sweep import EXECUTORS
+
+    parser = subparsers.add_parser("reproduce", help="run every study and write the reports folder with its index",
+                                   description=__doc__.split("\n\n")[0],
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="small populations and short horizons (CI, minutes)")
+    parser.add_argument("--out", default="reports", metavar="DIR", help="output folder (default: reports)")
+    parser.add_argument("--executor", choices=EXECUTORS, default="process", help="where study chunks run")
+    parser.add_argument("--workers", type=positive_int, default=None, metavar="W", help="workers (default: one a core)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the populations and searches (default 0)")
+    parser.set_defaults(func=run)
+
+
+@dataclass
+class Step:
+    """One step's record for the index: name, status, wall time (None: shared), [(path, description)]."""
+
+    name: str
+    status: str = "ok"
+    wall_s: float | None = 0.0
+    entries: list = field(default_factory=list)
+    note: str = ""
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run every step, write ``<out>/README.md``; return 0, or 1 if a step failed."""
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+    settings = QUICK if args.quick else FULL
+    from ..studies.sweep import default_workers
+
+    workers = args.workers or default_workers()
+    plans = plan_studies(out, settings, seed=args.seed, workers=workers)  # validates before any work
+    # --- the work starts here
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    steps = [reproduction_step(out, args.quick)]
+    steps += studies_step(plans, args.executor, workers, command=getattr(args, "command_line", None))
+    steps.append(bench_step(out, args.quick))
+    index = write_index(out, steps, settings, quick=args.quick, seed=args.seed, wall_s=time.perf_counter() - started)
+    failed = [s.name for s in steps if s.status == "failed"]
+    print(f"reproduce: {len(steps)} steps in {time.perf_counter() - started:.0f} s; index {index}"
+          + (f"; failed: {', '.join(failed)}" if failed else ""))
+    return 1 if failed else 0
+
+
+# ----------------------------------------------------------------------------------------------- steps
+def _files_since(root: Path, since: float, exclude: tuple[str, ...] = ("chunks",)) -> list[Path]:
+    """Files under ``root`` written since ``since`` (1 s of slack), outside the ``exclude`` folders."""
+    return sorted(p for p in root.rglob("*") if p.is_file() and p.stat().st_mtime >= since - 1
+                  and not any(part in exclude for part in p.relative_to(root).parts) and p.name != "README.md")
+
+
+def _describe(path: Path, origin: str) -> str:
+    kinds = {".md": "report", ".png": "figure", ".csv": "table (CSV)", ".tex": "table (LaTeX)",
+             ".json": "run manifest", ".toml": "configuration"}
+    return f"{kinds.get(path.suffix, 'file')} written by {origin}"
+
+
+def reproduction_step(out: Path, quick: bool) -> Step:
+    """Step 1: the examples (``torch_adaptive.reproduction``, written elsewhere in the project)."""
+    step = Step("examples (reproduction.md)")
+    since = time.time()
+    started = time.perf_counter()
+    try:
+        from ..reproduction import write_reproduction_report
+
+        result = write_reproduction_report(out, quick=quick, progress=True)
+    except Exception as err:  # noqa: BLE001 - a failing step is reported, the others still run
+        step.status, step.note = "failed", " ".join(f"{type(err).__name__}: {err}".split())
+        print(f"reproduce: the examples step failed: {step.note}", file=sys.stderr)
+        result = None
+    step.wall_s = time.perf_counter() - started
+    main = {Path(p) for p in _as_paths(result)}
+    for path in _files_since(out, since, exclude=("chunks", "ablation", "tuning", "bench")):
+        if path.suffix in (".json", ".toml"):
+            continue
+        if path in main or path.name == "reproduction.md":
+            description = "both examples against the paper and the spec (the reproduction report)"
+        else:
+            description = _example_caption(path) or _describe(path, "the examples step")
+        step.entries.append((path, description))
+    step.entries.sort(key=lambda entry: (entry[0].name != "reproduction.md", str(entry[0])))
+    return step
+
+
+def _example_caption(path: Path) -> str | None:
+    """The caption of a paper figure written by the examples step (``<example>_<figure id>.png``)."""
+    from ..report import figure_captions
+
+    example, _, figure_id = path.stem.partition("_")
+    if path.suffix != ".png" or example not in EXAMPLES:
+        return None
+    caption = figure_captions(example).get(figure_id)
+    return f"{example}: {caption}" if caption else None
+
+
+def _as_paths(result) -> list:
+    if result is None:
+        return []
+    if isinstance(result, (str, Path)):
+        return [result]
+    if isinstance(result, dict):
+        return [v for v in result.values() if isinstance(v, (str, Path))]
+    if isinstance(result, (list, tuple)):
+        return [v for v in result if isinstance(v, (str, Path))]
+    return []
+
+
+def bench_step(out: Path, quick: bool) -> Step:
+    """Step 3: the benchmarks (``torch_adaptive.bench``); skipped if that module is missing."""
+    step = Step("benchmarks")
+    since = time.time()
+    started = time.perf_counter()
+    try:
+        from ..bench import run_benchmarks
+    except ModuleNotFoundError as err:
+        if err.name not in ("torch_adaptive.bench",):
+            raise
+        step.status, step.note = "skipped", "torch_adaptive.bench is not installed"
+        print("reproduce: benchmarks skipped (torch_adaptive.bench is not installed)", file=sys.stderr)
+        return step
+    bench_dir = out / "bench"
+    try:
+        result = run_benchmarks(bench_dir, quick=quick)
+    except Exception as err:  # noqa: BLE001 - reported in the index
+        step.status, step.note = "failed", " ".join(f"{type(err).__name__}: {err}".split())
+        print(f"reproduce: the benchmarks step failed: {step.note}", file=sys.stderr)
+        result = None
+    step.wall_s = time.perf_counter() - started
+    main = {Path(p) for p in _as_paths(result)}
+    for path in _files_since(bench_dir, since) if bench_dir.exists() else []:
+        description = "simulator speed, scaling in B, memory, compile time, float32 and the scipy baseline" \
+            if path in main else _describe(path, "the benchmarks")
+        step.entries.append((path, description))
+    return step
+
+
+@dataclass
+class StudyPlans:
+    """Every study of a reproduce run: ablations and design searches, planned (not run)."""
+
+    ablations: dict = field(default_factory=dict)  # example -> AblationPlan
+    tunings: dict = field(default_factory=dict)  # example -> {design: TuningPlan}
+
+    @property
+    def tasks(self) -> list:
+        """Every chunk of every study."""
+        tasks = [t for plan in self.ablations.values() for t in plan.all_tasks]
+        tasks += [t for plans in self.tunings.values() for plan in plans.values() for t in plan.tasks]
+        return tasks
+
+
+def plan_studies(out: Path, settings: ReproduceSettings, *, seed: int, workers: int) -> StudyPlans:
+    """Plan the ablations and the paired searches of both examples."""
+    from ..studies.ablation import plan_ablation
+    from ..studies.sweep import default_run
+    from ..studies.tuning import plan_tuning
+
+    plans = StudyPlans()
+    for example in EXAMPLES:
+        run = default_run(example, t_end=settings.horizons.get(example))
+        plans.ablations[example] = plan_ablation(example, out / "ablation" / example, n_plants=settings.plants,
+                                                 seed=seed, run=run, chunk_size=settings.plants)
+        plans.tunings[example] = {
+            design: plan_tuning(example, design, settings.samples, out / "tuning" / example, seed=seed, run=run,
+                                chunk_size=min(settings.tune_chunk, settings.samples), workers=workers)
+            for design in TUNED_DESIGNS}
+    return plans
+
+
+def studies_step(plans: StudyPlans, executor_kind: str, workers: int, *, command=None) -> list[Step]:
+    """Step 2: run every chunk in one sweep, then write each study's outputs and the comparisons."""
+    from ..studies.sweep import open_executor, read_csv_exact, run_sweep
+    from .ablate import finish_ablation
+    from .tune import finish_tuning
+
+    started = time.perf_counter()
+    with open_executor(executor_kind, workers) as executor:
+        outcome = run_sweep(plans.tasks, executor, desc="reproduce: ablations and design searches")
+    sweep_wall = time.perf_counter() - started
+    for task, message, _ in outcome.failures:
+        print(f"reproduce: chunk {task.study} {task.example}/{task.variant} rows {task.start}..{task.stop - 1} "
+              f"failed: {message}", file=sys.stderr)
+    steps = []
+    for example, plan in plans.ablations.items():
+        code, written = finish_ablation(plan, outcome, started, command=command, quiet=True)
+        steps.append(Step(f"ablation, {example}", "ok" if code == 0 else "failed", entries=written))
+    for example, designs in plans.tunings.items():
+        step = Step(f"design search, {example}")
+        ranked = {}
+        for design, plan in designs.items():
+            code, written = finish_tuning(plan, outcome, started, command=command, quiet=True)
+            if code != 0:
+                step.status = "failed"
+            step.entries += [(path, text) for path, text in written if path.suffix in (".md", ".toml")]
+            if written:
+                ranked[design] = read_csv_exact(plan.out_dir / "ranked.csv")
+        if len(ranked) == len(designs):
+            step.entries[:0] = write_comparison(example, ranked, designs, out_dir=plans_root(designs))
+        steps.append(step)
+    note = (f"one sweep of {len(plans.tasks)} chunks on {workers} {executor_kind} worker(s): {outcome.computed} "
+            f"computed, {outcome.skipped} reused from an earlier run, {len(outcome.failures)} failed")
+    steps[0].wall_s, steps[0].note = sweep_wall, note
+    for step in steps[1:]:
+        step.wall_s, step.note = None, "in the same sweep"
+    return steps
+
+
+def plans_root(designs: dict) -> Path:
+    """The folder of an example's searches (``tuning/<example>``, parent of each design's folder)."""
+    return next(iter(designs.values())).out_dir.parent
+
+
+def write_comparison(example: str, ranked: dict, plans: dict, out_dir: Path) -> list:
+    """The tuned comparison table (md/csv/tex) and the scatter figure of one example."""
+    from ..studies.figures import tuning_scatter
+    from ..studies.summary import tuned_comparison, write_tables
+
+    numeric, display = tuned_comparison(ranked)
+    plan = next(iter(plans.values()))
+    caption = (f"Tuned comparison on {example} (spec §12): {len(plan.candidates)} candidates a design, candidate 0 "
+               f"= the example's set, shared parameters with identical draws; rms_z1 for t >= "
+               f"{plan.run.transient:g} (T = {plan.run.t_end:g}, dt = {plan.run.dt:g})")
+    paths = write_tables(numeric, display, out_dir / "comparison", caption)
+    scatter = tuning_scatter(ranked, out_dir / "scatter.png",
+                             title=f"{example}: rms z_1 against TV of u, every bounded candidate")
+    return [(paths["md"], f"{example}: proposed against multi_nussbaum, both tuned by the same search (spec §12); "
+                          ".csv / .tex beside it"),
+            (scatter, f"{example}: rms z_1 against the control's total variation, every bounded candidate")]
+
+
+# ----------------------------------------------------------------------------------------------- index
+def write_index(out: Path, steps: list[Step], settings: ReproduceSettings, *, quick: bool, seed: int,
+                wall_s: float) -> Path:
+    """Write ``<out>/README.md``: each table and figure linked, one line on what it shows."""
+    from ..examples import get_example
+
+    mode = "quick (CI: small populations, short horizons)" if quick else "full"
+    horizons = ", ".join(f"{ex} T = {settings.horizons.get(ex) or get_example(ex).t_end:g}" for ex in EXAMPLES)
+    lines = [
+        "# torch_adaptive: reproduced results",
+        "",
+        f"Generated by `torch-adaptive reproduce{' --quick' if quick else ''}` ({mode}; seed {seed}) in "
+        f"{wall_s / 60:.1f} min. Spec: `shared/spec/CONTROLLER.md`; paper: `shared/paper/`.",
+        "",
+        f"Studies: populations of {settings.plants} plants (plant 0 nominal; plant parameters +-20 %, random "
+        "initial states, tau in [0.5, 1.5] x nominal, random signs of g1 and b2 on Example 1) under every variant "
+        f"of spec §8, and {settings.samples} candidates a design (log-uniform in the ranges of spec §12, scrambled "
+        "Sobol, candidate 0 = the example's set; proposed and multi_nussbaum take identical draws of the "
+        f"parameters they share). Horizons: {horizons}; dt = 1e-3 s on Example 1 and 1e-2 min on Example 2 "
+        "(spec §7: adequate for studies; spec §12's tuned numbers used dt = 2e-3). The per-plant and "
+        "per-candidate tables, manifests (manifest.json, config.toml: `torch-adaptive ablate --config ...` "
+        "repeats a study) and chunk files sit beside each summary; rerunning this command reuses finished chunks.",
+        "",
+        "| step | status | wall time |",
+        "|---|---|---|",
+    ]
+    for step in steps:
+        note = f" ({step.note})" if step.note else ""
+        wall = "-" if step.wall_s is None else f"{step.wall_s:.0f} s"
+        lines.append(f"| {step.name} | {step.status}{note} | {wall} |")
+    for step in steps:
+        lines += ["", f"## {step.name[0].upper()}{step.name[1:]}", ""]
+        if not step.entries:
+            lines.append(f"_Nothing written ({step.status}{': ' + step.note if step.note else ''})._")
+        for path, description in step.entries:
+            rel = Path(path).relative_to(out).as_posix() if Path(path).is_relative_to(out) else str(path)
+            lines.append(f"- [{rel}]({rel}): {description}")
+    lines.append("")
+    index = out / "README.md"
+    index.write_text("\n".join(lines))
+    return index

@@ -1,0 +1,204 @@
+"""``torch-adaptive tune``: batched random design search for one variant (spec §11.1, §12).
+
+    torch-adaptive tune {example1,example2} --samples N [--seed S] [--variant V] [--method {sobol,lhs}]
+                        [--config FILE] [--set NAME=VALUE ...] [--T T] [--dt DT] [--chunk-size C]
+                        [--executor {process,thread,serial,dask}] [--workers W] --out DIR
+
+Study options may also come from --config: ``[tune]`` samples, seed, method (flags win).
+Candidate 0 is the example's own set; candidates 1..N-1 are drawn log-uniformly (scrambled Sobol
+or Latin hypercube) in K, K_2 in [0.5, 200], C_i in [0.05, 20], pi_2 in [0.01, 1], sigma in
+[0.01, 10], gammas in [0.002, 2], beta in [0.2, 10], vartheta in [0.1, 5] -- only the parameters
+the variant uses; parameters shared by two designs take identical draws for the same seed and
+method, so e.g. the proposed and multi_nussbaum searches are paired. Objective: rms_z1 after
+the transient, diverged runs ranked last.
+
+Writes DIR/<variant>/ranked.{csv,md}, DIR/<variant>/best.toml (the best set in the config layout,
+accepted by ``simulate --config`` and ``ablate --tuned DIR``), the manifest, and the chunks under
+DIR/<variant>/chunks/ (a rerun with the same arguments reuses them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import add_example_argument, add_parameter_arguments, positive_float, positive_int
+
+EXAMPLES = ("example1", "example2")
+
+
+def add_sweep_arguments(parser: argparse.ArgumentParser, *, default_chunk: int | None) -> None:
+    """``--chunk-size``, ``--executor`` and ``--workers`` (shared by ablate and tune)."""
+    from ..studies.sweep import EXECUTORS
+
+    chunk_help = f"rows a chunk (default {default_chunk})" if default_chunk else \
+        "rows a chunk (default: N / workers, at most 128)"
+    parser.add_argument("--chunk-size", type=positive_int, default=default_chunk, metavar="C", help=chunk_help)
+    parser.add_argument("--executor", choices=EXECUTORS, default="process",
+                        help="where chunks run: process pool (default), thread pool, serial, or a local dask cluster")
+    parser.add_argument("--workers", type=positive_int, default=None, metavar="W",
+                        help="workers (default: one a core)")
+
+
+@dataclass
+class StudySetup:
+    """The validated inputs of a study command.
+
+    Attributes:
+        example: the example. config: the loaded ``--config`` ({} without). sets: parsed ``--set``.
+        overrides: the parameters that differ from the example's defaults (config, then --set).
+        run: horizon, step and transient of the study.
+    """
+
+    example: str
+    config: dict
+    sets: dict
+    overrides: dict
+    run: object
+
+
+def resolve_study(args: argparse.Namespace, examples=EXAMPLES) -> StudySetup:
+    """Validate example, --config, --set, --T and --dt (flags > config [run] > study defaults).
+
+    Raises:
+        ValueError: naming the offending value.
+    """
+    from ..config import load_config, parse_set, resolve
+    from ..examples import get_example
+    from ..studies.sweep import default_run
+
+    config = load_config(args.config) if getattr(args, "config", None) else {}
+    sets = parse_set(getattr(args, "sets", None) or [])
+    example = args.example or config.get("example")
+    if example is None:
+        raise ValueError(f"example: expected one of {list(examples)} (positional or 'example' in --config)")
+    if example not in examples:
+        raise ValueError(f"example: unknown example {example!r}; expected one of {list(examples)}")
+    if args.example and config.get("example") and config["example"] != args.example:
+        raise ValueError(f"example: {args.example!r} on the command line but {config['example']!r} in "
+                         f"--config {args.config}")
+    params = resolve(example, config, sets)
+    defaults = get_example(example).defaults()
+    overrides = {k: v for k, v in params.items() if v is not None and v != defaults[k]}
+    run_table = config.get("run", {})
+    t_end = getattr(args, "T", None) or run_table.get("T")
+    dt = getattr(args, "dt", None) or run_table.get("dt")
+    run = default_run(example, t_end=t_end, dt=dt)
+    return StudySetup(example, config, sets, overrides, run)
+
+
+STUDY_KEYS = {"ablation": {"variants": list, "seed": int}, "tune": {"samples": int, "seed": int, "method": str}}
+
+
+def study_table(config: dict, name: str, path) -> dict:
+    """The study options of a configuration file: ``[ablation]`` (variants, seed) or ``[tune]``
+    (samples, seed, method); other keys of the table (written by the manifests) are ignored.
+
+    Raises:
+        ValueError: naming the file, if the table or a known key has the wrong type.
+    """
+    table = config.get(name, {})
+    if not isinstance(table, dict):
+        raise ValueError(f"--config {path}: '{name}' must be a table ([{name}])")
+    for key, kind in STUDY_KEYS[name].items():
+        if key in table and (isinstance(table[key], bool) or not isinstance(table[key], kind)):
+            raise ValueError(f"--config {path}: [{name}] {key} must be of type {kind.__name__}, got {table[key]!r}")
+    return {k: table[k] for k in STUDY_KEYS[name] if k in table}
+
+
+def _check_int(value, name: str, minimum: int | None = None) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or (minimum is not None and value < minimum):
+        bound = f" >= {minimum}" if minimum is not None else ""
+        raise ValueError(f"--{name} {value!r}: expected an integer{bound}")
+
+
+def register(subparsers) -> None:
+    """Add the ``tune`` parser."""
+    parser = subparsers.add_parser("tune", help="batched random design search for one variant",
+                                   description=__doc__.split("\n\n")[0] + "\n\n" + __doc__.split("\n\n")[1],
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_example_argument(parser)
+    parser.add_argument("--samples", type=positive_int, default=None, metavar="N",
+                        help="candidate sets, candidate 0 = the example's own (or [tune] samples in --config)")
+    parser.add_argument("--seed", type=int, default=None, help="seed of the sample (default: [tune] seed, else 0)")
+    parser.add_argument("--variant", default=None, help="variant of spec §8 (default: the config's, else proposed)")
+    parser.add_argument("--method", choices=("sobol", "lhs"), default=None,
+                        help="scrambled Sobol sequence (default) or Latin hypercube")
+    add_parameter_arguments(parser)
+    parser.add_argument("--T", dest="T", type=positive_float, default=None, help="horizon (default: the example's)")
+    parser.add_argument("--dt", type=positive_float, default=None,
+                        help="RK4 step (default: 1e-3 for Example 1, 1e-2 for Example 2)")
+    add_sweep_arguments(parser, default_chunk=None)
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder; results in DIR/<variant>/")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Validate, search, write the ranked table and best.toml; 0, or 1 if a chunk failed."""
+    from ..studies.sweep import default_workers
+    from ..studies.tuning import plan_tuning
+    from ..variants import VARIANTS
+
+    setup = resolve_study(args)
+    variant = args.variant or setup.config.get("variant") or "proposed"
+    if variant not in VARIANTS:
+        raise ValueError(f"--variant {variant!r}: unknown variant; expected one of {list(VARIANTS)}")
+    table = study_table(setup.config, "tune", args.config)
+    samples = args.samples or table.get("samples")
+    if samples is None:
+        raise ValueError("--samples: expected the number of candidate sets (or 'samples' in [tune] of --config)")
+    _check_int(samples, "samples", minimum=1)
+    seed = args.seed if args.seed is not None else table.get("seed", 0)
+    _check_int(seed, "seed")
+    method = args.method or table.get("method", "sobol")
+    if method not in ("sobol", "lhs"):
+        raise ValueError(f"--method {method!r}: expected 'sobol' or 'lhs'")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+    workers = args.workers or default_workers()
+    plan = plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method,
+                       base=setup.overrides, run=setup.run, chunk_size=args.chunk_size, workers=workers)
+    # --- every input is valid: the work starts here
+    from ..studies.sweep import open_executor, run_sweep
+
+    started = time.perf_counter()
+    with open_executor(args.executor, workers) as executor:
+        outcome = run_sweep(plan.tasks, executor, desc=f"tune {setup.example}/{variant}")
+    return finish_tuning(plan, outcome, started, command=getattr(args, "command_line", None))[0]
+
+
+def finish_tuning(plan, outcome, started: float, *, command=None, quiet: bool = False) -> tuple[int, list]:
+    """Rank, write the outputs and the manifest of a finished search.
+
+    Returns:
+        (0, or 1 if a chunk failed; [(path, description)] of the files written).
+    """
+    from ..config import write_manifest
+    from ..studies.tuning import collect_tuning, write_tuning
+
+    failures = outcome.write_failures(plan.out_dir / "failures.txt")
+    if not outcome.frames:
+        print(f"tune {plan.example}/{plan.variant}: every chunk failed, see {failures}", file=sys.stderr)
+        return 1, []
+    ranked = collect_tuning(plan, outcome)
+    written = write_tuning(plan, ranked)
+    layout = {"example": plan.example, "variant": plan.variant,
+              "run": {"T": plan.run.t_end, "dt": plan.run.dt},
+              "parameters": dict(plan.base),
+              "tune": {"samples": len(plan.candidates), "method": plan.method, "seed": plan.seed,
+                       "parameters": list(plan.parameters), "transient": plan.run.transient}}
+    write_manifest(plan.out_dir, layout, seed=plan.seed, command=command)
+    if not quiet:
+        best = ranked.iloc[0]
+        print(f"tune {plan.example}/{plan.variant}: {len(ranked)} candidates, {outcome.computed} chunks computed, "
+              f"{outcome.skipped} reused, {time.perf_counter() - started:.1f} s; best candidate "
+              f"{int(best['candidate'])}: rms_z1 = {best['score']:.4g}")
+        for path, _ in written:
+            print(f"wrote {path}")
+        if failures:
+            print(f"{len(outcome.failures)} chunk(s) failed, see {failures}", file=sys.stderr)
+    return (0 if outcome.ok else 1), written
