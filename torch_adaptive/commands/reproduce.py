@@ -130,7 +130,7 @@ def reproduction_step(out: Path, quick: bool) -> Step:
         result = None
     step.wall_s = time.perf_counter() - started
     main = {Path(p) for p in _as_paths(result)}
-    for path in _files_since(out, since, exclude=("chunks", "ablation", "tuning", "bench")):
+    for path in _files_since(out, since, exclude=("chunks", "ablation", "tuning")):
         if path.suffix in (".json", ".toml"):
             continue
         if path in main or path.name == "reproduction.md":
@@ -178,7 +178,7 @@ def bench_step(out: Path, quick: bool) -> Step:
         step.status, step.note = "skipped", "torch_adaptive.bench is not installed"
         print("reproduce: benchmarks skipped (torch_adaptive.bench is not installed)", file=sys.stderr)
         return step
-    bench_dir = out / "bench"
+    bench_dir = out  # reports/benchmarks.md (the Speed issue and the README point there)
     try:
         result = run_benchmarks(bench_dir, quick=quick)
     except Exception as err:  # noqa: BLE001 - reported in the index
