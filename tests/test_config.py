@@ -51,9 +51,7 @@ def test_resolve_unknown_example():
 
 
 def test_resolve_none_for_optional_leak():
-    defaults = get_example("example2").defaults()
-    if "sigma_s1" not in defaults:
-        pytest.skip("the library has no per-law leak sigma_s1")
+    assert get_example("example2").defaults()["sigma_s1"] is None  # None: follows sigma
     assert resolve("example2", None, {"sigma_s1": 0.0})["sigma_s1"] == 0.0
     assert resolve("example2", None, {"sigma_s1": "none"})["sigma_s1"] is None
 
