@@ -165,3 +165,23 @@ def test_non_positive_width_rejected(width):
 def test_wrong_input_shape_rejected():
     with pytest.raises(ValueError, match="z: expected shape"):
         GridRBF(2, -1.0, 1.0, 1.0)(torch.zeros(3, 3, dtype=torch.float64))
+
+
+def test_centered_rbf_arbitrary_centers_by_hand():
+    """CenteredRBF on 3 arbitrary centers in R^2 against exp(-||z - mu||^2 / w^2) written out."""
+    from torch_adaptive.rbf import CenteredRBF, RBFApproximator
+
+    centers = torch.tensor([[0.0, 1.0], [2.0, -1.0], [-0.5, 0.25]], dtype=torch.float64)
+    rbf = CenteredRBF(centers, width=1.5)
+    z = torch.tensor([[0.3, -0.2], [1.0, 1.0]], dtype=torch.float64)
+    s = rbf(z)
+    for b in range(2):
+        for j in range(3):
+            d2 = sum((z[b, q].item() - centers[j, q].item()) ** 2 for q in range(2))
+            assert abs(s[b, j].item() - math.exp(-d2 / 1.5**2)) < 1e-15
+    net = RBFApproximator(rbf, "w_test", batch=2, weights_init=0.5)
+    assert torch.allclose(net(net.weights, s), 0.5 * s.sum(1), rtol=1e-15, atol=0)
+    with pytest.raises(ValueError, match="width"):
+        CenteredRBF(centers, width=0.0)
+    with pytest.raises(ValueError, match="z"):
+        rbf(torch.zeros(2, 3, dtype=torch.float64))

@@ -29,6 +29,7 @@ from .plants import ChainBenchmarkPlant as ChainBenchmarkPlant
 from .plants import CSTRPlant as CSTRPlant
 from .plants import Example1Plant as Example1Plant
 from .plants import StrictFeedbackPlant as StrictFeedbackPlant
+from .rbf import CenteredRBF as CenteredRBF
 from .rbf import GridRBF as GridRBF
 from .rbf import RBFApproximator as RBFApproximator
 from .results import SimResult as SimResult

@@ -127,13 +127,50 @@ class GridRBF(nn.Module):
         return -2.0 * (z[:, None, :] - self.centers[None]) / self.width**2 * basis[:, :, None]
 
 
+class CenteredRBF(nn.Module):
+    """Gaussian regressor S(Z), eq. (8), on arbitrary centers (r, m) (no grid structure, dense formula).
+
+    Args:
+        centers: mu_j, (r, m).
+        width: w > 0.
+    """
+
+    def __init__(self, centers: Tensor, width: float) -> None:
+        super().__init__()
+        if centers.ndim != 2:
+            raise ValueError(f"centers: expected shape (r, m), got {tuple(centers.shape)}")
+        if not (width > 0 and math.isfinite(width)):
+            raise ValueError(f"width: expected a positive finite RBF width w, got {width!r}")
+        self.inputs, self.width = centers.shape[1], float(width)
+        self.register_buffer("centers", centers.clone())  # (r, m)
+        self.register_buffer("axis", centers[:, 0].clone())  # dtype/device carrier, as GridRBF's
+
+    @property
+    def nodes(self) -> int:
+        """r, the number of nodes."""
+        return self.centers.shape[0]
+
+    def forward(self, z: Tensor) -> Tensor:
+        """S(Z): (B, m) -> (B, r)."""
+        if z.ndim != 2 or z.shape[1] != self.inputs:
+            raise ValueError(f"z: expected shape (B, {self.inputs}), got {tuple(z.shape)}")
+        return self.basis(z)
+
+    def basis(self, z: Tensor) -> Tensor:
+        return gaussian_basis(z, self.centers, self.width)
+
+    def basis_grad(self, z: Tensor, basis: Tensor) -> Tensor:
+        """dS/dZ: (B, r, m)."""
+        return -2.0 * (z[:, None, :] - self.centers[None]) / self.width**2 * basis[:, :, None]
+
+
 class RBFApproximator(StatefulModule):
     """NN approximator W^T S(Z), eq. (7), whose weights W are a (B, r) state buffer.
 
     The weights are adapted by a law (e.g. the sigma-modification (41)), never by autograd.
 
     Args:
-        regressor: the basis S(Z).
+        regressor: the basis S(Z) (a :class:`GridRBF` or :class:`CenteredRBF`).
         state_name: the unique name of the weight state (e.g. ``"w_obs_1"`` for W_1).
         batch: B.
         weights_init: W(0), every element equal (spec R15); a scalar or (B,).
