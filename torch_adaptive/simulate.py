@@ -198,7 +198,8 @@ def _fused_step(system, queue: DelayLine, method: str, keep: tuple[str, ...], bo
     if not compiled:
         return step
     cache = system.__dict__.setdefault("_compiled_steps", {})
-    key = (method, keep, queue.samples.shape, dt, queue.samples.dtype, bound)
+    # the closure captures u_pre (history) and dt: they are part of the key, with the shapes
+    key = (method, keep, queue.samples.shape, dt, queue.samples.dtype, bound, tuple(history.tolist()))
     if key not in cache:
         cache[key] = torch.compile(step, fullgraph=True, dynamic=False)
     return cache[key]
@@ -274,13 +275,14 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
                                compiled=path == "compiled")
             # internally feature-major, (N, B): every per-plant signal is a contiguous row, so the
             # generated loops vectorise along the plants (ClosedLoop.evaluate(feature_major=True))
-            state_fm = state0.t().contiguous()
+            state_fm = torch.empty(state0.shape[::-1], dtype=dtype, device=device).copy_(state0.t())  # row-major
+            # strides even for B = 1 (.contiguous() would keep the (1, N) strides of a size-1 dimension)
             bad = _diverged(state0, divergence_bound)
             for k in range(steps):
                 monitor.check(t_start + k * dt, state_fm.t(), bad)  # in place on the (B, N) view
-                # after the first (guarded, maybe compiling) call every call has the same shapes, dtypes and
-                # closure: evaluate only the guards that tell graphs apart (torch.compiler.set_stance)
-                with torch.compiler.set_stance(skip_guard_eval_unsafe=path == "compiled" and k > 0):
+                # after the first (guarded, maybe compiling) calls every call has the same shapes, strides,
+                # dtypes and closure: evaluate only the guards that tell graphs apart (torch.compiler.set_stance)
+                with torch.compiler.set_stance(skip_guard_eval_unsafe=path == "compiled" and k > 1):
                     state_fm, bad, signals = step(grid[k], grid[k + 1], state_fm, queue.samples, queue.count,
                                                   monitor.active)
                 monitor.observe(k, t_start + k * dt, signals)  # pushes u(t_k) after the step (stages used `pending`)
