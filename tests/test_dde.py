@@ -55,7 +55,7 @@ def test_classic_dde_converges_at_order_two(classic_errors, path):
     dts = np.array([0.02, 0.01, 0.005])
     errs = np.array([errors[path, dt] for dt in dts])
     order = np.polyfit(np.log(dts), np.log(errs), 1)[0]
-    assert 1.8 <= order <= 2.2, (order, errs)
+    assert abs(order - 2.0) <= 0.2, (order, errs)  # second order: linear interpolation of the history
     # magnitude: interpolation budget T |b|^3 dt^2 / 8 max|y| = 5 * 1e-4 / 8 = 6.3e-5 at dt = 0.01
     assert errs[1] < 6.3e-5
     assert errs[1] > 1e-7  # not exact: a test that cannot fail would be worthless here

@@ -64,7 +64,35 @@ def separable_grid_basis(z: Tensor, axes: list[Tensor], width: float | Tensor) -
     return basis.t()
 
 
-class GridRBF(nn.Module):
+class GaussianRegressor(nn.Module):
+    """Base of the Gaussian regressors (8): input check, node count, dS/dZ; subclasses give ``basis``.
+
+    Subclasses set ``inputs`` (m), ``width`` (w) and the buffer ``centers`` (r, m).
+    """
+
+    inputs: int
+    width: float
+
+    @property
+    def nodes(self) -> int:
+        """r, the number of nodes."""
+        return self.centers.shape[0]
+
+    def forward(self, z: Tensor) -> Tensor:
+        """S(Z): (B, m) -> (B, r)."""
+        if z.ndim != 2 or z.shape[1] != self.inputs:
+            raise ValueError(f"z: expected shape (B, {self.inputs}), got {tuple(z.shape)}")
+        return self.basis(z)
+
+    def basis(self, z: Tensor) -> Tensor:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def basis_grad(self, z: Tensor, basis: Tensor) -> Tensor:
+        """dS/dZ: (B, r, m), from ds_j/dz_q = -2 (z_q - mu_jq) / w^2 * s_j (derivative of (8))."""
+        return -2.0 * (z[:, None, :] - self.centers[None]) / self.width**2 * basis[:, :, None]
+
+
+class GridRBF(GaussianRegressor):
     """Gaussian regressor S(Z) on a tensor grid, eq. (8), spec §2.
 
     Centers per input dimension are ``linspace(lo, hi, nodes_per_dim)`` (endpoints included),
@@ -105,29 +133,14 @@ class GridRBF(nn.Module):
         self.register_buffer("axis", axis)  # (q,)
         self.register_buffer("centers", grid_centers([axis] * inputs))  # (r, m)
 
-    @property
-    def nodes(self) -> int:
-        """r, the number of nodes."""
-        return self.centers.shape[0]
-
-    def forward(self, z: Tensor) -> Tensor:
-        """S(Z): (B, m) -> (B, r)."""
-        if z.ndim != 2 or z.shape[1] != self.inputs:
-            raise ValueError(f"z: expected shape (B, {self.inputs}), got {tuple(z.shape)}")
-        return self.basis(z)
-
     def basis(self, z: Tensor) -> Tensor:
         """S(Z) without input checks (used inside the integrator's step)."""
         if self.separable:
             return separable_grid_basis(z, [self.axis] * self.inputs, self.width)
         return gaussian_basis(z, self.centers, self.width)
 
-    def basis_grad(self, z: Tensor, basis: Tensor) -> Tensor:
-        """dS/dZ: (B, r, m), from ds_j/dz_q = -2 (z_q - mu_jq) / w^2 * s_j (derivative of (8))."""
-        return -2.0 * (z[:, None, :] - self.centers[None]) / self.width**2 * basis[:, :, None]
 
-
-class CenteredRBF(nn.Module):
+class CenteredRBF(GaussianRegressor):
     """Gaussian regressor S(Z), eq. (8), on arbitrary centers (r, m) (no grid structure, dense formula).
 
     Args:
@@ -145,23 +158,9 @@ class CenteredRBF(nn.Module):
         self.register_buffer("centers", centers.clone())  # (r, m)
         self.register_buffer("axis", centers[:, 0].clone())  # dtype/device carrier, as GridRBF's
 
-    @property
-    def nodes(self) -> int:
-        """r, the number of nodes."""
-        return self.centers.shape[0]
-
-    def forward(self, z: Tensor) -> Tensor:
-        """S(Z): (B, m) -> (B, r)."""
-        if z.ndim != 2 or z.shape[1] != self.inputs:
-            raise ValueError(f"z: expected shape (B, {self.inputs}), got {tuple(z.shape)}")
-        return self.basis(z)
-
     def basis(self, z: Tensor) -> Tensor:
+        """S(Z) by the dense formula, (B, r)."""
         return gaussian_basis(z, self.centers, self.width)
-
-    def basis_grad(self, z: Tensor, basis: Tensor) -> Tensor:
-        """dS/dZ: (B, r, m)."""
-        return -2.0 * (z[:, None, :] - self.centers[None]) / self.width**2 * basis[:, :, None]
 
 
 class RBFApproximator(StatefulModule):
@@ -177,7 +176,7 @@ class RBFApproximator(StatefulModule):
         weights_ref: W^0 of the sigma-modification (scalar).
     """
 
-    def __init__(self, regressor: GridRBF, state_name: str, batch: int, weights_init=0.0,
+    def __init__(self, regressor: GaussianRegressor, state_name: str, batch: int, weights_init=0.0,
                  weights_ref: float = 0.0) -> None:
         super().__init__()
         self.regressor = regressor
