@@ -30,6 +30,7 @@ class ClosedLoop(nn.Module):
     """
 
     supports_feature_major = True
+    supports_monitor_signals = True
 
     def __init__(self, plant: StrictFeedbackPlant, controller: nn.Module, reference: nn.Module, delay: nn.Module,
                  history: float = 0.0) -> None:
@@ -56,6 +57,7 @@ class ClosedLoop(nn.Module):
             if getattr(module, name).shape[0] != self.batch:
                 raise ValueError(f"controller: state {name!r} has batch size {getattr(module, name).shape[0]}, "
                                  f"expected the plant's batch size {self.batch}")
+        self._names = [name for name, _ in self.state_layout()]  # ODE-state order, used at every stage
         self.reset()
 
     # -------------------------------------------------------------- state packing
@@ -151,11 +153,13 @@ class ClosedLoop(nn.Module):
         return Measurements(t=t, y=self.plant.output(x), u_delayed=u_delayed,
                             taudot=self.delay.rate(t).expand(self.batch), reference=self.reference, x=x)
 
-    def evaluate(self, t: Tensor, state: Tensor, u_delayed: Tensor,
-                 feature_major: bool = False) -> tuple[Tensor, dict[str, Tensor]]:
+    def evaluate(self, t: Tensor, state: Tensor, u_delayed: Tensor, feature_major: bool = False,
+                 monitor_signals: bool = True) -> tuple[Tensor, dict[str, Tensor]]:
         """(d state / dt, signals) at one stage; pure (writes no buffer).
 
         ``state`` and the derivative are (B, N), or (N, B) with ``feature_major``.
+        ``monitor_signals=False`` (Runge-Kutta stages 2-4, whose signals nobody reads) skips the
+        recording-only signals: the true transformed state X, y_ref and the observer error.
         """
         s = self.unpack(state, feature_major)
         m = self._measurements(t, s, u_delayed)
@@ -163,11 +167,13 @@ class ClosedLoop(nn.Module):
         derivs["x"] = self.plant.rhs(t, s["x"], u_delayed)  # (1)
         try:
             if feature_major:
-                dstate = torch.cat([derivs[name].t() for name, _ in self.state_layout()], dim=0)
+                dstate = torch.cat([derivs[name].t() for name in self._names], dim=0)
             else:
-                dstate = torch.cat([derivs[name] for name, _ in self.state_layout()], dim=1)
+                dstate = torch.cat([derivs[name] for name in self._names], dim=1)
         except KeyError as err:
             raise RuntimeError(f"no derivative for state {err.args[0]!r}") from None
+        if not monitor_signals:
+            return dstate, signals
         x_true = self.plant.transformed_state(s["x"])  # X of Remark 1
         x_hat = signals.get("x_hat", x_true)
         y_ref, _ = self.reference(t)

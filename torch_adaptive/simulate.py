@@ -4,7 +4,9 @@
 :class:`~torch_adaptive.closed_loop.ClosedLoop`, or anything with the same five members:
 ``batch``, ``delay``, ``history``, ``pack()``/``commit()``, ``evaluate(t, state, u_delayed)`` and
 ``pushed_signal(signals)``) for B plants at once. A system whose ``evaluate`` also takes
-``feature_major=True`` (state and derivative (N, B)) says so with ``supports_feature_major = True``.
+``feature_major=True`` (state and derivative (N, B)) says so with ``supports_feature_major = True``; one
+whose ``evaluate`` takes ``monitor_signals=False`` (skip recording-only signals at stages 2-4) says so with
+``supports_monitor_signals = True``.
 
 Scheme (normative, spec §7): at each grid point t_k = k dt the system is evaluated at (t_k, y_k)
 and the saturated control u(t_k) is pushed into the queue; the stages of step k then read
@@ -21,7 +23,6 @@ no batch reduction mixes plants, so its neighbours are unaffected.
 
 from __future__ import annotations
 
-import functools
 import math
 import time
 
@@ -125,13 +126,14 @@ class _Monitor:
 class _TorchdiffeqFunc(torch.nn.Module):
     """The right-hand side for torchdiffeq, with ``callback_step`` pushing the delay queue."""
 
-    def __init__(self, system, queue: DelayLine, monitor: _Monitor, grid: Tensor) -> None:
+    def __init__(self, system, queue: DelayLine, monitor: _Monitor) -> None:
         super().__init__()
-        self.system, self.queue, self.monitor, self.grid = system, queue, monitor, grid
+        self.system, self.queue, self.monitor = system, queue, monitor
+        self.system_stage_kwargs = _stage_kwargs(system)
 
     def forward(self, t: Tensor, state: Tensor) -> Tensor:
         u_delayed = self.queue.read(t - self.system.delay(t))  # u(t - tau(t)), spec §7
-        dstate, _ = self.system.evaluate(t, state, u_delayed)
+        dstate, _ = self.system.evaluate(t, state, u_delayed, **self.system_stage_kwargs)
         return torch.where(self.monitor.active[:, None], dstate, torch.zeros_like(dstate))
 
     def callback_step(self, t0: Tensor, y0: Tensor, dt: Tensor) -> None:
@@ -142,6 +144,11 @@ class _TorchdiffeqFunc(torch.nn.Module):
             _, signals = self.system.evaluate(t0, y0, self.queue.read(t0 - self.system.delay(t0)))
         self.monitor.observe(k, t, signals)
         self.monitor.k += 1
+
+
+def _stage_kwargs(system) -> dict:
+    """Keyword arguments for stage-only evaluations (signals unused): skip the monitoring signals."""
+    return {"monitor_signals": False} if getattr(system, "supports_monitor_signals", False) else {}
 
 
 def _rk_step(f, method: str, t0: Tensor, t1: Tensor, y0: Tensor, k1: Tensor) -> Tensor:
@@ -172,9 +179,10 @@ def _fused_step(system, queue: DelayLine, method: str, keep: tuple[str, ...], bo
     """
     history, rows, dt = queue.history, queue._rows, queue.dt
     if getattr(system, "supports_feature_major", False):
-        evaluate = functools.partial(system.evaluate, feature_major=True)
+        def evaluate(t: Tensor, state_fm: Tensor, u_delayed: Tensor, stage: bool = False):
+            return system.evaluate(t, state_fm, u_delayed, feature_major=True, **(_stage_kwargs(system) if stage else {}))
     else:  # a plain five-member system: give it (B, N) views of the (N, B) state
-        def evaluate(t: Tensor, state_fm: Tensor, u_delayed: Tensor):
+        def evaluate(t: Tensor, state_fm: Tensor, u_delayed: Tensor, stage: bool = False):
             d, signals = system.evaluate(t, state_fm.t(), u_delayed)
             return d.t(), signals
 
@@ -187,7 +195,7 @@ def _fused_step(system, queue: DelayLine, method: str, keep: tuple[str, ...], bo
         pending = system.pushed_signal(signals)
 
         def f(t: Tensor, y: Tensor) -> Tensor:
-            d, _ = evaluate(t, y, read(t, pending))
+            d, _ = evaluate(t, y, read(t, pending), stage=True)
             return torch.where(active[None, :], d, torch.zeros_like(d))
 
         k1 = torch.where(active[None, :], d0, torch.zeros_like(d0))
@@ -265,7 +273,7 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
     started = time.perf_counter()
     with torch.no_grad():
         if path == "torchdiffeq":
-            func = _TorchdiffeqFunc(system, queue, monitor, grid)
+            func = _TorchdiffeqFunc(system, queue, monitor)
             solution = torchdiffeq.odeint(func, state0, grid[[0, -1]], method=method,
                                           options={"grid_constructor": lambda f, y0, t: grid})
             state = solution[-1]
