@@ -179,8 +179,10 @@ def _fused_step(system, queue: DelayLine, method: str, keep: tuple[str, ...], bo
     """
     history, rows, dt = queue.history, queue._rows, queue.dt
     if getattr(system, "supports_feature_major", False):
+        stage_kwargs = _stage_kwargs(system)
+
         def evaluate(t: Tensor, state_fm: Tensor, u_delayed: Tensor, stage: bool = False):
-            return system.evaluate(t, state_fm, u_delayed, feature_major=True, **(_stage_kwargs(system) if stage else {}))
+            return system.evaluate(t, state_fm, u_delayed, feature_major=True, **(stage_kwargs if stage else {}))
     else:  # a plain five-member system: give it (B, N) views of the (N, B) state
         def evaluate(t: Tensor, state_fm: Tensor, u_delayed: Tensor, stage: bool = False):
             d, signals = system.evaluate(t, state_fm.t(), u_delayed)
