@@ -71,18 +71,23 @@ def test_integrals_against_discrete_closed_forms(decay):
 
 
 def test_pointwise_metrics(decay):
-    """rms after T_tr = 0.5 (t_k >= 0.5, k >= 50), late window t_k >= 0.75 T, max, final value, TV."""
+    """rms over [T_tr, T] = [0.5, 2] (k >= 50) and the late window [0.75 T, T] (k >= 150) as trapezoid integrals
+    divided by the window length (spec §9 since 2026-12-15), max, final value, TV."""
     metrics, yk = decay
-    assert metrics["rms_z1"].item() == pytest.approx(math.sqrt(np.mean(yk[50:] ** 2)), rel=1e-12)
-    assert metrics["rms_z1_late"].item() == pytest.approx(math.sqrt(np.mean(yk[150:] ** 2)), rel=1e-12)
+    assert metrics["rms_z1"].item() == pytest.approx(math.sqrt(trapezoid(yk[50:] ** 2) / 1.5), rel=1e-12)
+    assert metrics["rms_z1_late"].item() == pytest.approx(math.sqrt(trapezoid(yk[150:] ** 2) / 0.5), rel=1e-12)
     assert metrics["max_z1"].item() == pytest.approx(yk[50], rel=1e-12)  # decreasing: first point after T_tr
     assert metrics["z1_final"].item() == pytest.approx(yk[-1], rel=1e-12)
     assert metrics["tv_u"].item() == pytest.approx(1 - yk[-1], rel=1e-12)  # monotone: TV = u_0 - u_K
     assert metrics["frac_sat"].item() == 0.0  # u == v everywhere
     assert metrics["peak_v"].item() == 1.0
     assert metrics["bounded"].item() == 1.0 and math.isnan(metrics["t_div"].item())
-    # continuous check of the rms: mean of e^-2t over [0.5, 2] ~ (e^-1 - e^-4) / (2 * 1.5)
-    assert metrics["rms_z1"].item() == pytest.approx(math.sqrt((math.exp(-1) - math.exp(-4)) / 3), rel=1e-2)
+    # continuous check of the rms: mean of e^-2t over [0.5, 2] = (e^-1 - e^-4) / (2 * 1.5); the trapezoid rule
+    # is second order (|error| <= (T - T_tr) dt^2 max|f''| / 12 = 1.5e-4 * 4 / 12 on the integral), the plain grid
+    # mean it replaces was first order (its error here: 2.2e-3 relative)
+    exact = math.sqrt((math.exp(-1) - math.exp(-4)) / 3)
+    assert metrics["rms_z1"].item() == pytest.approx(exact, rel=1e-4)
+    assert abs(math.sqrt(np.mean(yk[50:] ** 2)) - exact) / exact > 1e-3
 
 
 def test_tv_of_an_oscillating_control():
@@ -124,8 +129,10 @@ def test_sign_changes_hand_counted_with_exact_zeros(key, count_key):
 
     r = simulate(SignalSystem(sig, dt=DT), (len(TABLE) - 1) * DT, DT)
     assert r.metrics[count_key].item() == 3.0
-    other = {"n_sign_N": "n_sign_N2", "n_sign_N2": "n_sign_N"}[count_key]
-    assert r.metrics[other].item() == 0.0
+    if count_key == "n_sign_N2":
+        assert r.metrics["n_sign_N"].item() == 0.0  # N = 1 throughout
+    else:  # no second Nussbaum state: not applicable, NaN (spec §8(c), §9), never 0
+        assert math.isnan(r.metrics["n_sign_N2"].item()) and math.isnan(r.metrics["peak_zeta2"].item())
 
 
 @pytest.mark.parametrize("dead_zone,expected", [(0.0, 3), (0.3, 3)])
@@ -160,7 +167,8 @@ def test_observer_error_and_lambda_peaks():
     r = simulate(SignalSystem(sig, dt=DT), T, DT, transient=1.0)
     yk = rk4_factor(-DT) ** np.arange(K + 1)
     assert r.metrics["peak_obs_err"].item() == 2.0
-    assert r.metrics["rms_obs_err_tr"].item() == pytest.approx(math.sqrt(np.mean((2 * yk[100:]) ** 2)), rel=1e-12)
+    assert r.metrics["rms_obs_err_tr"].item() == pytest.approx(math.sqrt(trapezoid((2 * yk[100:]) ** 2) / 1.0),
+                                                                rel=1e-12)
     assert r.metrics["peak_lam"].item() == 5.0
 
 
@@ -179,6 +187,22 @@ def test_metrics_with_no_samples_are_nan():
 def test_metrics_of_absent_signals_are_absent():
     r = simulate(SignalSystem(lambda t, y, k: {"z1": y, "u": y}, dt=DT), 0.1, DT)
     assert "n_sign_N" not in r.metrics and "frac_sat" not in r.metrics and "peak_lam" not in r.metrics
+
+
+def test_windows_are_measured_from_the_run_start():
+    """A warm-started second run (the clock at the first run's end) takes its transient and late window from its
+    own start (issue 9, item 9): its rms_z1 is the trapezoid rms of its own recorded z_1 over [t_0 + T_tr, t_0 + T]."""
+    from torch_adaptive.examples import build_example
+
+    loop = build_example("example2")
+    simulate(loop, 0.2, 2e-3, path="fused", record_every=None)
+    second = simulate(loop, 0.2, 2e-3, path="fused", transient=0.1, record_every=2e-3, record=("z1",))
+    assert second.t[0].item() == pytest.approx(0.2)
+    z1 = second.series["z1"][:, 0].numpy()
+    late = z1[50:]  # t_k - t_0 >= 0.1
+    expected = math.sqrt(2e-3 * (np.sum(late**2) - 0.5 * (late[0] ** 2 + late[-1] ** 2)) / 0.1)
+    assert second.metrics["rms_z1"].item() == pytest.approx(expected, rel=1e-12)
+    assert second.metrics["rms_z1"].item() != pytest.approx(math.sqrt(np.mean(z1**2)), rel=1e-3)
 
 
 def test_metrics_are_per_plant():

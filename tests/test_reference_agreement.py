@@ -79,18 +79,23 @@ def test_agreement_is_discriminating():
     assert rel_err(lib.series["lambda"][:, 0].numpy(), ref["lambda"]) > 1e-2
 
 
+def _trapezoid(f, dt):
+    return dt * (np.sum(f) - 0.5 * (f[0] + f[-1]))
+
+
 def reference_metrics(ref, T_tr=10.0):
-    """§9 metrics recomputed from the reference's arrays (every grid point)."""
+    """§9 metrics recomputed from the reference's arrays (every grid point; rms as trapezoid integrals)."""
     t, z1, u, v, N = ref["t"], ref["z1"], ref["u"], ref["v"], ref["nussbaum"]
     dt = t[1] - t[0]
     signs = np.sign(N[N != 0])
+    tr, late = t >= T_tr - 1e-12, t >= 0.75 * t[-1] - 1e-12
     return {
-        "rms_z1": math.sqrt(np.mean(z1[t >= T_tr - 1e-12] ** 2)),
-        "rms_z1_late": math.sqrt(np.mean(z1[t >= 0.75 * t[-1] - 1e-12] ** 2)),
+        "rms_z1": math.sqrt(_trapezoid(z1[tr] ** 2, dt) / (t[-1] - T_tr)),
+        "rms_z1_late": math.sqrt(_trapezoid(z1[late] ** 2, dt) / (0.25 * t[-1])),
         "z1_final": z1[-1],
         "peak_lam": np.abs(ref["lambda"]).max(),
         "tv_u": np.abs(np.diff(u)).sum(),
-        "int_u2": dt * (np.sum(u**2) - 0.5 * (u[0] ** 2 + u[-1] ** 2)),
+        "int_u2": _trapezoid(u**2, dt),
         "frac_sat": np.mean(u != v),
         "n_sign_N": int(np.sum(signs[1:] != signs[:-1])),
         "peak_zeta": np.abs(ref["zeta"]).max(),
@@ -99,11 +104,12 @@ def reference_metrics(ref, T_tr=10.0):
 
 @pytest.mark.slow
 def test_example2_full_horizon():
-    """Example 2 proposed at T = 40 min (20,000 steps, ~75 s of CPU): trajectories within 1e-4 relative of
-    the reference (measured 9e-9 even with the float32 W^0: the loop is well conditioned), the library's
-    metrics within 1e-4 of those recomputed from the reference arrays, and the §12 numbers: rms z_1 after
-    10 min 0.3087, last 10 min 0.1418, z_1(40) = -0.136, peak lambda 5.13, TV 17.69, int u^2 555,
-    23 % saturated, one sign change of N, peak zeta 2.13 (tolerance: half a unit of the quoted digit)."""
+    """Example 2 proposed at T = 40 min (20,000 steps): trajectories within 1e-4 relative of the reference
+    (both under the 2026-12-15 rule: the load step held at the step's start), the library's metrics within
+    1e-4 of those recomputed from the reference arrays, and the §12 numbers: rms z_1 after 10 min 0.3086
+    (trapezoid; the plain grid mean gave 0.3087), last 10 min 0.1418, z_1(40) = -0.136, peak lambda 5.13,
+    TV 17.69, int u^2 555, 23 % saturated, one sign change of N, peak zeta 2.13 (tolerance: half a unit of
+    the quoted digit)."""
     lib = simulate(build_example("example2"), 40.0, 2e-3, record_every=2e-3, transient=10.0,
                    record=("y", "u", "zeta", "lambda"))
     ref = simulate_reference("example2", "proposed")
@@ -112,7 +118,7 @@ def test_example2_full_horizon():
     m = {k: v.item() for k, v in lib.metrics.items()}
     for key, value in reference_metrics(ref).items():
         assert m[key] == pytest.approx(value, rel=1e-4, abs=1e-6), key
-    assert m["rms_z1"] == pytest.approx(0.3087, abs=5e-5)
+    assert m["rms_z1"] == pytest.approx(0.3086, abs=5e-5)
     assert m["rms_z1_late"] == pytest.approx(0.1418, abs=5e-5)
     assert m["z1_final"] == pytest.approx(-0.136, abs=5e-4)
     assert m["peak_lam"] == pytest.approx(5.13, abs=5e-3)

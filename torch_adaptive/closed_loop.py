@@ -31,6 +31,7 @@ class ClosedLoop(nn.Module):
 
     supports_feature_major = True
     supports_monitor_signals = True
+    supports_step_start = True  # evaluate(t_hold=...): known discontinuities held at the step's start (§7)
 
     def __init__(self, plant: StrictFeedbackPlant, controller: nn.Module, reference: nn.Module, delay: nn.Module,
                  history: float = 0.0) -> None:
@@ -153,18 +154,24 @@ class ClosedLoop(nn.Module):
         return Measurements(t=t, y=self.plant.output(x), u_delayed=u_delayed,
                             taudot=self.delay.rate(t).expand(self.batch), reference=self.reference, x=x)
 
+    def discontinuities(self) -> Tensor | None:
+        """(B,) jump times of the plant's piecewise-constant disturbances (None: smooth), spec §7."""
+        return self.plant.discontinuities()
+
     def evaluate(self, t: Tensor, state: Tensor, u_delayed: Tensor, feature_major: bool = False,
-                 monitor_signals: bool = True) -> tuple[Tensor, dict[str, Tensor]]:
+                 monitor_signals: bool = True, t_hold: Tensor | None = None) -> tuple[Tensor, dict[str, Tensor]]:
         """(d state / dt, signals) at one stage; pure (writes no buffer).
 
-        ``state`` and the derivative are (B, N), or (N, B) with ``feature_major``.
+        ``state`` and the derivative are (B, N), or (N, B) with ``feature_major``. ``t_hold``: the start
+        time of the step this stage belongs to, at which piecewise-constant disturbances are evaluated
+        (spec §7, known discontinuities); None evaluates them at the stage time.
         ``monitor_signals=False`` (Runge-Kutta stages 2-4, whose signals nobody reads) skips the
         recording-only signals: the true transformed state X, y_ref and the observer error.
         """
         s = self.unpack(state, feature_major)
         m = self._measurements(t, s, u_delayed)
         derivs, signals = self.controller.evaluate(m, s)
-        derivs["x"] = self.plant.rhs(t, s["x"], u_delayed)  # (1)
+        derivs["x"] = self.plant.rhs(t, s["x"], u_delayed, t_hold)  # (1)
         try:
             if feature_major:
                 dstate = torch.cat([derivs[name].t() for name in self._names], dim=0)

@@ -1,8 +1,13 @@
 """Strict-feedback plants, eq. (1), with per-plant parameters as (B,) buffers.
 
-A plant is ``rhs(t, x, u_delayed) -> (B, n)`` and ``output(x) -> (B,)``, plus the signs of its
-control coefficients for the coordinate change of Remark 1, (3)-(4). Plants know nothing of
+A plant is ``rhs(t, x, u_delayed, t_hold=None) -> (B, n)`` and ``output(x) -> (B,)``, plus the signs of
+its control coefficients for the coordinate change of Remark 1, (3)-(4). Plants know nothing of
 controllers; the loop is closed in :mod:`torch_adaptive.closed_loop`.
+
+Known discontinuities (spec §7, normative since 2026-12-15): a piecewise-constant disturbance (Example
+2's load step) is evaluated at ``t_hold``, the start time of the integrator's step, at every stage of
+that step; ``t_hold=None`` evaluates it at the stage time (the earlier, straddling behaviour).
+``discontinuities()`` lists the jump times, which the simulator requires to be grid points.
 """
 
 from __future__ import annotations
@@ -56,8 +61,13 @@ class StrictFeedbackPlant(nn.Module):
         """y = x_1, (B,)."""
         return x[:, 0]
 
-    def rhs(self, t: Tensor, x: Tensor, u_delayed: Tensor) -> Tensor:  # pragma: no cover - abstract
+    def rhs(self, t: Tensor, x: Tensor, u_delayed: Tensor,
+            t_hold: Tensor | None = None) -> Tensor:  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def discontinuities(self) -> Tensor | None:
+        """(B,) times at which a disturbance jumps (one a plant), or None for a smooth plant."""
+        return None
 
     def ctrl_coeffs(self) -> Tensor:
         """(B, n): g_1, ..., g_{n-1} and g_n := sign(G_n) of Remark 1."""
@@ -89,8 +99,8 @@ class Example1Plant(StrictFeedbackPlant):
     parameter_names = ("g1", "b2", "a2", "d1_amp", "d2_amp")
     nominal = dict(g1=0.3, b2=7.0, a2=15.0, d1_amp=0.2, d2_amp=0.1)
 
-    def rhs(self, t: Tensor, x: Tensor, u_delayed: Tensor) -> Tensor:
-        x1, x2 = x[:, 0], x[:, 1]
+    def rhs(self, t: Tensor, x: Tensor, u_delayed: Tensor, t_hold: Tensor | None = None) -> Tensor:
+        x1, x2 = x[:, 0], x[:, 1]  # smooth disturbances: always at the stage time t
         dx1 = self.g1 * x2 - x1 / (1 + x1**4) + self.d1_amp * torch.sin(t / 3)  # (89)
         dx2 = self.b2 * u_delayed / (self.a2 + torch.tanh(1 + x1)) - x2 * torch.exp(-x1**2) \
             - self.d2_amp * torch.cos(t / 6)  # (89)
@@ -120,10 +130,12 @@ class CSTRPlant(StrictFeedbackPlant):
     nominal = dict(V1=25.0, V2=25.0, Fi=10.0, F1=10.0, F2=10.0, kr1=0.428, kr2=0.454, d2=6.0,
                    d1_step=5.0, t_step=20.0)
 
-    def rhs(self, t: Tensor, x: Tensor, u_delayed: Tensor) -> Tensor:
+    def rhs(self, t: Tensor, x: Tensor, u_delayed: Tensor, t_hold: Tensor | None = None) -> Tensor:
         x1, x2 = x[:, 0], x[:, 1]
-        # load step d_1(t) at the stage time; a stage within 1e-9 of t_step (grid rounding) counts as after it
-        after = t >= self.t_step - 1e-9 * torch.clamp(self.t_step.abs(), min=1.0)
+        # load step d_1 at the step's start t_hold (spec §7, known discontinuity), or at the stage time t
+        # (t_hold None: the old scheme); a time within 1e-9 of t_step (grid rounding) counts as after it
+        t_d = t if t_hold is None else t_hold
+        after = t_d >= self.t_step - 1e-9 * torch.clamp(self.t_step.abs(), min=1.0)
         d1 = torch.where(after, self.d1_step, torch.zeros_like(self.d1_step))
         dx1 = self.F1 / self.V2 * x2 - self.F2 / self.V2 * x1 - self.kr2 * x1**2 + d1 / self.V2  # (100)
         dx2 = self.Fi / self.V1 * u_delayed - self.F1 / self.V1 * x2 - self.kr1 * x2**2 + self.d2 / self.V1
@@ -131,6 +143,9 @@ class CSTRPlant(StrictFeedbackPlant):
 
     def ctrl_coeffs(self) -> Tensor:
         return torch.stack([self.F1 / self.V2, torch.sign(self.Fi / self.V1)], dim=1)
+
+    def discontinuities(self) -> Tensor:
+        return self.t_step  # the load step d_1, (B,)
 
 
 class ChainBenchmarkPlant(StrictFeedbackPlant):
@@ -157,7 +172,7 @@ class ChainBenchmarkPlant(StrictFeedbackPlant):
             x0 = [0.2] + [0.0] * (order - 1)
         super().__init__(batch, x0, dtype=dtype, **params)
 
-    def rhs(self, t: Tensor, x: Tensor, u_delayed: Tensor) -> Tensor:
+    def rhs(self, t: Tensor, x: Tensor, u_delayed: Tensor, t_hold: Tensor | None = None) -> Tensor:
         common = -self.a[:, None] * x + (0.1 * torch.sin(x[:, 0]) + self.dist * torch.sin(t))[:, None]
         coupling = torch.cat([self.g[:, None] * x[:, 1:],
                               (self.b * (1 + 0.3 * torch.sin(x[:, 0]) ** 2) * u_delayed)[:, None]], dim=1)
