@@ -63,10 +63,10 @@ def test_population_plant0_nominal_bounds_signs_determinism():
 
 
 def test_population_example2_and_delay_floor():
-    nominal = dict(get_example("example2").defaults(), tau=0.01)  # tau * U(0.5, 1.5) may fall below 2 dt
+    nominal = dict(get_example("example2").defaults(), tau=0.01)  # tau * U(0.5, 1.5) may fall below dt
     pop = sample_population("example2", 32, 0, nominal, dt=1e-2)
     assert pop["tau"].iloc[0] == 0.01  # the nominal plant keeps its own delay
-    assert (pop["tau"].iloc[1:] >= 0.02).all()  # floor 2 dt
+    assert (pop["tau"].iloc[1:] >= 0.01).all() and (pop["tau"].iloc[1:] == 0.01).any()  # floor dt (binds)
     assert (pop[["x0_1", "x0_2"]] > 0).all().all()  # concentrations stay positive
     for name in POPULATIONS["example2"].scaled:
         assert (pop[name].iloc[1:] / nominal[name]).between(0.8, 1.2).all()

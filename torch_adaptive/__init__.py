@@ -1,6 +1,11 @@
 """torch_adaptive: batched observer-based adaptive NN control with one Nussbaum gain, DSC, input delay and
 saturation (spec: shared/spec/CONTROLLER.md), on torchdiffeq. The public API is listed here."""
 
+from .accuracy import AccuracyWarning as AccuracyWarning
+from .accuracy import StepChoice as StepChoice
+from .accuracy import StepError as StepError
+from .accuracy import choose_step as choose_step
+from .accuracy import estimate_error as estimate_error
 from .actuator import Saturation as Saturation
 from .actuator import saturate as saturate
 from .closed_loop import ClosedLoop as ClosedLoop

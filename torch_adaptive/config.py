@@ -15,6 +15,10 @@ A configuration file has the layout (every part optional)::
     K = 45.0
     sigma = 6.8
 
+    [accuracy]          # written by a run that probed its step (torch_adaptive.accuracy)
+    rel = 1e-3          # the setting: a replay estimates the error at [run] dt again
+    error = 6.5e-4      # the rest is a record: the estimate, where it was measured, whether it met rel
+
 Parameters are resolved as: the example's defaults, then the file's ``[parameters]`` table, then
 the ``--set`` items (:func:`resolve`). :func:`write_manifest` records a run (resolved config,
 seed, versions, git revision, command line, date) so that it can be repeated with
@@ -37,7 +41,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-LAYOUT_KEYS = ("example", "variant", "run", "parameters")
+LAYOUT_KEYS = ("example", "variant", "run", "parameters", "accuracy")
 RUN_KEYS = ("T", "dt", "record_every", "plants")
 MANIFEST_NAME = "manifest.json"
 CONFIG_NAME = "config.toml"
@@ -70,7 +74,7 @@ def load_config(path) -> dict:
     for key in ("example", "variant"):
         if key in config and not isinstance(config[key], str):
             raise ValueError(f"--config {path}: '{key}' must be a string, got {config[key]!r}")
-    for key in ("run", "parameters"):
+    for key in ("run", "parameters", "accuracy"):
         if key in config and not isinstance(config[key], dict):
             raise ValueError(f"--config {path}: '{key}' must be a table ([{key}]), got {config[key]!r}")
     unknown = sorted(set(config.get("run", {})) - set(RUN_KEYS))
@@ -80,6 +84,9 @@ def load_config(path) -> dict:
     for key, value in config.get("run", {}).items():
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
             raise ValueError(f"--config {path}: [run] {key} must be a number, got {value!r}")
+    rel = config.get("accuracy", {}).get("rel")
+    if rel is not None and (isinstance(rel, bool) or not isinstance(rel, numbers.Real) or not 0 < rel < 1):
+        raise ValueError(f"--config {path}: [accuracy] rel must be a relative error in (0, 1), got {rel!r}")
     return config
 
 
@@ -212,15 +219,17 @@ def package_versions() -> dict:
     return versions
 
 
-def write_manifest(out_dir, resolved: dict, *, seed=None, command=None) -> Path:
+def write_manifest(out_dir, resolved: dict, *, seed=None, command=None, accuracy: dict | None = None) -> Path:
     """Write ``manifest.json`` and ``config.toml`` describing a run into ``out_dir``.
 
     Args:
         out_dir: the output folder (created if missing).
         resolved: the resolved configuration, in the file layout (``example``, ``variant``, ``run``,
-            ``parameters``) or a flat dict of parameters (written as ``[parameters]``).
+            ``parameters``, ``accuracy``) or a flat dict of parameters (written as ``[parameters]``).
         seed: the random seed of the run, if any.
         command: the command line (a string or a list of arguments; default ``sys.argv``).
+        accuracy: the step probe's record (:meth:`~torch_adaptive.accuracy.StepChoice.describe`: chosen dt,
+            rel, error estimate, per-metric errors, meets flag, probe cost), the manifest's ``accuracy``.
 
     Returns:
         The path of ``manifest.json``. ``config.toml`` beside it holds the resolved configuration
@@ -243,6 +252,8 @@ def write_manifest(out_dir, resolved: dict, *, seed=None, command=None) -> Path:
         "command": command,
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
     }
+    if accuracy is not None:
+        manifest["accuracy"] = _plain(accuracy)
     path = out_dir / MANIFEST_NAME
     path.write_text(json.dumps(manifest, indent=2, allow_nan=True) + "\n")
     (out_dir / CONFIG_NAME).write_text(tomli_w.dumps(_drop_none(config)))

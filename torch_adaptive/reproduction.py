@@ -5,9 +5,13 @@ steps), the Example 2 offset study (nominal, ``K = 5`` and, where the library ha
 ``sigma_s1 = 0``, as one batch with per-plant overrides), the input that exact tracking of Example
 1's reference needs (spec R19), and writes ``reproduction.md`` with its figures and tables.
 
-Costs: the eager simulator takes ~3 ms a step at small B; full mode runs 20,000 steps per example
-(Example 2 at dt = 2e-3 min for 40 min as a batch of 3, Example 1 at dt = 1e-3 s for 20 s), i.e.
-a few minutes; ``quick=True`` shortens the horizons to T = 4 min and T = 2 s and says so.
+Steps: the examples' own (Example 2 dt = 2e-3 min, Example 1 dt = 1e-3 s, spec §7), or with
+``accuracy=REL`` the largest grid-compatible step whose metrics change by at most REL between dt and
+dt/2 (:func:`~torch_adaptive.accuracy.choose_step`; ``torch-adaptive reproduce`` passes REL = 1e-3
+and its studies' choices where the horizons agree). Every table's caption says the step and its
+numerical error. Costs: the eager simulator takes ~3 ms a step at small B; at the spec's steps full
+mode runs 20,000 steps per example, i.e. a few minutes; ``quick=True`` shortens the horizons to
+T = 4 min and T = 2 s and says so.
 """
 
 from __future__ import annotations
@@ -15,6 +19,8 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
+
+from .accuracy import default_record_every, with_accuracy
 
 SHOWN_METRICS = ("bounded", "t_div", "rms_z1", "max_z1", "rms_z1_late", "z1_final", "int_abs_u", "int_u2",
                  "tv_u", "frac_sat", "n_sign_N", "peak_zeta", "peak_v", "peak_lam", "peak_obs_err",
@@ -106,6 +112,13 @@ def _metric_rows(result, plant: int, spec_numbers: dict | None = None):
     return pd.DataFrame(rows)
 
 
+def _accuracy_suffix(dt: float, step) -> str:
+    """The end of a table's lead-in sentence: its step and numerical error (``": ..."``)."""
+    if step is None:
+        return f", dt = {dt:g} (the spec's; numerical error not estimated):"
+    return f"; {step.caption()}:"
+
+
 def _first_time(frame, mask):
     hits = frame["t"][mask]
     return float(hits.iloc[0]) if len(hits) else math.nan
@@ -134,7 +147,8 @@ def run_example2_study(*, T: float, dt: float, transient: float, progress: bool)
         overrides["K"] = _tensor([defaults["K"], 5.0, defaults["K"]])
         overrides["sigma_s1"] = _tensor([defaults["sigma"], defaults["sigma"], 0.0])
     system = build_example("example2", "proposed", batch=len(labels), overrides=overrides)
-    result = simulate(system, T, dt, record_every=0.05, transient=transient, record=RECORD, progress=progress)
+    result = simulate(system, T, dt, record_every=default_record_every(dt), transient=transient, record=RECORD,
+                      progress=progress)
     return result, labels, defaults
 
 
@@ -145,7 +159,8 @@ def run_example1(*, T: float, dt: float, transient: float, progress: bool):
     from .simulate import simulate
 
     system = build_example("example1", "proposed", batch=1)
-    result = simulate(system, T, dt, record_every=0.05, transient=transient, record=RECORD, progress=progress)
+    result = simulate(system, T, dt, record_every=default_record_every(dt), transient=transient, record=RECORD,
+                      progress=progress)
     return result, get_example("example1").defaults()
 
 
@@ -170,13 +185,54 @@ def _example2_mechanism(frame, params: dict, T: float) -> dict:
     return out
 
 
-def write_reproduction_report(out_dir: Path, *, quick: bool = False, progress: bool = True) -> Path:
+def report_horizons(quick: bool = False) -> dict[str, tuple[float, float]]:
+    """example -> (T, T_tr) of the report's runs (quick: Example 2 T = 4 min, Example 1 T = 2 s)."""
+    from .examples import get_example
+
+    out = {}
+    for name, quick_t in (("example2", 4.0), ("example1", 2.0)):
+        spec = get_example(name)
+        t_end = quick_t if quick else spec.t_end
+        out[name] = (t_end, min(spec.transient, t_end / 2))
+    return out
+
+
+def report_steps(quick: bool = False, accuracy: float | None = None, steps: dict | None = None) -> dict:
+    """example -> the :class:`~torch_adaptive.accuracy.StepChoice` of the report's run (None: the spec's dt).
+
+    Args:
+        quick: the report's horizons.
+        accuracy: REL of the step choice (None: no probe, the examples' own steps).
+        steps: example -> a StepChoice already made (e.g. by the studies) for the same T and T_tr; used
+            as it is where T and T_tr agree, else the step is chosen here.
+    """
+    from .accuracy import choose_step
+    from .examples import get_example
+
+    out = {}
+    for name, (t_end, transient) in report_horizons(quick).items():
+        given = (steps or {}).get(name)
+        if given is not None and given.t_end == t_end and given.transient == transient:
+            out[name] = given
+        elif accuracy is not None:
+            out[name] = choose_step(name, "proposed", {}, t_end, transient, accuracy,
+                                    fallback_dt=get_example(name).dt)
+        else:
+            out[name] = None
+    return out
+
+
+def write_reproduction_report(out_dir: Path, *, quick: bool = False, progress: bool = True,
+                              accuracy: float | None = None, steps: dict | None = None) -> Path:
     """Simulate, plot and write ``out_dir/reproduction.md`` (figures in ``figures/``, tables in ``tables/``).
 
     Args:
         out_dir: output folder (created).
         quick: short horizons (Example 2 T = 4 min, Example 1 T = 2 s), stated in the report.
         progress: progress bars for the simulations.
+        accuracy: REL: run each example at the largest step whose metrics change by at most REL
+            (:func:`report_steps`); None: the examples' own steps, error not estimated.
+        steps: example -> StepChoice made elsewhere for the same horizons (see :func:`report_steps`).
 
     Returns:
         The path of ``reproduction.md``.
@@ -194,14 +250,16 @@ def write_reproduction_report(out_dir: Path, *, quick: bool = False, progress: b
     tab_dir.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     ex1, ex2 = get_example("example1"), get_example("example2")
-    T2 = 4.0 if quick else ex2.t_end
-    T1 = 2.0 if quick else ex1.t_end
-    tr2 = min(ex2.transient, T2 / 2)
-    tr1 = min(ex1.transient, T1 / 2)
+    horizons = report_horizons(quick)
+    (T2, tr2), (T1, tr1) = horizons["example2"], horizons["example1"]
+    chosen = report_steps(quick, accuracy, steps)
+    step2, step1 = chosen["example2"], chosen["example1"]
+    dt2 = step2.dt if step2 is not None else ex2.dt
+    dt1 = step1.dt if step1 is not None else ex1.dt
 
     # ------------------------------------------------------------------ simulations
-    res2, labels2, params2 = run_example2_study(T=T2, dt=ex2.dt, transient=tr2, progress=progress)
-    res1, params1 = run_example1(T=T1, dt=ex1.dt, transient=tr1, progress=progress)
+    res2, labels2, params2 = run_example2_study(T=T2, dt=dt2, transient=tr2, progress=progress)
+    res1, params1 = run_example1(T=T1, dt=dt1, transient=tr1, progress=progress)
     frames2 = {label: res2.to_frame(plant=b) for b, label in enumerate(labels2)}
     nominal2 = frames2[labels2[0]]
     frame1 = res1.to_frame(plant=0)
@@ -217,8 +275,10 @@ def write_reproduction_report(out_dir: Path, *, quick: bool = False, progress: b
                                          title="Example 2: nominal run against one-parameter changes")
     table2 = _metric_rows(res2, 0, SPEC_NUMBERS["example2"])
     table1 = _metric_rows(res1, 0, SPEC_NUMBERS["example1"])
-    tabs2 = report.write_table(table2, tab_dir / "example2_metrics", "Example 2, proposed scheme (plant 0)")
-    tabs1 = report.write_table(table1, tab_dir / "example1_metrics", "Example 1, proposed scheme")
+    tabs2 = report.write_table(table2, tab_dir / "example2_metrics",
+                               with_accuracy(f"Example 2, proposed scheme (plant 0), dt = {dt2:g}", step2))
+    tabs1 = report.write_table(table1, tab_dir / "example1_metrics",
+                               with_accuracy(f"Example 1, proposed scheme, dt = {dt1:g}", step1))
     spec_keys = ["example2", "example2_K5", "example2_sigma_s1_0"]
     offset_rows = []
     for b, label in enumerate(labels2):
@@ -232,7 +292,8 @@ def write_reproduction_report(out_dir: Path, *, quick: bool = False, progress: b
         offset_rows.append(row)
     offset_table = pd.DataFrame(offset_rows)
     tabs_offset = report.write_table(offset_table, tab_dir / "example2_offset",
-                                     "Example 2: the offset under one-parameter changes")
+                                     with_accuracy(f"Example 2: the offset under one-parameter changes, dt = {dt2:g}",
+                                                   step2))
 
     feas = reference_feasibility("example1", params1, ex1.t_end)
     required_fig = report.plot_required_input(
@@ -267,9 +328,17 @@ def write_reproduction_report(out_dir: Path, *, quick: bool = False, progress: b
             "the "
             "full-horizon values. Run without `quick` for the full report.")
         add("")
-    add("Steps: Example 2 dt = 2e-3 min, Example 1 dt = 1e-3 s (RK4 3/8 rule, spec §7), float64, "
+    how = ("the largest grid-compatible step whose reported metrics change by at most "
+           f"{accuracy:g} between dt and dt/2 (`torch_adaptive.accuracy`)" if accuracy is not None
+           else "the spec's (§7)")
+    add(f"Steps: Example 2 dt = {dt2:g} min, Example 1 dt = {dt1:g} s ({how}; RK4 3/8 rule, spec §7), float64, "
         "proposed scheme (spec §4-§6) unless stated.")
     add("")
+    for name, step in (("Example 2", step2), ("Example 1", step1)):
+        if step is not None:
+            add(f"* {name}: {step.caption()}.")
+    if step2 is not None or step1 is not None:
+        add("")
     add("## Summary")
     add("")
     sign_phase = (f"until t = {mech['t_N_negative']:.1f} min" if not math.isnan(mech["t_N_negative"])
@@ -311,7 +380,8 @@ def write_reproduction_report(out_dir: Path, *, quick: bool = False, progress: b
     for fig_id, path in figs2.items():
         add(f"![{captions2[fig_id]}]({rel(path)})")
         add("")
-    add(f"Metrics of the proposed scheme (spec §9; `{rel(tabs2['md'])}`, `.csv`, `.tex`):")
+    add(f"Metrics of the proposed scheme (spec §9; `{rel(tabs2['md'])}`, `.csv`, `.tex`)"
+        + _accuracy_suffix(dt2, step2))
     add("")
     add(table2.to_markdown(index=False, floatfmt=".4g"))
     add("")
@@ -344,7 +414,7 @@ def write_reproduction_report(out_dir: Path, *, quick: bool = False, progress: b
     extra = (" and sigma_s1 = 0 (the leak of the W_s1 law alone, `--set sigma_s1=0`)" if len(labels2) > 2
              else "")
     add(f"One-parameter changes: `--set K=5` (faster Nussbaum tuning){extra}, as one batch with per-plant "
-        f"overrides (`{rel(tabs_offset['md'])}`):")
+        f"overrides (`{rel(tabs_offset['md'])}`)" + _accuracy_suffix(dt2, step2))
     add("")
     add(offset_table.to_markdown(index=False, floatfmt=".4g"))
     add("")
@@ -371,7 +441,7 @@ def write_reproduction_report(out_dir: Path, *, quick: bool = False, progress: b
     for fig_id, path in figs1.items():
         add(f"![{captions1[fig_id]}]({rel(path)})")
         add("")
-    add(f"Metrics of the proposed scheme (`{rel(tabs1['md'])}`):")
+    add(f"Metrics of the proposed scheme (`{rel(tabs1['md'])}`)" + _accuracy_suffix(dt1, step1))
     add("")
     add(table1.to_markdown(index=False, floatfmt=".4g"))
     add("")

@@ -3,18 +3,20 @@
 Each command module exposes ``register(subparsers) -> None`` (adds its parser and
 ``set_defaults(func=run)``) and ``run(args) -> int``; :mod:`torch_adaptive.cli` lists the modules.
 This package holds what several commands need: argument types, the common ``--set`` /
-``--config`` / run options, and :func:`resolve_run`, which validates them all before any work
-(every problem is a ``ValueError`` naming the value; the CLI prints it and exits with status 2).
+``--config`` / run options (``--dt``, ``--T``, ``--record-every``, ``--accuracy``), and
+:func:`resolve_run`, which validates them all before any work (every problem is a ``ValueError``
+naming the value; the CLI prints it and exits with status 2). :func:`choose_run_step` then runs the
+accuracy probe of ``--accuracy REL`` (:mod:`torch_adaptive.accuracy`).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 EXAMPLE_NAMES = ("example1", "example2")
-DEFAULT_RECORD_EVERY = 0.05
+DEFAULT_RECORD_EVERY = 0.05  # the recording interval is the smallest multiple of dt >= this
 
 
 def positive_int(text: str) -> int:
@@ -50,6 +52,40 @@ def nonnegative_float(text: str) -> float:
     return value
 
 
+def relative_error(text: str) -> float:
+    """argparse type: a relative error REL in (0, 1)."""
+    from ..accuracy import check_rel
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a relative error in (0, 1), got {text!r}") from None
+    try:
+        return check_rel(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a relative error in (0, 1), e.g. 1e-3, got {text!r}") from None
+
+
+def add_accuracy_argument(parser: argparse.ArgumentParser, *, default: float | None) -> None:
+    """``--accuracy REL``: choose the largest grid-compatible step whose metrics change by at most REL."""
+    from ..accuracy import NICE_STEPS, PROBE_PLANTS
+
+    ladder = ", ".join(f"{dt:g}" for dt in NICE_STEPS)
+    when = (f"default {default:g}; with --dt the error at that step is estimated and reported" if default else
+            "default: off, the example's dt; with --dt the error at that step is estimated and reported")
+    parser.add_argument("--accuracy", type=relative_error, default=None, metavar="REL",
+                        help=f"choose the largest step of {ladder} (those compatible with the run's grid) whose "
+                             f"reported metrics change by at most REL between dt and dt/2 (probe: plant 0 and "
+                             f"{PROBE_PLANTS} population plants); {when}")
+
+
+def add_record_argument(parser: argparse.ArgumentParser) -> None:
+    """``--record-every DT``: the recording interval (a multiple of dt)."""
+    parser.add_argument("--record-every", dest="record_every", type=positive_float, default=None, metavar="DT",
+                        help=f"recording interval, a multiple of dt (default: the smallest multiple of dt >= "
+                             f"{DEFAULT_RECORD_EVERY:g})")
+
+
 def add_example_argument(parser: argparse.ArgumentParser) -> None:
     """The positional example (optional when ``--config`` names one)."""
     parser.add_argument("example", nargs="?", default=None, metavar="{" + ",".join(EXAMPLE_NAMES) + "}",
@@ -65,12 +101,15 @@ def add_parameter_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_run_arguments(parser: argparse.ArgumentParser, *, plants: bool = True) -> None:
-    """``--variant``, ``--dt``, ``--T`` (and ``--plants``)."""
+    """``--variant``, ``--dt``, ``--T``, ``--record-every``, ``--accuracy`` (and ``--plants``)."""
     parser.add_argument("--variant", default=None,
                         help="variant of spec §8 (default: the config's, else 'proposed')")
-    parser.add_argument("--dt", type=positive_float, default=None, help="RK4 step (default: the example's)")
+    parser.add_argument("--dt", type=positive_float, default=None,
+                        help="RK4 step (default: the example's, or the one --accuracy chooses)")
     parser.add_argument("--T", dest="T", type=positive_float, default=None,
                         help="horizon (default: the example's, 20 s / 40 min)")
+    add_record_argument(parser)
+    add_accuracy_argument(parser, default=None)
     if plants:
         parser.add_argument("--plants", type=positive_int, default=None, metavar="N",
                             help="run N copies of the nominal plant in one batch (default 1)")
@@ -84,6 +123,10 @@ class RunSetup:
         example, variant: names. params: resolved parameters (spec names).
         T, dt, record_every: horizon, step, recording interval. steps: T/dt. plants: B.
         transient: T_tr of the metrics. config: the loaded file ({} if none). sets: parsed --set.
+        accuracy: REL of ``--accuracy`` (or ``[accuracy] rel`` of the config); None: no probe.
+        dt_given: whether dt came from ``--dt`` or the config (else the example's, or the probe's choice).
+        record_every_given: a recording interval from ``--record-every`` or the config (None: derived from dt).
+        step: the probe's :class:`~torch_adaptive.accuracy.StepChoice` once :meth:`with_step` applied it.
     """
 
     example: str
@@ -97,13 +140,28 @@ class RunSetup:
     transient: float
     config: dict
     sets: dict
+    accuracy: float | None = None
+    dt_given: bool = False
+    record_every_given: float | None = None
+    step: object = None
+
+    def with_step(self, step) -> RunSetup:
+        """This setup at the step a :class:`~torch_adaptive.accuracy.StepChoice` gives (record_every derived
+        from it unless given)."""
+        from ..accuracy import default_record_every
+
+        record_every = self.record_every_given or default_record_every(step.dt, DEFAULT_RECORD_EVERY)
+        return replace(self, dt=step.dt, steps=round(self.T / step.dt), record_every=record_every, step=step)
 
     def layout(self) -> dict:
-        """The resolved configuration in the TOML layout (for "
-          ":func:`~torch_adaptive.config.write_manifest`)."""
-        return {"example": self.example, "variant": self.variant,
-                "run": {"T": self.T, "dt": self.dt, "record_every": self.record_every, "plants": self.plants},
-                "parameters": dict(self.params)}
+        """The resolved configuration in the TOML layout (for :func:`~torch_adaptive.config.write_manifest`);
+        with a probe, its ``[accuracy]`` record (``rel`` makes a replay estimate the error again)."""
+        layout = {"example": self.example, "variant": self.variant,
+                  "run": {"T": self.T, "dt": self.dt, "record_every": self.record_every, "plants": self.plants},
+                  "parameters": dict(self.params)}
+        if self.step is not None:
+            layout["accuracy"] = self.step.config_table()
+        return layout
 
 
 def _whole_steps(T: float, dt: float, what: str) -> int:
@@ -117,11 +175,14 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
     """Validate and resolve example, variant, parameters and run settings (flags > config > defaults).
 
     Reads ``args.example``, ``args.config``, ``args.sets`` and, where present, ``args.variant``,
-    ``args.T``, ``args.dt``, ``args.plants``, ``args.record_every``, ``args.transient``.
+    ``args.T``, ``args.dt``, ``args.plants``, ``args.record_every``, ``args.transient``, ``args.accuracy``.
+    The recording interval defaults to the smallest multiple of dt >= 0.05. With an accuracy request the
+    step rules are checked here (a given dt must be grid compatible, else some candidate must be); the
+    probe itself runs later (:func:`choose_run_step`).
 
     Raises:
         ValueError: naming the offending value (unknown example or variant, unreadable config, malformed
-            or unknown --set, bad horizon/step/plant count).
+            or unknown --set, bad horizon/step/plant count/recording interval/accuracy).
     """
     from ..config import load_config, parse_set, resolve
     from ..variants import VARIANTS
@@ -145,20 +206,73 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
 
     spec = get_example(example)
     run_table = config.get("run", {})
+    dt_given = getattr(args, "dt", None) is not None or "dt" in run_table
     dt = getattr(args, "dt", None) or run_table.get("dt", spec.dt)
     T = getattr(args, "T", None) or run_table.get("T", spec.t_end)
-    record_every = getattr(args, "record_every", None) or run_table.get("record_every", DEFAULT_RECORD_EVERY)
+    record_every = getattr(args, "record_every", None) or run_table.get("record_every")
     plants = getattr(args, "plants", None) or run_table.get("plants", 1)
     for name, value in (("dt", dt), ("T", T), ("record_every", record_every)):
-        if not (float(value) > 0 and math.isfinite(float(value))):
+        if value is not None and not (float(value) > 0 and math.isfinite(float(value))):
             raise ValueError(f"{name}={value!r}: expected a finite number > 0")
     if isinstance(plants, bool) or int(plants) != plants or int(plants) < 1:
         raise ValueError(f"--plants {plants!r}: expected an integer >= 1")
-    dt, T, record_every, plants = float(dt), float(T), float(record_every), int(plants)
-    steps = _whole_steps(T, dt, "T")
-    stride = round(record_every / dt)
-    if stride < 1 or abs(stride * dt - record_every) > 1e-9 * max(1.0, record_every):
-        raise ValueError(f"record_every={record_every:g}: expected a positive multiple of dt={dt:g}")
+    dt, T, plants = float(dt), float(T), int(plants)
+    record_given = None if record_every is None else float(record_every)
     transient = getattr(args, "transient", None)
     transient = spec.transient if transient is None else float(transient)
-    return RunSetup(example, variant, params, T, dt, record_every, steps, plants, transient, config, sets)
+    accuracy = accuracy_request(args, config)
+    if accuracy is not None:
+        from ..accuracy import check_request
+
+        check_request(example, params, T, transient, accuracy, dt=dt if dt_given else None,
+                      record_every=record_given)
+    if accuracy is None or dt_given:
+        _whole_steps(T, dt, "T")
+    setup = RunSetup(example, variant, params, T, dt, 0.0, round(T / dt), plants, transient, config, sets,
+                     accuracy=accuracy, dt_given=dt_given, record_every_given=record_given)
+    if accuracy is not None and not dt_given:  # checked against the candidates; derived again from the choice
+        from ..accuracy import default_record_every
+
+        return replace(setup, record_every=record_given or default_record_every(dt, DEFAULT_RECORD_EVERY))
+    return replace(setup, record_every=_record_interval(record_given, dt))
+
+
+def _record_interval(given: float | None, dt: float) -> float:
+    """A given recording interval (checked: a multiple of dt), else the smallest multiple of dt >= 0.05."""
+    from ..accuracy import default_record_every, is_multiple
+
+    if given is None:
+        return default_record_every(dt, DEFAULT_RECORD_EVERY)
+    if not is_multiple(given, dt):
+        raise ValueError(f"--record-every {given:g}: expected a positive multiple of dt={dt:g}")
+    return given
+
+
+def accuracy_request(args: argparse.Namespace, config: dict, default: float | None = None) -> float | None:
+    """REL: ``--accuracy``, else ``[accuracy] rel`` of the config, else ``default`` (checked)."""
+    from ..accuracy import check_rel
+
+    rel = getattr(args, "accuracy", None)
+    if rel is None:
+        rel = config.get("accuracy", {}).get("rel")
+        if rel is not None:
+            return check_rel(rel, f"--config {getattr(args, 'config', '')}: [accuracy] rel")
+        rel = default
+    return None if rel is None else check_rel(rel)
+
+
+def choose_run_step(setup: RunSetup, *, log=print) -> RunSetup:
+    """Run the probe of an accuracy request (``setup.accuracy``) and return the setup at its step.
+
+    Without a request the setup is returned as it is. A given dt is kept and its error estimated; else
+    the largest compatible step meeting REL is chosen, falling back to the example's dt.
+    """
+    if setup.accuracy is None:
+        return setup
+    from ..accuracy import choose_step
+    from ..examples import get_example
+
+    choice = choose_step(setup.example, setup.variant, setup.params, setup.T, setup.transient, setup.accuracy,
+                         dt=setup.dt if setup.dt_given else None, record_every=setup.record_every_given,
+                         fallback_dt=get_example(setup.example).dt, log=log)
+    return setup.with_step(choice)

@@ -3,13 +3,17 @@
     torch-adaptive ablate {example1,example2} [--variants V ...] [--plants N] [--seed S]
                           [--config FILE] [--set NAME=VALUE ...] [--tuned DIR] [--chunk-size C]
                           [--executor {process,thread,serial,dask}] [--workers W] [--T T] [--dt DT]
-                          --out DIR
+                          [--accuracy REL] [--record-every DT] --out DIR
 
 Population (``torch_adaptive.studies.population``): plant 0 is the nominal plant; plants 1..N-1
 have their plant parameters scaled by U(0.8, 1.2), random initial states, tau in [0.5, 1.5] x
-nominal (>= 2 dt), and on Example 1 random signs of g1 and b2 (unknown control directions).
-Defaults: N = 64, seed 0, T = the example's (20 s / 40 min), dt = 1e-3 s (Example 1) / 1e-2 min
-(Example 2, spec §7), transient = the example's (T/4 for short horizons).
+nominal, and on Example 1 random signs of g1 and b2 (unknown control directions).
+Defaults: N = 64, seed 0, T = the example's (20 s / 40 min), transient = the example's (T/4 for
+short horizons), dt = the largest grid-compatible step whose metrics (``proposed``, or the first
+variant, on plant 0 and 3 population plants) change by at most REL = ``--accuracy`` (default 1e-3)
+between dt and dt/2, tau >= dt for every plant (``torch_adaptive.accuracy``); where none does, 1e-3 s
+(Example 1) / 1e-2 min (Example 2, spec §7). ``--dt`` overrides the choice; its error is still
+estimated. The step and its error are in the summary's caption and the manifest.
 
 Study options may also come from --config: ``[ablation]`` variants and seed (flags win).
 Writes DIR/per_plant.csv, DIR/summary.{md,csv,tex}, DIR/figures/*.png, DIR/manifest.json and
@@ -26,7 +30,14 @@ import sys
 import time
 from pathlib import Path
 
-from . import add_example_argument, add_parameter_arguments, positive_float, positive_int
+from . import (
+    add_accuracy_argument,
+    add_example_argument,
+    add_parameter_arguments,
+    add_record_argument,
+    positive_float,
+    positive_int,
+)
 from .tune import add_sweep_arguments, resolve_study, study_table
 
 EXAMPLES = ("example1", "example2")
@@ -49,7 +60,9 @@ def register(subparsers) -> None:
                         help="use the best set of DIR/<variant>/best.toml (torch-adaptive tune) for each variant")
     parser.add_argument("--T", dest="T", type=positive_float, default=None, help="horizon (default: the example's)")
     parser.add_argument("--dt", type=positive_float, default=None,
-                        help="RK4 step (default: 1e-3 for Example 1, 1e-2 for Example 2)")
+                        help="RK4 step (default: the one --accuracy chooses); its error is still estimated")
+    add_accuracy_argument(parser, default=1e-3)
+    add_record_argument(parser)
     add_sweep_arguments(parser, default_chunk=64)
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     parser.set_defaults(func=run)
@@ -57,7 +70,7 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Validate everything, run the sweep, write tables, figures and the manifest; 0, or 1 if a chunk failed."""
-    from ..studies.ablation import DEFAULT_PLANTS, plan_ablation
+    from ..studies.ablation import DEFAULT_PLANTS, plan_ablation, population_delays, probe_variant
     from ..studies.tuning import load_tuned
     from ..variants import VARIANTS
 
@@ -74,9 +87,16 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: exists and is not a folder")
-    plan = plan_ablation(setup.example, out, variants=variants, n_plants=int(plants), seed=seed,
-                         base=setup.overrides, tuned=tuned, run=setup.run, chunk_size=args.chunk_size)
+    settings = dict(variants=variants, n_plants=int(plants), seed=seed, base=setup.overrides, tuned=tuned,
+                    chunk_size=args.chunk_size)
+    plan_ablation(setup.example, out, run=setup.run, **settings)  # validates
+    probed = probe_variant(variants)
+    probed_design = {**setup.overrides, **tuned.get(probed, {})}
+    delays = population_delays(setup.example, int(plants), seed, setup.overrides)
+    setup.check_step(probed_design, delays)
     # --- every input is valid: the work starts here
+    step = setup.choose_step(probed, probed_design, delays)
+    plan = plan_ablation(setup.example, out, run=setup.run_at(step), step=step, **settings)
     return execute_ablation(plan, args.executor, args.workers, command=getattr(args, "command_line", None))
 
 
@@ -106,12 +126,17 @@ def finish_ablation(plan, outcome, started: float, *, command=None, quiet: bool 
                       "plants": len(plan.population)},
               "parameters": dict(plan.overrides),
               "ablation": plan.describe()}
-    write_manifest(plan.out_dir, layout, seed=plan.seed, command=command)
+    if plan.step is not None:
+        layout["accuracy"] = plan.step.config_table()
+    write_manifest(plan.out_dir, layout, seed=plan.seed, command=command,
+                   accuracy=plan.step.describe() if plan.step is not None else None)
     failures = outcome.write_failures(plan.out_dir / "failures.txt")
     if not quiet:
         wall = time.perf_counter() - started
         print(f"ablate {plan.example}: {len(plan.variants)} variants x {len(plan.population)} plants, "
               f"{outcome.computed} chunks computed, {outcome.skipped} reused, {wall:.1f} s")
+        if plan.step is not None:
+            print(plan.step.caption())
         for path, _ in written[:2]:
             print(f"wrote {path}")
         if failures:

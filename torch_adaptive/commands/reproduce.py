@@ -1,10 +1,15 @@
 """``torch-adaptive reproduce``: every result of the project into one folder, indexed by its README.md.
 
     torch-adaptive reproduce [--quick] [--out reports] [--executor {process,thread,serial,dask}]
-                             [--workers W] [--seed S]
+                             [--workers W] [--seed S] [--accuracy REL]
 
 Steps (each with a progress bar; a step that fails is reported and the others still run):
 
+0. the step of each example (``torch_adaptive.accuracy.choose_step``, the probes on the executor): the
+   largest grid-compatible step whose reported metrics (``proposed`` on plant 0 and 3 population
+   plants) change by at most REL = ``--accuracy`` (default 1e-3) between dt and dt/2; where none does,
+   the study's default step (1e-3 s / 1e-2 min), with a warning. The studies and the examples' report
+   use it, and every table's caption says the step and its numerical error;
 1. the paper's examples (``torch_adaptive.reproduction.write_reproduction_report``: reproduction.md);
 2. the studies, all chunks in one sweep on one executor: the ablations of every variant of spec §8
    on both examples over a random population (``ablation/<example>/``), and the paired design
@@ -13,10 +18,10 @@ Steps (each with a progress bar; a step that fails is reported and the others st
 3. the benchmarks (``torch_adaptive.bench.run_benchmarks``), skipped with a message if that module
    is not installed.
 
-Full mode: 64 plants a population, 256 candidates a design, full horizons (T = 20 s / 40 min), dt =
-1e-3 s (Example 1) and 1e-2 min (Example 2, spec §7). ``--quick`` (CI): 4 plants, 8 candidates,
-T = 0.5 s / 4 min. Finished chunks are kept under the output folder, so a rerun after an
-interruption continues where it stopped. Exit status 0 when every step succeeded, else 1.
+Full mode: 64 plants a population, 256 candidates a design, full horizons (T = 20 s / 40 min).
+``--quick`` (CI): 4 plants, 8 candidates, T = 0.5 s / 4 min. Finished chunks are kept under the
+output folder, so a rerun after an interruption continues where it stopped. Exit status 0 when every
+step succeeded, else 1.
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import positive_int
+from . import add_accuracy_argument, positive_int
 
 EXAMPLES = ("example1", "example2")
 TUNED_DESIGNS = ("proposed", "multi_nussbaum")
@@ -65,18 +70,21 @@ def register(subparsers) -> None:
     parser.add_argument("--executor", choices=EXECUTORS, default="process", help="where study chunks run")
     parser.add_argument("--workers", type=positive_int, default=None, metavar="W", help="workers (default: one a core)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the populations and searches (default 0)")
+    add_accuracy_argument(parser, default=1e-3)
     parser.set_defaults(func=run)
 
 
 @dataclass
 class Step:
-    """One step's record for the index: name, status, wall time (None: shared), [(path, description)]."""
+    """One step's record for the index: name, status, wall time (None: shared), [(path, description)], and
+    lines of text for its section (``details``)."""
 
     name: str
     status: str = "ok"
     wall_s: float | None = 0.0
     entries: list = field(default_factory=list)
     note: str = ""
+    details: list = field(default_factory=list)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -85,17 +93,26 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: exists and is not a folder")
     settings = QUICK if args.quick else FULL
+    from ..accuracy import DEFAULT_REL
     from ..studies.sweep import default_workers
 
     workers = args.workers or default_workers()
-    plans = plan_studies(out, settings, seed=args.seed, workers=workers)  # validates before any work
+    accuracy = args.accuracy or DEFAULT_REL
+    plan_studies(out, settings, seed=args.seed, workers=workers)  # validates before any work
+    requests = step_requests(settings, seed=args.seed, accuracy=accuracy, quick=args.quick)  # checked too
     # --- the work starts here
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    steps = [reproduction_step(out, args.quick)]
+    choices, probe_step = choose_steps(requests, args.executor, workers)
+    plans = plan_studies(out, settings, seed=args.seed, workers=workers, steps=choices)
+    report_choices = {example: choices.get(("report", example)) or choices[("study", example)]
+                      for example in EXAMPLES}
+    steps = [probe_step, reproduction_step(out, args.quick, accuracy=accuracy, steps=report_choices)]
     steps += studies_step(plans, args.executor, workers, command=getattr(args, "command_line", None))
     steps.append(bench_step(out, args.quick))
-    index = write_index(out, steps, settings, quick=args.quick, seed=args.seed, wall_s=time.perf_counter() - started)
+    study_choices = {example: choices[("study", example)] for example in EXAMPLES}
+    index = write_index(out, steps, settings, quick=args.quick, seed=args.seed, wall_s=time.perf_counter() - started,
+                        choices=study_choices)
     failed = [s.name for s in steps if s.status == "failed"]
     print(f"reproduce: {len(steps)} steps in {time.perf_counter() - started:.0f} s; index {index}"
           + (f"; failed: {', '.join(failed)}" if failed else ""))
@@ -115,15 +132,85 @@ def _describe(path: Path, origin: str) -> str:
     return f"{kinds.get(path.suffix, 'file')} written by {origin}"
 
 
-def reproduction_step(out: Path, quick: bool) -> Step:
-    """Step 1: the examples (``torch_adaptive.reproduction``, written elsewhere in the project)."""
+def step_requests(settings: ReproduceSettings, *, seed: int, accuracy: float, quick: bool) -> dict:
+    """The step probes of a reproduce run, validated (nothing is simulated).
+
+    Returns:
+        (``"study"``, example) -> keyword arguments of :func:`~torch_adaptive.accuracy.choose_step` for the
+        studies (the ablation's population delays included), and (``"report"``, example) -> those of the
+        examples' report where its horizon or transient differs from the studies' (quick mode).
+    """
+    from ..accuracy import check_request
+    from ..examples import get_example
+    from ..reproduction import report_horizons
+    from ..studies.ablation import population_delays
+    from ..studies.sweep import STUDY_DT, study_transient
+
+    requests = {}
+    report = report_horizons(quick)
+    for example in EXAMPLES:
+        spec = get_example(example)
+        t_end = settings.horizons.get(example) or spec.t_end
+        transient = study_transient(spec.transient, t_end)
+        delays = population_delays(example, settings.plants, seed)
+        requests[("study", example)] = dict(example=example, variant="proposed", overrides={}, t_end=t_end,
+                                            transient=transient, rel=accuracy, delays=delays,
+                                            fallback_dt=STUDY_DT[example])
+        if report[example] != (t_end, transient):
+            requests[("report", example)] = dict(example=example, variant="proposed", overrides={},
+                                                 t_end=report[example][0], transient=report[example][1],
+                                                 rel=accuracy, fallback_dt=spec.dt)
+    for kwargs in requests.values():
+        check_request(kwargs["example"], kwargs["overrides"], kwargs["t_end"], kwargs["transient"], kwargs["rel"],
+                      delays=kwargs.get("delays", ()))
+    return requests
+
+
+def _choose_step_quietly(kwargs: dict):
+    """:func:`~torch_adaptive.accuracy.choose_step` for an executor (its fallback warning is reported by the caller)."""
+    import warnings
+
+    from ..accuracy import AccuracyWarning, choose_step
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", AccuracyWarning)
+        return choose_step(**kwargs)
+
+
+def choose_steps(requests: dict, executor_kind: str, workers: int) -> tuple[dict, Step]:
+    """Step 0: every probe of :func:`step_requests`, in parallel on an executor; (key -> StepChoice, the Step)."""
+    from ..studies.sweep import open_executor
+
+    step = Step("step choice (numerical accuracy)")
+    started = time.perf_counter()
+    with open_executor(executor_kind, workers) as executor:
+        futures = {key: executor.submit(_choose_step_quietly, kwargs) for key, kwargs in requests.items()}
+        choices = {key: future.result() for key, future in futures.items()}
+    step.wall_s = time.perf_counter() - started
+    notes = []
+    for (use, example), choice in choices.items():
+        what = f"{example} ({'studies' if use == 'study' else 'examples report'})"
+        line = f"{what}: {choice.caption()} [probe: {choice.probe_steps} steps of {choice.probe_plants} plants, " \
+               f"{choice.probe_wall_s:.0f} s]"
+        print(f"reproduce: {line}", flush=True)
+        if not choice.meets:
+            print(f"reproduce: warning: {what}: no step meets the requested accuracy {choice.rel:g}",
+                  file=sys.stderr)
+        step.details.append(line)
+        notes.append(f"{what} dt = {choice.dt:g}" + ("" if choice.meets else " (accuracy not met)"))
+    step.note = "; ".join(notes)
+    return choices, step
+
+
+def reproduction_step(out: Path, quick: bool, *, accuracy: float | None = None, steps: dict | None = None) -> Step:
+    """Step 1: the examples (``torch_adaptive.reproduction``), at the chosen steps."""
     step = Step("examples (reproduction.md)")
     since = time.time()
     started = time.perf_counter()
     try:
         from ..reproduction import write_reproduction_report
 
-        result = write_reproduction_report(out, quick=quick, progress=True)
+        result = write_reproduction_report(out, quick=quick, progress=True, accuracy=accuracy, steps=steps)
     except Exception as err:  # noqa: BLE001 - a failing step is reported, the others still run
         step.status, step.note = "failed", " ".join(f"{type(err).__name__}: {err}".split())
         print(f"reproduce: the examples step failed: {step.note}", file=sys.stderr)
@@ -209,20 +296,28 @@ class StudyPlans:
         return tasks
 
 
-def plan_studies(out: Path, settings: ReproduceSettings, *, seed: int, workers: int) -> StudyPlans:
-    """Plan the ablations and the paired searches of both examples."""
+def plan_studies(out: Path, settings: ReproduceSettings, *, seed: int, workers: int,
+                 steps: dict | None = None) -> StudyPlans:
+    """Plan the ablations and the paired searches of both examples.
+
+    Args:
+        steps: (``"study"``, example) -> the StepChoice of its studies (None: the study's default step).
+    """
     from ..studies.ablation import plan_ablation
-    from ..studies.sweep import default_run
+    from ..studies.sweep import default_run, run_with_step
     from ..studies.tuning import plan_tuning
 
     plans = StudyPlans()
     for example in EXAMPLES:
         run = default_run(example, t_end=settings.horizons.get(example))
+        step = (steps or {}).get(("study", example))
+        if step is not None:
+            run = run_with_step(run, step.dt)
         plans.ablations[example] = plan_ablation(example, out / "ablation" / example, n_plants=settings.plants,
-                                                 seed=seed, run=run, chunk_size=settings.plants)
+                                                 seed=seed, run=run, chunk_size=settings.plants, step=step)
         plans.tunings[example] = {
             design: plan_tuning(example, design, settings.samples, out / "tuning" / example, seed=seed, run=run,
-                                chunk_size=min(settings.tune_chunk, settings.samples), workers=workers)
+                                chunk_size=min(settings.tune_chunk, settings.samples), workers=workers, step=step)
             for design in TUNED_DESIGNS}
     return plans
 
@@ -280,7 +375,7 @@ def write_comparison(example: str, ranked: dict, plans: dict, out_dir: Path) -> 
     caption = (f"Tuned comparison on {example} (spec §12): {len(plan.candidates)} candidates a design, candidate 0 "
                f"= the example's set, shared parameters with identical draws; rms_z1 for t >= "
                f"{plan.run.transient:g} (T = {plan.run.t_end:g}, dt = {plan.run.dt:g})")
-    paths = write_tables(numeric, display, out_dir / "comparison", caption)
+    paths = write_tables(numeric, display, out_dir / "comparison", caption, step=plan.step)
     scatter = tuning_scatter(ranked, out_dir / "scatter.png",
                              title=f"{example}: rms z_1 against TV of u, every bounded candidate")
     return [(paths["md"], f"{example}: proposed against multi_nussbaum, both tuned by the same search (spec §12); "
@@ -290,12 +385,25 @@ def write_comparison(example: str, ranked: dict, plans: dict, out_dir: Path) -> 
 
 # ----------------------------------------------------------------------------------------------- index
 def write_index(out: Path, steps: list[Step], settings: ReproduceSettings, *, quick: bool, seed: int,
-                wall_s: float) -> Path:
-    """Write ``<out>/README.md``: each table and figure linked, one line on what it shows."""
+                wall_s: float, choices: dict | None = None) -> Path:
+    """Write ``<out>/README.md``: each table and figure linked, one line on what it shows.
+
+    Args:
+        choices: example -> the StepChoice of its studies (None: the studies' default steps, not estimated).
+    """
     from ..examples import get_example
+    from ..studies.sweep import STUDY_DT
 
     mode = "quick (CI: small populations, short horizons)" if quick else "full"
     horizons = ", ".join(f"{ex} T = {settings.horizons.get(ex) or get_example(ex).t_end:g}" for ex in EXAMPLES)
+    if choices:
+        rel = next(iter(choices.values())).rel
+        step_text = ("steps: " + ", ".join(f"{ex} dt = {c.dt:g}" for ex, c in choices.items())
+                     + f", each the largest grid-compatible step whose reported metrics change by at most {rel:g} "
+                       "between dt and dt/2 (`torch_adaptive.accuracy`; where none does, the study's default step)")
+    else:
+        step_text = ("dt = " + " and ".join(f"{STUDY_DT[ex]:g} on {ex}" for ex in EXAMPLES)
+                     + " (the studies' defaults, spec §7; numerical error not estimated)")
     lines = [
         "# torch_adaptive: reproduced results",
         "",
@@ -306,11 +414,13 @@ def write_index(out: Path, steps: list[Step], settings: ReproduceSettings, *, qu
         "initial states, tau in [0.5, 1.5] x nominal, random signs of g1 and b2 on Example 1) under every variant "
         f"of spec §8, and {settings.samples} candidates a design (log-uniform in the ranges of spec §12, scrambled "
         "Sobol, candidate 0 = the example's set; proposed and multi_nussbaum take identical draws of the "
-        f"parameters they share). Horizons: {horizons}; dt = 1e-3 s on Example 1 and 1e-2 min on Example 2 "
-        "(spec §7: adequate for studies; spec §12's tuned numbers used dt = 2e-3). The per-plant and "
-        "per-candidate tables, manifests (manifest.json, config.toml: `torch-adaptive ablate --config ...` "
-        "repeats a study) and chunk files sit beside each summary; rerunning this command reuses finished chunks.",
+        f"parameters they share). Horizons: {horizons}; {step_text}. The per-plant and "
+        "per-candidate tables, manifests (manifest.json with the step probe's record; config.toml: "
+        "`torch-adaptive ablate --config ...` repeats a study) and chunk files sit beside each summary; rerunning "
+        "this command reuses finished chunks.",
         "",
+        *[f"* {example}: {choice.caption()}" for example, choice in (choices or {}).items()],
+        *([""] if choices else []),
         "| step | status | wall time |",
         "|---|---|---|",
     ]
@@ -320,7 +430,8 @@ def write_index(out: Path, steps: list[Step], settings: ReproduceSettings, *, qu
         lines.append(f"| {step.name} | {step.status}{note} | {wall} |")
     for step in steps:
         lines += ["", f"## {step.name[0].upper()}{step.name[1:]}", ""]
-        if not step.entries:
+        lines += [f"- {line}" for line in step.details]
+        if not step.entries and not step.details:
             lines.append(f"_Nothing written ({step.status}{': ' + step.note if step.note else ''})._")
         for path, description in step.entries:
             rel = Path(path).relative_to(out).as_posix() if Path(path).is_relative_to(out) else str(path)

@@ -1,12 +1,18 @@
 """``torch-adaptive simulate``: one run of an example, written as CSV, metrics, manifest and figures.
 
     torch-adaptive simulate {example1,example2} [--variant NAME] [--dt DT] [--T T] [--plants N]
-                            [--set NAME=VALUE ...] [--config FILE] --out DIR
+                            [--record-every DT] [--accuracy REL] [--set NAME=VALUE ...] [--config FILE]
+                            --out DIR
 
-writes ``DIR/<example>.csv`` (plant 0, every ``record_every`` = 0.05 time units: t, y, y_ref, v, u,
-x1..xn, xhat1..xhatn, X1..Xn, zeta, nussbaum, lambda, z1, h_hat, I), ``DIR/<example>_metrics.csv``
-(spec §9, one row a plant), ``DIR/manifest.json`` + ``DIR/config.toml`` and the paper's figures
-(Figs 1-5 or 7-11) as PNGs.
+writes ``DIR/<example>.csv`` (plant 0, every ``record_every`` time units, by default the smallest
+multiple of dt >= 0.05: t, y, y_ref, v, u, x1..xn, xhat1..xhatn, X1..Xn, zeta, nussbaum, lambda, z1,
+h_hat, I), ``DIR/<example>_metrics.csv`` (spec §9, one row a plant), ``DIR/manifest.json`` +
+``DIR/config.toml`` and the paper's figures (Figs 1-5 or 7-11) as PNGs.
+
+The step is the example's (spec §7) unless ``--dt`` or ``--accuracy REL`` is given: the latter chooses
+the largest grid-compatible step whose metrics change by at most REL between dt and dt/2
+(``torch_adaptive.accuracy``; with ``--dt`` too, that step's error is estimated); the choice and the
+error go into the manifest and config.toml, so ``simulate --config DIR/config.toml`` repeats the run.
 """
 
 from __future__ import annotations
@@ -15,7 +21,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from . import add_example_argument, add_parameter_arguments, add_run_arguments, nonnegative_float, resolve_run
+from . import (
+    add_example_argument,
+    add_parameter_arguments,
+    add_run_arguments,
+    choose_run_step,
+    nonnegative_float,
+    resolve_run,
+)
 
 PROGRESS_MIN_STEPS = 2000  # show a progress bar on runs at least this long
 RECORD = ("y", "y_ref", "v", "u", "x", "x_hat", "X", "zeta", "nussbaum", "lambda", "z1", "h_hat", "I")
@@ -57,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
     from ..config import write_manifest
     from ..simulate import simulate
 
+    setup = choose_run_step(setup)  # the accuracy probe (nothing without --accuracy)
     out.mkdir(parents=True, exist_ok=True)
     progress = getattr(args, "progress", True) and setup.steps >= PROGRESS_MIN_STEPS
     result = simulate(system, setup.T, setup.dt, record_every=setup.record_every, transient=setup.transient,
@@ -69,7 +83,8 @@ def run(args: argparse.Namespace) -> int:
     metrics.insert(2, "variant", setup.variant)
     metrics_path = out / f"{setup.example}_metrics.csv"
     metrics.to_csv(metrics_path, index=False, float_format="%.10g")
-    write_manifest(out, setup.layout(), command=getattr(args, "command_line", None))
+    write_manifest(out, setup.layout(), command=getattr(args, "command_line", None),
+                   accuracy=setup.step.describe() if setup.step is not None else None)
     figures = {}
     if getattr(args, "figures", True):
         figures = report.write_example_figures(frame, out, setup.example, u_min=float(setup.params["u_min"]),
@@ -81,6 +96,8 @@ def run(args: argparse.Namespace) -> int:
     print(metrics[["plant", *shown]].head(8).to_markdown(index=False, tablefmt="simple", floatfmt=".4g"))
     if setup.plants > 8:
         print(f"... {setup.plants - 8} more plants in {metrics_path.name}")
+    if setup.step is not None:
+        print(setup.step.caption())
     print(f"wrote {csv_path} ({len(frame)} rows), {metrics_path.name}, manifest.json, config.toml"
           + (f", {len(figures)} figures" if figures else ""))
     sys.stdout.flush()

@@ -1,8 +1,8 @@
 """``torch-adaptive tune``: batched random design search for one variant (spec §11.1, §12).
 
     torch-adaptive tune {example1,example2} --samples N [--seed S] [--variant V] [--method {sobol,lhs}]
-                        [--config FILE] [--set NAME=VALUE ...] [--T T] [--dt DT] [--chunk-size C]
-                        [--executor {process,thread,serial,dask}] [--workers W] --out DIR
+                        [--config FILE] [--set NAME=VALUE ...] [--T T] [--dt DT] [--accuracy REL]
+                        [--chunk-size C] [--executor {process,thread,serial,dask}] [--workers W] --out DIR
 
 Study options may also come from --config: ``[tune]`` samples, seed, method (flags win).
 Candidate 0 is the example's own set; candidates 1..N-1 are drawn log-uniformly (scrambled Sobol
@@ -12,6 +12,11 @@ the variant uses; parameters shared by two designs take identical draws for the 
 method, so e.g. the proposed and multi_nussbaum searches are paired. Objective: rms_z1 after
 the transient, diverged runs ranked last.
 
+Step: the largest grid-compatible step whose metrics (candidate 0, the example's set, on plant 0 and
+3 population plants) change by at most REL = ``--accuracy`` (default 1e-3) between dt and dt/2
+(``torch_adaptive.accuracy``); ``--dt`` overrides the choice and its error is still estimated. The
+step and the error are in the ranked table's caption and the manifest.
+
 Writes DIR/<variant>/ranked.{csv,md}, DIR/<variant>/best.toml (the best set in the config layout,
 accepted by ``simulate --config`` and ``ablate --tuned DIR``), the manifest, and the chunks under
 DIR/<variant>/chunks/ (a rerun with the same arguments reuses them).
@@ -20,12 +25,20 @@ DIR/<variant>/chunks/ (a rerun with the same arguments reuses them).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import add_example_argument, add_parameter_arguments, positive_float, positive_int
+from . import (
+    accuracy_request,
+    add_accuracy_argument,
+    add_example_argument,
+    add_parameter_arguments,
+    positive_float,
+    positive_int,
+)
 
 EXAMPLES = ("example1", "example2")
 
@@ -50,7 +63,10 @@ class StudySetup:
     Attributes:
         example: the example. config: the loaded ``--config`` ({} without). sets: parsed ``--set``.
         overrides: the parameters that differ from the example's defaults (config, then --set).
-        run: horizon, step and transient of the study.
+        run: horizon, step and transient of the study (the step is provisional until :meth:`run_at`).
+        accuracy: REL of the step choice (``--accuracy``, ``[accuracy] rel``, else 1e-3).
+        dt_given: a step from ``--dt`` or the config's ``[run] dt`` (None: chosen by the probe).
+        record_every_given: a recording interval from ``--record-every`` or the config (None: from dt).
     """
 
     example: str
@@ -58,10 +74,43 @@ class StudySetup:
     sets: dict
     overrides: dict
     run: object
+    accuracy: float = 1e-3
+    dt_given: float | None = None
+    record_every_given: float | None = None
+
+    def check_step(self, overrides: dict, delays=()) -> None:
+        """Validate the step request before any work (a given dt grid compatible, else some candidate).
+
+        Args:
+            overrides: the probed design (spec name -> value). delays: tau of every plant of the study.
+        """
+        from ..accuracy import check_request
+
+        check_request(self.example, overrides, self.run.t_end, self.run.transient, self.accuracy,
+                      dt=self.dt_given, record_every=self.record_every_given, delays=delays)
+
+    def choose_step(self, variant: str, overrides: dict, delays=(), *, log=print):
+        """The probe (:func:`~torch_adaptive.accuracy.choose_step`): the study's StepChoice, falling back to
+        the study's default step (:data:`~torch_adaptive.studies.sweep.STUDY_DT`) where none meets REL."""
+        from ..accuracy import choose_step
+        from ..studies.sweep import STUDY_DT
+
+        return choose_step(self.example, variant, overrides, self.run.t_end, self.run.transient, self.accuracy,
+                           dt=self.dt_given, record_every=self.record_every_given, delays=delays,
+                           fallback_dt=STUDY_DT.get(self.example), log=log)
+
+    def run_at(self, step):
+        """The study's :class:`~torch_adaptive.studies.sweep.StudyRun` at a StepChoice's dt."""
+        from ..studies.sweep import run_with_step
+
+        return run_with_step(self.run, step.dt, self.record_every_given)
 
 
 def resolve_study(args: argparse.Namespace, examples=EXAMPLES) -> StudySetup:
-    """Validate example, --config, --set, --T and --dt (flags > config [run] > study defaults).
+    """Validate example, --config, --set, --T, --dt, --record-every and --accuracy (flags > config > defaults).
+
+    The step of the returned run is provisional (the given one, else the study's default, else the finest
+    candidate compatible with the grid); the probe that chooses it runs later (:meth:`StudySetup.choose_step`).
 
     Raises:
         ValueError: naming the offending value.
@@ -86,8 +135,28 @@ def resolve_study(args: argparse.Namespace, examples=EXAMPLES) -> StudySetup:
     run_table = config.get("run", {})
     t_end = getattr(args, "T", None) or run_table.get("T")
     dt = getattr(args, "dt", None) or run_table.get("dt")
-    run = default_run(example, t_end=t_end, dt=dt)
-    return StudySetup(example, config, sets, overrides, run)
+    record_every = getattr(args, "record_every", None) or run_table.get("record_every")
+    for name, value in (("T", t_end), ("dt", dt), ("record_every", record_every)):
+        if value is not None and (isinstance(value, bool) or not float(value) > 0 or not math.isfinite(value)):
+            raise ValueError(f"--{name.replace('_', '-')} {value!r}: expected a finite number > 0")
+    from ..accuracy import DEFAULT_REL, check_request
+    from ..studies.sweep import STUDY_DT, run_with_step, study_transient
+
+    accuracy = accuracy_request(args, config, default=DEFAULT_REL)
+    spec = get_example(example)
+    horizon = float(spec.t_end if t_end is None else t_end)
+    provisional = dt
+    if dt is None:  # the study's default step if the grid allows it, else the finest compatible candidate
+        rules = check_request(example, overrides, horizon, study_transient(spec.transient, horizon), accuracy,
+                              record_every=record_every)
+        default = STUDY_DT.get(example, spec.dt)
+        provisional = default if rules.violation(default) is None else rules.compatible()[-1]
+    run = default_run(example, t_end=t_end, dt=provisional)
+    if record_every is not None:
+        run = run_with_step(run, run.dt, float(record_every))
+    return StudySetup(example, config, sets, overrides, run, accuracy=accuracy,
+                      dt_given=None if dt is None else float(dt),
+                      record_every_given=None if record_every is None else float(record_every))
 
 
 STUDY_KEYS = {"ablation": {"variants": list, "seed": int}, "tune": {"samples": int, "seed": int, "method": str}}
@@ -130,7 +199,8 @@ def register(subparsers) -> None:
     add_parameter_arguments(parser)
     parser.add_argument("--T", dest="T", type=positive_float, default=None, help="horizon (default: the example's)")
     parser.add_argument("--dt", type=positive_float, default=None,
-                        help="RK4 step (default: 1e-3 for Example 1, 1e-2 for Example 2)")
+                        help="RK4 step (default: the one --accuracy chooses); its error is still estimated")
+    add_accuracy_argument(parser, default=1e-3)
     add_sweep_arguments(parser, default_chunk=None)
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder; results in DIR/<variant>/")
     parser.set_defaults(func=run)
@@ -160,10 +230,16 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: exists and is not a folder")
     workers = args.workers or default_workers()
-    plan = plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method,
-                       base=setup.overrides, run=setup.run, chunk_size=args.chunk_size, workers=workers)
+    plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method, base=setup.overrides,
+                run=setup.run, chunk_size=args.chunk_size, workers=workers)  # validates
+    setup.check_step(setup.overrides)
     # --- every input is valid: the work starts here
     from ..studies.sweep import open_executor, run_sweep
+
+    step = setup.choose_step(variant, setup.overrides)  # probed on candidate 0, the example's set
+    plan = plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method,
+                       base=setup.overrides, run=setup.run_at(step), chunk_size=args.chunk_size, workers=workers,
+                       step=step)
 
     started = time.perf_counter()
     with open_executor(args.executor, workers) as executor:
@@ -191,12 +267,17 @@ def finish_tuning(plan, outcome, started: float, *, command=None, quiet: bool = 
               "parameters": dict(plan.base),
               "tune": {"samples": len(plan.candidates), "method": plan.method, "seed": plan.seed,
                        "parameters": list(plan.parameters), "transient": plan.run.transient}}
-    write_manifest(plan.out_dir, layout, seed=plan.seed, command=command)
+    if plan.step is not None:
+        layout["accuracy"] = plan.step.config_table()
+    write_manifest(plan.out_dir, layout, seed=plan.seed, command=command,
+                   accuracy=plan.step.describe() if plan.step is not None else None)
     if not quiet:
         best = ranked.iloc[0]
         print(f"tune {plan.example}/{plan.variant}: {len(ranked)} candidates, {outcome.computed} chunks computed, "
               f"{outcome.skipped} reused, {time.perf_counter() - started:.1f} s; best candidate "
               f"{int(best['candidate'])}: rms_z1 = {best['score']:.4g}")
+        if plan.step is not None:
+            print(plan.step.caption())
         for path, _ in written:
             print(f"wrote {path}")
         if failures:

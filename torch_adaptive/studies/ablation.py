@@ -40,6 +40,8 @@ class AblationPlan:
             parameters, then its tuned set).
         population: the sampled table (column ``plant`` and the sampled parameters).
         tasks: variant -> its chunks.
+        tuned: variant -> its tuned design set.
+        step: the :class:`~torch_adaptive.accuracy.StepChoice` of ``run.dt`` (None: not probed).
     """
 
     example: str
@@ -52,6 +54,7 @@ class AblationPlan:
     population: object
     tasks: dict = field(default_factory=dict)
     tuned: dict = field(default_factory=dict)
+    step: object = None  # the accuracy probe's StepChoice (torch_adaptive.accuracy), if the step was probed
 
     @property
     def all_tasks(self) -> list[ChunkTask]:
@@ -68,7 +71,7 @@ class AblationPlan:
 
 def plan_ablation(example: str, out_dir, *, variants=None, n_plants: int = DEFAULT_PLANTS, seed: int = 0,
                   base: dict | None = None, tuned: dict | None = None, run: StudyRun | None = None,
-                  chunk_size: int = DEFAULT_CHUNK) -> AblationPlan:
+                  chunk_size: int = DEFAULT_CHUNK, step=None) -> AblationPlan:
     """Draw the population and split each variant's run into chunks (nothing is simulated).
 
     Args:
@@ -81,6 +84,7 @@ def plan_ablation(example: str, out_dir, *, variants=None, n_plants: int = DEFAU
         tuned: variant -> design overrides applied on top of ``base`` for that variant.
         run: horizon and step (default :func:`~torch_adaptive.studies.sweep.default_run`).
         chunk_size: plants a chunk.
+        step: the StepChoice that gave ``run.dt`` (its accuracy line goes into the captions and manifest).
 
     Raises:
         ValueError: for an unknown variant, N < 1, chunk size < 1, or a parameter the example rejects.
@@ -110,7 +114,7 @@ def plan_ablation(example: str, out_dir, *, variants=None, n_plants: int = DEFAU
         per_variant[variant] = params
     out = Path(out_dir)
     config_hash = stable_hash({"population": population_spec(example).describe(), "index": "plant"})
-    plan = AblationPlan(example, variants, seed, out, run, base, per_variant, population, tuned=tuned)
+    plan = AblationPlan(example, variants, seed, out, run, base, per_variant, population, tuned=tuned, step=step)
     ranges = split_rows(n_plants, chunk_size)
     for variant in variants:
         plan.tasks[variant] = [
@@ -121,6 +125,20 @@ def plan_ablation(example: str, out_dir, *, variants=None, n_plants: int = DEFAU
                       keep_trajectory=True)
             for start, stop in ranges]
     return plan
+
+
+def probe_variant(variants) -> str:
+    """The variant whose step is probed for an ablation: ``proposed`` if it is run, else the first."""
+    variants = list(variants)
+    return "proposed" if "proposed" in variants else variants[0]
+
+
+def population_delays(example: str, n_plants: int, seed: int, base: dict | None = None) -> list[float]:
+    """tau of every plant of the population (as drawn, before any floor: the accuracy rules need tau >= dt)."""
+    from ..examples import get_example, resolve_parameters
+
+    nominal = resolve_parameters(get_example(example), dict(base or {}))
+    return [float(t) for t in sample_population(example, n_plants, seed, nominal, dt=0.0)["tau"]]
 
 
 def collect_ablation(plan: AblationPlan, outcome):
@@ -168,7 +186,7 @@ def write_ablation(plan: AblationPlan, frame, *, figures: bool = True) -> list[t
         caption = (f"Ablation on {what}, transient {plan.run.transient:g}: failure rate, mean ± std over the "
                    f"bounded plants, CVaR of rms_z1 over the worst 10 % of the bounded plants"
                    + (" (tuned sets)" if plan.tuned else ""))
-        paths = write_tables(summary, display, out / "summary", caption)
+        paths = write_tables(summary, display, out / "summary", caption, step=plan.step)
         written.append((paths["md"], f"{what}: summary a variant (mean ± std, failure rate, CVaR); "
                                      ".csv / .tex beside it"))
     if figures and len(frame):

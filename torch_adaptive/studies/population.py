@@ -10,7 +10,9 @@ configured), plants 1..N-1 are drawn independently:
   controller faces both control directions;
 * initial states: ``x0_i`` of :attr:`PopulationSpec.initial_offset` get nominal + U(-w, w), those
   of :attr:`PopulationSpec.initial_scale` nominal * U(1 - w, 1 + w);
-* the delay tau = max(nominal tau * U(0.5, 1.5), 2 dt) (the simulator's queue needs tau >= 2 dt).
+* the delay tau = max(nominal tau * U(0.5, 1.5), dt) (the simulator needs tau >= dt, spec §7; the
+  accuracy rules (:mod:`torch_adaptive.accuracy`) keep dt <= every drawn tau, so the floor never
+  binds in a study and the population does not depend on dt; ``dt = 0`` gives the drawn delays).
 
 Plant i's draws come from its own ``torch.Generator`` seeded from a hash of (seed, i), in the
 fixed order scaled, signed, initial, tau, so a plant's parameters depend only on the seed and its
@@ -90,7 +92,7 @@ def draw_plant(spec: PopulationSpec, nominal: dict, seed: int, index: int, dt: f
         nominal: spec name -> nominal value (the example's defaults updated by the configuration).
         seed: the population's seed.
         index: the plant's index (0: nominal).
-        dt: the study's step (tau >= 2 dt).
+        dt: the study's step (tau >= dt).
     """
     if index == 0:
         return {name: float(nominal[name]) for name in spec.columns}
@@ -107,7 +109,7 @@ def draw_plant(spec: PopulationSpec, nominal: dict, seed: int, index: int, dt: f
     for name, width in spec.initial_scale.items():
         out[name] = float(nominal[name]) * (1 + width * (2 * next(draws) - 1))
     lo, hi = spec.delay_range
-    out[DELAY_NAME] = max(float(nominal[DELAY_NAME]) * (lo + (hi - lo) * next(draws)), 2 * dt)
+    out[DELAY_NAME] = max(float(nominal[DELAY_NAME]) * (lo + (hi - lo) * next(draws)), dt)
     return out
 
 

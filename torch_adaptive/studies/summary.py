@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..accuracy import with_accuracy
+
 MAIN_METRICS = ("rms_z1", "rms_z1_late", "max_z1", "tv_u", "int_u2", "frac_sat", "peak_obs_err")
 CVAR_FRACTION = 0.1
 
@@ -131,8 +133,14 @@ def to_latex(display, caption: str | None = None) -> str:
     return "\n".join(lines)
 
 
-def write_tables(numeric, display, path_stem, caption: str | None = None) -> dict[str, Path]:
+def write_tables(numeric, display, path_stem, caption: str | None = None, *, step=None) -> dict[str, Path]:
     """Write ``<stem>.csv`` (the numeric table, full precision), ``<stem>.md`` and ``<stem>.tex`` (display).
+
+    Args:
+        numeric, display: the tables. path_stem: the path without suffix. caption: the tables' caption.
+        step: the :class:`~torch_adaptive.accuracy.StepChoice` the table was computed at: its accuracy line
+            ends the caption (.md, .tex), and the CSV gets the columns ``dt``, ``numerical_error`` (the
+            estimate, at ``error_dt``) and ``error_meets_rel``.
 
     Returns:
         suffix -> path.
@@ -140,6 +148,9 @@ def write_tables(numeric, display, path_stem, caption: str | None = None) -> dic
     stem = Path(path_stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
     paths = {ext: stem.with_name(f"{stem.name}.{ext}") for ext in ("md", "csv", "tex")}
+    caption = with_accuracy(caption, step)
+    if step is not None:
+        numeric = numeric.assign(dt=step.dt, numerical_error=step.error, error_meets_rel=step.meets)
     numeric.to_csv(paths["csv"], index=False, float_format="%.17g")
     paths["md"].write_text((f"{caption}\n\n" if caption else "") + display.to_markdown(index=False) + "\n")
     paths["tex"].write_text(to_latex(display, caption))

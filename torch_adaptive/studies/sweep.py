@@ -33,8 +33,10 @@ import traceback
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, Future, as_completed
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+
+from ..accuracy import default_record_every, is_multiple
 
 EXECUTORS = ("process", "thread", "serial", "dask")
 STUDY_DT = {"example1": 1e-3, "example2": 1e-2}  # spec §7: dt = 1e-2 is adequate for Example 2 studies
@@ -91,9 +93,27 @@ def default_run(example: str, t_end: float | None = None, dt: float | None = Non
     steps = round(t_end / dt)
     if steps < 1 or abs(steps * dt - t_end) > 1e-9 * max(1.0, t_end):
         raise ValueError(f"T={t_end:g}: expected a whole number of steps dt={dt:g} ({t_end / dt:g} steps)")
-    record_every = max(1, round(0.05 / dt)) * dt  # about every 0.05 time units, a multiple of dt
+    record_every = default_record_every(dt)  # the smallest multiple of dt >= 0.05
     transient = study_transient(spec.transient, t_end) if transient is None else float(transient)
     return StudyRun(t_end=t_end, dt=dt, transient=transient, record_every=record_every, path=path)
+
+
+def run_with_step(run: StudyRun, dt: float, record_every: float | None = None) -> StudyRun:
+    """``run`` at another step (e.g. the one :func:`~torch_adaptive.accuracy.choose_step` chose).
+
+    Args:
+        record_every: a given recording interval (None: the smallest multiple of dt >= 0.05).
+
+    Raises:
+        ValueError: if T is not a whole number of steps, or ``record_every`` is not a multiple of dt.
+    """
+    if not is_multiple(run.t_end, dt):
+        raise ValueError(f"T={run.t_end:g}: expected a whole number of steps dt={dt:g} ({run.t_end / dt:g} steps)")
+    if record_every is None:
+        record_every = default_record_every(dt)
+    elif not is_multiple(record_every, dt):
+        raise ValueError(f"--record-every {record_every:g}: expected a positive multiple of dt={dt:g}")
+    return replace(run, dt=float(dt), record_every=float(record_every))
 
 
 def stable_hash(payload) -> str:

@@ -146,6 +146,7 @@ class TuningPlan:
         example, variant, method, seed: what is searched, how.
         out_dir: ``OUT/<variant>``. run: horizon and step. base: the nominal overrides (config).
         candidates: the candidate table. tasks: its chunks.
+        step: the :class:`~torch_adaptive.accuracy.StepChoice` of ``run.dt`` (None: not probed).
     """
 
     example: str
@@ -157,6 +158,7 @@ class TuningPlan:
     base: dict
     candidates: object
     tasks: list[ChunkTask] = field(default_factory=list)
+    step: object = None  # the accuracy probe's StepChoice (torch_adaptive.accuracy), if the step was probed
 
     @property
     def parameters(self) -> tuple[str, ...]:
@@ -166,7 +168,7 @@ class TuningPlan:
 
 def plan_tuning(example: str, variant: str, n_samples: int, out_dir, *, seed: int = 0, method: str = "sobol",
                 base: dict | None = None, run: StudyRun | None = None, chunk_size: int | None = None,
-                workers: int = 1) -> TuningPlan:
+                workers: int = 1, step=None) -> TuningPlan:
     """Draw the candidates and split them into chunks (nothing is simulated).
 
     Args:
@@ -179,6 +181,7 @@ def plan_tuning(example: str, variant: str, n_samples: int, out_dir, *, seed: in
         run: horizon and step (default :func:`~torch_adaptive.studies.sweep.default_run`).
         chunk_size: candidates a chunk (default: ceil(N / workers), at most 128).
         workers: the executor's workers (sets the default chunk size).
+        step: the StepChoice that gave ``run.dt`` (its accuracy line goes into the caption and manifest).
     """
     from ..examples import build_example, get_example, resolve_parameters
     from .sweep import default_run
@@ -192,7 +195,7 @@ def plan_tuning(example: str, variant: str, n_samples: int, out_dir, *, seed: in
         chunk_size = max(1, min(128, math.ceil(n_samples / max(1, workers))))
     out = Path(out_dir) / variant
     config_hash = stable_hash({"space": SEARCH_SPACE, "method": method, "parameters": design_parameters(variant)})
-    plan = TuningPlan(example, variant, method, seed, out, run, base, candidates)
+    plan = TuningPlan(example, variant, method, seed, out, run, base, candidates, step=step)
     shared = {k: v for k, v in base.items() if k not in plan.parameters}
     for start, stop in split_rows(n_samples, chunk_size):
         rows = candidates.iloc[start:stop]
@@ -239,6 +242,8 @@ def write_tuning(plan: TuningPlan, ranked, *, top: int = 20) -> list[tuple[Path,
     caption = (f"Design search, {plan.example} / {plan.variant}: {len(ranked)} candidates ({plan.method}, seed "
                f"{plan.seed}; candidate 0 = the example's set), {n_ok} bounded; ranked by rms_z1 for t >= "
                f"{plan.run.transient:g} (T = {plan.run.t_end:g}, dt = {plan.run.dt:g}). Best {len(shown)} shown.")
+    if plan.step is not None:
+        caption += f" Step: {plan.step.caption()} (candidate 0)."
     md_path.write_text(caption + "\n\n" + shown.to_markdown(index=False, floatfmt=".4g") + "\n")
     config = best_config(plan, ranked)
     best_path.write_text(tomli_w.dumps(_toml_safe(config)))
