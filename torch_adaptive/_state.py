@@ -32,6 +32,16 @@ class StatefulModule(nn.Module):
     def own_state_layout(self) -> list[tuple[str, int]]:
         return [(name, getattr(self, name).shape[1]) for name in self._state_names]
 
+    def lowrank_states(self) -> dict[str, tuple]:
+        """States the integrator may carry in low-rank form (:mod:`torch_adaptive.lowrank`).
+
+        name -> (regressor, leak sigma (B,), W^0) for each weight state whose law is the sigma-modification
+        Wdot = a S - sigma (W - W^0) on a separable regressor (one with ``factors``). Such a module must
+        accept a :class:`~torch_adaptive.lowrank.LowRankStage` in place of the (B, r) view of that state and
+        then return a :class:`~torch_adaptive.lowrank.LowRankRate` as its derivative. Default: none.
+        """
+        return {}
+
     def reset_state(self) -> None:
         """Committed states back to their initial values."""
         for name in self._state_names:

@@ -79,16 +79,33 @@ class ClosedLoop(nn.Module):
         """The committed states as one ODE state, (B, N)."""
         return torch.cat([self.plant.x] + [getattr(m, name) for m, name, _ in self._layout], dim=1)
 
-    def unpack(self, state: Tensor, feature_major: bool = False) -> State:
+    def unpack(self, state: Tensor, feature_major: bool = False, skip=()) -> State:
         """Views of the ODE state by name, each (B, size).
 
         ``feature_major``: ``state`` is stored (N, B); the views are then transposed slices, so each
         per-plant signal is a contiguous row and compiled loops vectorise along the plants.
+        ``skip``: names whose rows ``state`` does not hold (the low-rank states of the fast step).
         """
         out, start = {}, 0
         for name, size in self.state_layout():
+            if name in skip:
+                continue
             out[name] = state[start:start + size].t() if feature_major else state[:, start:start + size]
             start += size
+        return out
+
+    def lowrank_states(self) -> dict[str, tuple]:
+        """name -> (regressor, leak (B,), W^0) of the states the fast step may carry in low rank (lowrank.py).
+
+        Collected from the modules' ``lowrank_states()``; none for a system that is not compilable (no_dsc's
+        forward-mode AD runs over the state dictionary and needs every state as a tensor).
+        """
+        if not self.compilable:
+            return {}
+        out = {}
+        for module in self.modules():
+            if isinstance(module, StatefulModule):
+                out.update(module.lowrank_states())
         return out
 
     def commit(self, state: Tensor) -> None:
@@ -159,7 +176,7 @@ class ClosedLoop(nn.Module):
         return self.plant.discontinuities()
 
     def evaluate(self, t: Tensor, state: Tensor, u_delayed: Tensor, feature_major: bool = False,
-                 monitor_signals: bool = True, t_hold: Tensor | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+                 monitor_signals: bool = True, t_hold: Tensor | None = None, lowrank: dict | None = None):
         """(d state / dt, signals) at one stage; pure (writes no buffer).
 
         ``state`` and the derivative are (B, N), or (N, B) with ``feature_major``. ``t_hold``: the start
@@ -167,20 +184,35 @@ class ClosedLoop(nn.Module):
         (spec §7, known discontinuities); None evaluates them at the stage time.
         ``monitor_signals=False`` (Runge-Kutta stages 2-4, whose signals nobody reads) skips the
         recording-only signals: the true transformed state X, y_ref and the observer error.
+        ``lowrank`` (the fast step, :mod:`torch_adaptive.lowrank`): name -> LowRankStage for states of
+        :meth:`lowrank_states`; ``state`` then holds only the other rows, and the return value is
+        ``(dstate, signals, rates)`` with rates: name -> LowRankRate.
         """
-        s = self.unpack(state, feature_major)
+        skip = {} if lowrank is None else lowrank
+        s = self.unpack(state, feature_major, skip)
+        s.update(skip)
         m = self._measurements(t, s, u_delayed)
         derivs, signals = self.controller.evaluate(m, s)
         derivs["x"] = self.plant.rhs(t, s["x"], u_delayed, t_hold)  # (1)
+        names = [name for name in self._names if name not in skip]
         try:
             if feature_major:
-                dstate = torch.cat([derivs[name].t() for name in self._names], dim=0)
+                dstate = torch.cat([derivs[name].t() for name in names], dim=0)
             else:
-                dstate = torch.cat([derivs[name] for name in self._names], dim=1)
+                dstate = torch.cat([derivs[name] for name in names], dim=1)
         except KeyError as err:
             raise RuntimeError(f"no derivative for state {err.args[0]!r}") from None
+        if lowrank is not None:
+            rates = {name: derivs[name] for name in lowrank}
+            if not monitor_signals:
+                return dstate, signals, rates
+            return dstate, self._monitor(t, s, m, signals), rates
         if not monitor_signals:
             return dstate, signals
+        return dstate, self._monitor(t, s, m, signals)
+
+    def _monitor(self, t: Tensor, s: State, m: Measurements, signals: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The recording-only signals (X, y_ref, the observer error) added to ``signals``."""
         x_true = self.plant.transformed_state(s["x"])  # X of Remark 1
         x_hat = signals.get("x_hat", x_true)
         y_ref, _ = self.reference(t)
@@ -188,7 +220,7 @@ class ClosedLoop(nn.Module):
             t=t.expand(self.batch), y=m.y, y_ref=y_ref.expand(self.batch), x=s["x"], x_hat=x_hat, X=x_true,
             obs_err=(x_true - x_hat).abs().amax(dim=1),
         )
-        return dstate, signals
+        return signals
 
     def pushed_signal(self, signals: dict[str, Tensor]) -> Tensor:
         """The value stored in the delay queue at a grid point: the saturated u (spec §13)."""

@@ -8,6 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from ._state import State, StatefulModule, full
+from .lowrank import LowRankRate, LowRankStage
 from .observer import ObserverApproximations
 from .rbf import GridRBF, RBFApproximator, sigma_modification
 
@@ -43,6 +44,12 @@ class IntegralDelayCompensator(StatefulModule):
             self.register_buffer("adapt_gain", adapt_gain.clone())  # gamma_S
             self.register_buffer("leak", leak.clone())  # sigma
 
+    def lowrank_states(self) -> dict[str, tuple]:
+        """W_S (74) is a sigma-modified network on a separable grid: the integrator may carry it in low rank."""
+        if self.residual != "network" or not self.net.regressor.separable:
+            return {}
+        return {"w_delay_comp": (self.net.regressor, self.leak, self.net.weights_ref)}
+
     def integral(self, s: State) -> Tensor:
         return s["delay_integral"][:, 0]
 
@@ -68,13 +75,19 @@ class IntegralDelayCompensator(StatefulModule):
             s_dot = (grad * z_dot[:, None, :]).sum(-1)  # dS_H/dt, (B, r)
             return (w_input_gain * s_dot).sum(-1) * integral, None  # W_H^T Sdot_H I
         psi = torch.cat([y[:, None], s["x_hat"][:, 1:n], h_hat[:, None], integral[:, None]], dim=1)  # (R3)
+        weights = s["w_delay_comp"]
+        if isinstance(weights, LowRankStage):  # the integrator's low-rank stage value (lowrank.py)
+            factors = self.net.regressor.factors(psi)  # S_S(psi) = s_1 (x) ... (x) s_{n+2}, each (q, B)
+            return weights.dot(factors), factors  # W_S^T S_S (66)
         basis = self.net.regressor.basis(psi)  # S_S(psi), (B, 4^(n+2))
-        return self.net(s["w_delay_comp"], basis), basis  # W_S^T S_S (66)
+        return self.net(weights, basis), basis  # W_S^T S_S (66)
 
     def derivatives(self, z_n: Tensor, basis: Tensor | None, u: Tensor, u_delayed: Tensor, taudot: Tensor,
                     s: State) -> State:
         derivs = {"delay_integral": (u - (1 - taudot) * u_delayed)[:, None]}  # Idot
-        if self.residual == "network":
+        if self.residual == "network" and isinstance(s["w_delay_comp"], LowRankStage):
+            derivs["w_delay_comp"] = LowRankRate(self.adapt_gain * z_n, basis)  # (74); -sigma (W_S - W^0) implied
+        elif self.residual == "network":
             derivs["w_delay_comp"] = sigma_modification(s["w_delay_comp"], basis, z_n, self.adapt_gain, self.leak,
                                                         self.net.weights_ref)  # (74)
         return derivs

@@ -55,13 +55,17 @@ def separable_grid_basis(z: Tensor, axes: list[Tensor], width: float | Tensor) -
     Returns:
         The basis S(Z), (B, prod q_i).
     """
-    w = torch.as_tensor(width, dtype=z.dtype, device=z.device)
     batch = z.shape[0]
     basis = None
-    for q, axis in enumerate(axes):
-        factor = torch.exp(-((z[:, q][None, :] - axis[:, None]) ** 2) / w**2)  # (q_i, B), eq. (8)
+    for factor in separable_grid_factors(z, axes, width):
         basis = factor if basis is None else (basis[:, None, :] * factor[None, :, :]).reshape(-1, batch)
     return basis.t()
+
+
+def separable_grid_factors(z: Tensor, axes: list[Tensor], width: float | Tensor) -> list[Tensor]:
+    """The per-axis factors of :func:`separable_grid_basis`: s_q(z_q) = exp(-(z_q - c_q)^2 / w^2), each (q_i, B)."""
+    w = torch.as_tensor(width, dtype=z.dtype, device=z.device)
+    return [torch.exp(-((z[:, q][None, :] - axis[:, None]) ** 2) / w**2) for q, axis in enumerate(axes)]  # eq. (8)
 
 
 class GaussianRegressor(nn.Module):
@@ -138,6 +142,10 @@ class GridRBF(GaussianRegressor):
         if self.separable:
             return separable_grid_basis(z, [self.axis] * self.inputs, self.width)
         return gaussian_basis(z, self.centers, self.width)
+
+    def factors(self, z: Tensor) -> list[Tensor]:
+        """The separable factors of S(Z): S = s_1(z_1) (x) ... (x) s_m(z_m), each (q, B) (feature-major)."""
+        return separable_grid_factors(z, [self.axis] * self.inputs, self.width)
 
 
 class CenteredRBF(GaussianRegressor):

@@ -47,6 +47,7 @@ import torchdiffeq
 from torch import Tensor
 
 from .delay import DelayLine, check_delay_on_grid, read_queue
+from .lowrank import LowRankStage, coefficient_rate, materialise
 from .metrics import METRIC_SIGNALS, MetricWindows, OnlineMetrics, metric_result, metric_state, metric_update
 from .results import SimResult
 
@@ -57,12 +58,16 @@ DEFAULT_RECORD = ("y", "y_ref", "v", "u", "x", "x_hat", "zeta", "nussbaum", "lam
 # "auto" compiles when the eager loop would take longer than a warm compile (~5-10 s): measured eager cost of
 # W2 ~3 ms a step at B = 1 plus ~33 us a plant-step
 EAGER_STEP_S, EAGER_PLANT_STEP_S, AUTO_COMPILE_ABOVE_S = 3e-3, 3.3e-5, 12.0
-COMPILED_PLANT_STEP_S = 6e-6  # measured cost of a W2 plant-step on the compiled path (one thread, B = 1024)
+COMPILED_PLANT_STEP_S = 4e-6  # measured cost of a W2 plant-step, compiled path (one thread, B = 1024, low-rank W_S)
 CHUNK_STEPS = 200  # about this many steps per compiled call
 RECORD_ROWS = 8  # at most this many recorded grid points per compiled call
 COMPILE_OPTIONS = {"cpp_wrapper": True}
 DEFAULT_RECORD_EVERY = 0.05  # record_every="auto": the smallest multiple of dt at least this long
 PROGRESS_MIN_STEPS = 2000  # progress=None shows a bar on runs at least this long, on a terminal
+# the fused/compiled step carries the states a system declares in ``lowrank_states()`` (sigma-modified networks
+# on separable bases, e.g. W_S (74)) in low rank (torch_adaptive.lowrank); False: every state dense
+LOWRANK_NETWORKS = True
+STAGES = {"euler": 1, "midpoint": 2, "rk4": 4}
 
 
 def _grid(t_end: float, dt: float, dtype: torch.dtype, device, t_start: float = 0.0) -> tuple[int, Tensor]:
@@ -154,6 +159,32 @@ class StepConfig:
     present: tuple[str, ...]  # metric signals the system produces
     record: tuple[str, ...]  # signals recorded (in the order of the packed record rows)
     capacity: int  # queue slots L
+    lowrank: bool = False  # carry the system's lowrank_states() in low rank (LOWRANK_NETWORKS)
+
+
+@dataclass(frozen=True)
+class _LowRankRows:
+    """One low-rank state of the fused step: its rows [start, start + size) of the (N, B) state."""
+
+    name: str
+    start: int
+    size: int
+    leak: Tensor  # sigma, (B,)
+    weights_ref: float  # W^0
+
+
+def _lowrank_rows(system, cfg: StepConfig) -> list[_LowRankRows]:
+    """The low-rank states of the system (in state order), [] when off or not supported (feature-major only)."""
+    if not (cfg.lowrank and getattr(system, "supports_feature_major", False) and hasattr(system, "lowrank_states")):
+        return []
+    declared = system.lowrank_states()
+    out, start = [], 0
+    for name, size in system.state_layout():
+        if name in declared:
+            _, leak, weights_ref = declared[name]
+            out.append(_LowRankRows(name, start, size, leak, float(weights_ref)))
+        start += size
+    return out
 
 
 def _make_step(system, queue: DelayLine, cfg: StepConfig):
@@ -178,6 +209,10 @@ def _make_step(system, queue: DelayLine, cfg: StepConfig):
         d, signals = system.evaluate(t, state_fm.t(), u_delayed, **kwargs)  # a plain system: (B, N) views
         return d.t(), signals
 
+    lowrank = _lowrank_rows(system, cfg)
+    if lowrank:
+        return _make_lowrank_step(system, queue, cfg, lowrank)
+
     def step(k: Tensor, t_start: Tensor, windows: MetricWindows, state_fm: Tensor, samples: Tensor, count: Tensor,
              active: Tensor, t_div: Tensor, metrics: dict[str, Tensor]):
         steps_done = k.to(state_fm.dtype)
@@ -201,6 +236,95 @@ def _make_step(system, queue: DelayLine, cfg: StepConfig):
         slot = torch.remainder(count, capacity).reshape(1)
         samples = samples.index_copy(1, slot, pending[:, None])  # push u(t_k) (spec §7)
         newly = _diverged(new_state.t(), cfg.bound) & active  # freeze at the state at t_k, flag at t_{k+1}
+        new_state = torch.where(newly[None, :], state_fm, new_state)
+        t_div = torch.where(newly, t1.expand_as(t_div), t_div)
+        return new_state, samples, count + 1, active & ~newly, t_div, metrics, signals
+
+    return step
+
+
+def _make_lowrank_step(system, queue: DelayLine, cfg: StepConfig, lowrank: list[_LowRankRows]):
+    """:func:`_make_step` with the ``lowrank`` states out of the dense Runge-Kutta combination (lowrank.py).
+
+    The tableau runs on the other rows plus, per low-rank state, the J + 1 coefficient rows (c, beta_1..beta_J)
+    of W_stage = W_k + c (W_k - W^0) + sum_j beta_j S_j (J: the method's stages), which start at 0 each step;
+    stage j's regressor factors are kept, and W_{k+1} is materialised once from the end coefficients. Same
+    interface, queue scheme, metrics, divergence check and freezing as the dense step (a frozen plant's
+    coefficients stay exactly 0, so its weights stay bit for bit).
+    """
+    history, rows, dt = queue.history, queue._rows, cfg.dt
+    capacity = cfg.capacity
+    stage_kwargs = _stage_kwargs(system)
+    slots = STAGES[cfg.method]
+    total = sum(size for _, size in system.state_layout())
+    dense_slices, start = [], 0  # (start, stop) of the rows carried dense, in state order
+    for block in lowrank:
+        if block.start > start:
+            dense_slices.append((start, block.start))
+        start = block.start + block.size
+    if total > start:
+        dense_slices.append((start, total))
+    dense_rows = sum(stop - begin for begin, stop in dense_slices)
+
+    def step(k: Tensor, t_start: Tensor, windows: MetricWindows, state_fm: Tensor, samples: Tensor, count: Tensor,
+             active: Tensor, t_div: Tensor, metrics: dict[str, Tensor]):
+        steps_done = k.to(state_fm.dtype)
+        t0 = t_start + steps_done * dt  # t_k = t_0 + k dt, 0-d (the grid's formula)
+        t1 = t_start + (steps_done + 1) * dt
+        bases = [state_fm[b.start:b.start + b.size] for b in lowrank]  # W_k, (r, B) each
+        factors: list[list[list[Tensor]]] = [[] for _ in lowrank]  # per state, per stage: the basis factors
+
+        def read(t: Tensor, pending: Tensor | None) -> Tensor:
+            return read_queue(samples, count, history, rows, dt, t - system.delay(t), pending)  # u(t - tau)
+
+        def evaluate(t: Tensor, y: Tensor, u_delayed: Tensor, stage: bool):
+            index = len(factors[0])  # 0-based stage of this evaluation
+            coefficients = [y[dense_rows + i * (slots + 1):dense_rows + (i + 1) * (slots + 1)]
+                            for i in range(len(lowrank))]  # (1 + J, B) each
+            stages = {
+                b.name: LowRankStage(bases[i], b.weights_ref, None if index == 0 else coefficients[i][0],
+                                     [(coefficients[i][1 + j], factors[i][j]) for j in range(index)])
+                for i, b in enumerate(lowrank)}
+            kwargs = dict(_hold_kwargs(system, cfg.discontinuity, t0), **(stage_kwargs if stage else {}))
+            d, signals, rates = system.evaluate(t, y[:dense_rows], u_delayed, feature_major=True, lowrank=stages,
+                                                **kwargs)
+            parts = [d]
+            for i, b in enumerate(lowrank):
+                rate = rates[b.name]
+                factors[i].append(rate.factors)
+                parts.append(coefficient_rate(rate, coefficients[i], b.leak, index))  # (74) on (c, beta)
+            return torch.cat(parts, dim=0), signals
+
+        y0 = torch.cat([state_fm[begin:stop] for begin, stop in dense_slices]
+                       + [state_fm.new_zeros(slots + 1, state_fm.shape[1]) for _ in lowrank], dim=0)
+        d0, signals = evaluate(t0, y0, read(t0, None), stage=False)
+        pending = system.pushed_signal(signals)  # u(t_k), pushed after the step
+        metrics = metric_update(metrics, {n: signals[n] for n in cfg.present}, steps_done * dt, active,
+                                windows)  # at t_k - t_0
+
+        def f(t: Tensor, y: Tensor) -> Tensor:
+            d, _ = evaluate(t, y, read(t, pending), stage=True)
+            return torch.where(active[None, :], d, torch.zeros_like(d))
+
+        k1 = torch.where(active[None, :], d0, torch.zeros_like(d0))
+        y1 = _rk_step(f, cfg.method, t0, t1, y0, k1)
+        parts, offset, position = [], 0, 0
+        for i, b in enumerate(lowrank):  # reassemble the (N, B) state in state order
+            while offset < len(dense_slices) and dense_slices[offset][0] < b.start:
+                begin, stop = dense_slices[offset]
+                parts.append(y1[position:position + stop - begin])
+                position += stop - begin
+                offset += 1
+            end = y1[dense_rows + i * (slots + 1):dense_rows + (i + 1) * (slots + 1)]  # (c, beta_1..beta_J)
+            parts.append(materialise(bases[i], b.weights_ref, end, factors[i]))  # W_{k+1}
+        for begin, stop in dense_slices[offset:]:
+            parts.append(y1[position:position + stop - begin])
+            position += stop - begin
+        new_state = torch.cat(parts, dim=0)
+        slot = torch.remainder(count, capacity).reshape(1)
+        samples = samples.index_copy(1, slot, pending[:, None])  # push u(t_k) (spec §7)
+        # as _diverged (NaN propagates through amax and fails the comparison), one reduction cheaper when compiled
+        newly = ~(new_state.abs().amax(dim=0) <= cfg.bound) & active  # freeze at the state at t_k, flag at t_{k+1}
         new_state = torch.where(newly[None, :], state_fm, new_state)
         t_div = torch.where(newly, t1.expand_as(t_div), t_div)
         return new_state, samples, count + 1, active & ~newly, t_div, metrics, signals
@@ -439,7 +563,8 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
     shapes = {n: tuple(probe_signals[n].shape) for n in names}
     present = tuple(n for n in METRIC_SIGNALS if n in probe_signals)
     windows = MetricWindows(dt, float(transient), 0.75 * t_end, present)
-    cfg = StepConfig(method, float(dt), float(bound), discontinuity, present, names, queue.capacity)
+    cfg = StepConfig(method, float(dt), float(bound), discontinuity, present, names, queue.capacity,
+                     lowrank=bool(LOWRANK_NETWORKS))
     step = _make_step(system, queue, cfg)
     t_start = grid[0]
     # feature-major (N, B), row-major strides even for B = 1 (.contiguous() would keep the (1, N) strides)
