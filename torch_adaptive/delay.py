@@ -109,17 +109,24 @@ class DelayLine(nn.Module):
         dt: the grid step.
         max_delay: the largest delay to serve; L = ceil(max_delay / dt) + 3 slots.
         history: u_pre, the value of u before t = 0 (scalar or (B,)).
+        capacity: slots L (default: ceil(max_delay / dt) + 3, the fewest that serve the delay); more slots
+            change nothing but the buffer's shape (the simulator rounds L up so that one compiled step
+            serves many steps dt).
     """
 
     def __init__(self, batch: int, dt: float, max_delay: float, history=0.0,
-                 dtype: torch.dtype = torch.float64, device=None) -> None:
+                 dtype: torch.dtype = torch.float64, device=None, capacity: int | None = None) -> None:
         super().__init__()
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt: expected a positive finite step, got {dt!r}")
         if not (max_delay >= 0 and math.isfinite(max_delay)):
             raise ValueError(f"max_delay: expected a finite delay >= 0, got {max_delay!r}")
         self.dt = float(dt)
-        self.capacity = int(math.ceil(max_delay / dt)) + 3
+        needed = int(math.ceil(max_delay / dt)) + 3
+        if capacity is not None and capacity < needed:
+            raise ValueError(f"capacity: expected at least {needed} slots for max_delay={max_delay}, dt={dt}, "
+                             f"got {capacity}")
+        self.capacity = needed if capacity is None else int(capacity)
         u_pre = torch.as_tensor(history, dtype=dtype, device=device).expand(batch).clone()
         self.register_buffer("history", u_pre)  # (B,)
         self.register_buffer("samples", u_pre[:, None].repeat(1, self.capacity))  # (B, L)

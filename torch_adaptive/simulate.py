@@ -59,6 +59,7 @@ DEFAULT_RECORD = ("y", "y_ref", "v", "u", "x", "x_hat", "zeta", "nussbaum", "lam
 # W2 ~3 ms a step at B = 1 plus ~33 us a plant-step
 EAGER_STEP_S, EAGER_PLANT_STEP_S, AUTO_COMPILE_ABOVE_S = 3e-3, 3.3e-5, 12.0
 COMPILED_PLANT_STEP_S = 4e-6  # measured cost of a W2 plant-step, compiled path (one thread, B = 1024, low-rank W_S)
+MIN_QUEUE_SLOTS = 128  # the queue's length is a power of two, at least this (queue_slots)
 CHUNK_STEPS = 200  # about this many steps per compiled call
 RECORD_ROWS = 8  # at most this many recorded grid points per compiled call
 COMPILE_OPTIONS = {"cpp_wrapper": True}
@@ -79,6 +80,13 @@ def _grid(t_end: float, dt: float, dtype: torch.dtype, device, t_start: float = 
     if steps < 1 or abs(steps * dt - t_end) > 1e-9 * max(1.0, t_end):
         raise ValueError(f"t_end: expected a whole number of steps dt={dt}, got t_end={t_end} ({t_end / dt} steps)")
     return steps, t_start + torch.arange(steps + 1, dtype=dtype, device=device) * dt  # t_k = t_0 + k dt
+
+
+def queue_slots(max_delay: float, dt: float) -> int:
+    """Slots of the run's delay queue: the fewest that serve the delay, rounded up to a power of two (>= 128),
+    so that runs at different steps share one compiled step (its shapes)."""
+    needed = int(math.ceil(max_delay / dt)) + 3
+    return max(MIN_QUEUE_SLOTS, 1 << (needed - 1).bit_length())
 
 
 def check_discontinuities(system, dt: float, t_start: float, t_end: float) -> None:
@@ -148,12 +156,12 @@ def intra_op_threads(threads: int | None):
 class StepConfig:
     """The static constants of a run's step (with the system and the shapes: the compiled step's cache key).
 
-    The clock t_0 and the metric windows are tensors passed at run time, so runs of other horizons,
-    transients or warm starts reuse one compiled step.
+    The step dt, the clock t_0 and the metric windows are tensors passed at run time, and the queue's
+    length is rounded up (:func:`queue_slots`), so runs of other steps, horizons, transients or warm
+    starts reuse one compiled step.
     """
 
     method: str
-    dt: float
     bound: float
     discontinuity: str
     present: tuple[str, ...]  # metric signals the system produces
@@ -197,7 +205,7 @@ def _make_step(system, queue: DelayLine, cfg: StepConfig):
     feature-major, (N, B): every per-plant signal is a contiguous row, so compiled loops vectorise along
     the plants.
     """
-    history, rows, dt = queue.history, queue._rows, cfg.dt
+    history, rows = queue.history, queue._rows
     capacity = cfg.capacity
     stage_kwargs = _stage_kwargs(system)
     feature_major = getattr(system, "supports_feature_major", False)
@@ -215,6 +223,7 @@ def _make_step(system, queue: DelayLine, cfg: StepConfig):
 
     def step(k: Tensor, t_start: Tensor, windows: MetricWindows, state_fm: Tensor, samples: Tensor, count: Tensor,
              active: Tensor, t_div: Tensor, metrics: dict[str, Tensor]):
+        dt = windows.dt  # the step, a float or a 0-d tensor
         steps_done = k.to(state_fm.dtype)
         t0 = t_start + steps_done * dt  # t_k = t_0 + k dt, 0-d (the grid's formula)
         t1 = t_start + (steps_done + 1) * dt
@@ -252,7 +261,7 @@ def _make_lowrank_step(system, queue: DelayLine, cfg: StepConfig, lowrank: list[
     interface, queue scheme, metrics, divergence check and freezing as the dense step (a frozen plant's
     coefficients stay exactly 0, so its weights stay bit for bit).
     """
-    history, rows, dt = queue.history, queue._rows, cfg.dt
+    history, rows = queue.history, queue._rows
     capacity = cfg.capacity
     stage_kwargs = _stage_kwargs(system)
     slots = STAGES[cfg.method]
@@ -268,6 +277,7 @@ def _make_lowrank_step(system, queue: DelayLine, cfg: StepConfig, lowrank: list[
 
     def step(k: Tensor, t_start: Tensor, windows: MetricWindows, state_fm: Tensor, samples: Tensor, count: Tensor,
              active: Tensor, t_div: Tensor, metrics: dict[str, Tensor]):
+        dt = windows.dt  # the step, a float or a 0-d tensor
         steps_done = k.to(state_fm.dtype)
         t0 = t_start + steps_done * dt  # t_k = t_0 + k dt, 0-d (the grid's formula)
         t1 = t_start + (steps_done + 1) * dt
@@ -352,7 +362,8 @@ def _unpack_record(block: Tensor, shapes: dict[str, tuple]) -> dict[str, Tensor]
 def _compiled_chunk(system, step, cfg: StepConfig, rows: int, metric_keys: tuple[str, ...], shapes: tuple):
     """Many steps per call as a ``torch.compile``'d ``while_loop`` (cached on the system).
 
-    ``run(n, k0, stride, t_start, transient, late_start, state_fm, samples, count, active, t_div, rec, *metrics)``
+    ``run(n, k0, stride, dt, t_start, transient, late_start, state_fm, samples, count, active, t_div, rec,
+    *metrics)``
     runs steps k0 .. k0 + n - 1 and writes the packed stage-1 signals of every step k with k % stride == 0
     into row (k - k0) // stride of the (rows + 1, W, B) block ``rec`` (the last row is scratch): the
     caller picks n so that at most ``rows`` such steps fall in one call.
@@ -364,9 +375,9 @@ def _compiled_chunk(system, step, cfg: StepConfig, rows: int, metric_keys: tuple
     if key in cache:
         return cache[key]
 
-    def run(n, k0, stride, t_start, transient, late_start, state_fm, samples, count, active, t_div, rec,
+    def run(n, k0, stride, dt, t_start, transient, late_start, state_fm, samples, count, active, t_div, rec,
             *metric_values):
-        windows = MetricWindows(cfg.dt, transient, late_start, cfg.present)
+        windows = MetricWindows(dt, transient, late_start, cfg.present)
 
         def body(i, n, state_fm, samples, count, active, t_div, rec, *metric_values):
             k = k0 + i
@@ -492,7 +503,8 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
     elif path == "compiled" and not getattr(system, "compilable", True):
         raise ValueError("path: 'compiled' is not available for this system (no_dsc's nested forward-mode AD "
                          "cannot be traced by torch.compile); use 'fused' or 'auto'")
-    queue = DelayLine(system.batch, dt, system.delay.max_delay, system.history, dtype=dtype, device=device)
+    queue = DelayLine(system.batch, dt, system.delay.max_delay, system.history, dtype=dtype, device=device,
+                      capacity=queue_slots(system.delay.max_delay, dt))
     check_delay_on_grid(system.delay, grid, dt, queue.capacity)
     workers = _resolve_workers(workers, system, path, steps)
     if workers > 1:  # every input is valid: split the plants over processes
@@ -563,7 +575,7 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
     shapes = {n: tuple(probe_signals[n].shape) for n in names}
     present = tuple(n for n in METRIC_SIGNALS if n in probe_signals)
     windows = MetricWindows(dt, float(transient), 0.75 * t_end, present)
-    cfg = StepConfig(method, float(dt), float(bound), discontinuity, present, names, queue.capacity,
+    cfg = StepConfig(method, float(bound), discontinuity, present, names, queue.capacity,
                      lowrank=bool(LOWRANK_NETWORKS))
     step = _make_step(system, queue, cfg)
     t_start = grid[0]
@@ -585,13 +597,14 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
         # steps a call: a multiple of the stride holding at most RECORD_ROWS recorded steps, or (sparse
         # recording) at most one stride
         chunk = stride * max(1, min(RECORD_ROWS, CHUNK_STEPS // stride)) if stride <= CHUNK_STEPS else CHUNK_STEPS
-        scalars = dict(stride=torch.tensor(stride), t_start=t_start, transient=torch.tensor(float(transient), dtype=dtype),
+        scalars = dict(stride=torch.tensor(stride), dt=torch.tensor(float(dt), dtype=dtype), t_start=t_start,
+                       transient=torch.tensor(float(transient), dtype=dtype),
                        late_start=torch.tensor(0.75 * t_end, dtype=dtype))
         path = "compiled"
         while k < steps:
             n = min(chunk, steps - k)
             try:
-                out = runner(torch.tensor(n), torch.tensor(k), scalars["stride"], scalars["t_start"],
+                out = runner(torch.tensor(n), torch.tensor(k), scalars["stride"], scalars["dt"], scalars["t_start"],
                              scalars["transient"], scalars["late_start"], state_fm, samples, count, active, t_div,
                              rec, *(metrics[key] for key in keys))
             except Exception as err:
