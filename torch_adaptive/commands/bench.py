@@ -1,21 +1,37 @@
-"""``torch-adaptive bench``: the Speed benchmarks, written to ``reports/benchmarks.md``."""
+"""``torch-adaptive bench``: the Speed benchmarks, written to ``<out>/benchmarks.md`` (default ``reports/``).
+
+    torch-adaptive bench [--quick] [--out DIR]
+
+Work-precision diagrams of both examples (error of the reported metrics against a tight reference vs
+wall seconds per plant: the library at B = 1024 and B = 1, scipy one plant at a time, the numpy
+implementation), the targets of the Speed issue, W2 throughput, memory and the explosion of complexity
+(:mod:`torch_adaptive.bench`). ``--quick`` (CI): the same code path on tiny sizes, under 2 minutes.
+"""
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser("bench", help="run the speed benchmarks (W2 scaling, baselines, memory, "
-                                                 "complexity, float32) and write benchmarks.md/.csv/.png")
-    parser.add_argument("--out", type=Path, default=Path("reports"), help="output folder (default: reports)")
-    parser.add_argument("--quick", action="store_true", help="short horizons and small batches (CI)")
+    """Add the ``bench`` parser."""
+    parser = subparsers.add_parser("bench", help="run the speed benchmarks (work-precision of both examples, "
+                                                 "targets, W2 throughput, memory, complexity) and write "
+                                                 "benchmarks.md/.csv and figures",
+                                   description=__doc__.split("\n\n")[0],
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=Path("reports"), metavar="DIR",
+                        help="output folder, created if needed (default: reports)")
+    parser.add_argument("--quick", action="store_true", help="tiny sizes, the same code path (CI, < 2 min)")
     parser.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from ..bench import run_benchmarks
+    """Check ``--out`` (a ValueError naming it), run the benchmarks, print the report's path; return 0."""
+    from ..bench import check_out_dir, run_benchmarks
 
+    check_out_dir(args.out)  # before any work
     path = run_benchmarks(args.out, quick=args.quick, progress=True)
     print(f"wrote {path}")
     return 0
