@@ -98,7 +98,7 @@ def simulate_in_processes(system, workers: int, kwargs: dict):
         jobs.append((proc, parent))
     results, histories = [], []
     try:
-        for proc, conn in jobs:
+        for _proc, conn in jobs:
             status, payload, history = torch.load(io.BytesIO(conn.recv_bytes()), weights_only=False)
             if status != "ok":
                 raise RuntimeError(f"simulate: a worker process failed:\n{payload}")

@@ -622,13 +622,13 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
             bar.advance(n)
     if runner is None:
         rows = []
-        for k in range(k, steps):
+        for j in range(k, steps):
             state_fm, samples, count, active, t_div, metrics, signals = step(
-                torch.tensor(k), t_start, windows, state_fm, samples, count, active, t_div, metrics)
-            if k % stride == 0:
+                torch.tensor(j), t_start, windows, state_fm, samples, count, active, t_div, metrics)
+            if j % stride == 0:
                 rows.append(_pack_record(signals, names))
-            if k % 200 == 0:
-                bar.advance(min(200, steps - k))
+            if j % 200 == 0:
+                bar.advance(min(200, steps - j))
         if rows:
             blocks.append(torch.stack(rows))
     queue.samples.copy_(samples)
