@@ -130,7 +130,7 @@ def test_diverging_plant_frozen_neighbours_bitwise(path):
     assert r_ok.bounded.all()
     t_div = r.t_div[1].item()
     k = round(t_div / 2e-3)
-    assert 1 < k < 100
+    assert k > 1 and k < 100  # diverges within the run, after its first step
     assert torch.isfinite(r.final_state[1]).all() and r.final_state[1].abs().max() <= 1e6
     # frozen at its state at t_div - dt, every state (W_S's 256 rows included) bit for bit
     before = run(kr, (k - 1) * 2e-3)
