@@ -63,6 +63,7 @@ MIN_QUEUE_SLOTS = 128  # the queue's length is a power of two, at least this (qu
 CHUNK_STEPS = 200  # about this many steps per compiled call
 RECORD_ROWS = 8  # at most this many recorded grid points per compiled call
 COMPILE_OPTIONS = {"cpp_wrapper": True}
+COMPILED_LOOP = "python"  # "python": one compiled step a call (cacheable); "while_loop": n a call
 DEFAULT_RECORD_EVERY = 0.05  # record_every="auto": the smallest multiple of dt at least this long
 PROGRESS_MIN_STEPS = 2000  # progress=None shows a bar on runs at least this long, on a terminal
 # the fused/compiled step carries the states a system declares in ``lowrank_states()`` (sigma-modified networks
@@ -360,20 +361,60 @@ def _unpack_record(block: Tensor, shapes: dict[str, tuple]) -> dict[str, Tensor]
 
 
 def _compiled_chunk(system, step, cfg: StepConfig, rows: int, metric_keys: tuple[str, ...], shapes: tuple):
-    """Many steps per call as a ``torch.compile``'d ``while_loop`` (cached on the system).
+    """Many steps per call of a ``torch.compile``'d step (cached on the system).
 
     ``run(n, k0, stride, dt, t_start, transient, late_start, state_fm, samples, count, active, t_div, rec,
-    *metrics)``
-    runs steps k0 .. k0 + n - 1 and writes the packed stage-1 signals of every step k with k % stride == 0
-    into row (k - k0) // stride of the (rows + 1, W, B) block ``rec`` (the last row is scratch): the
-    caller picks n so that at most ``rows`` such steps fall in one call.
-    """
-    from torch._higher_order_ops.while_loop import while_loop
+    *metrics)`` runs steps k0 .. k0 + n - 1 and writes the packed stage-1 signals of every step k with
+    k % stride == 0 into row (k - k0) // stride of a (rows + 1, W, B) block like ``rec`` (the last row is
+    scratch): the caller picks n so that at most ``rows`` such steps fall in one call.
 
+    :data:`COMPILED_LOOP` ``"python"`` (default): one compiled step a call, driven from Python (~0.1-0.3 ms of
+    overhead a step; the compiled graph goes into inductor's on-disk FX graph cache, so a new process
+    compiles in seconds). ``"while_loop"``: the n steps inside the compiled graph (no per-step overhead, but
+    inductor does not cache graphs with a while_loop: every process compiles from scratch, ~1-2 min).
+    """
     cache = system.__dict__.setdefault("_compiled_chunks", {})
-    key = (cfg, rows, metric_keys, shapes)
+    key = (cfg, rows, metric_keys, shapes, COMPILED_LOOP)
     if key in cache:
         return cache[key]
+    if COMPILED_LOOP == "while_loop":
+        cache[key] = _while_loop_chunk(step, cfg, rows, metric_keys)
+        return cache[key]
+
+    def one(k, dt, t_start, transient, late_start, state_fm, samples, count, active, t_div, *metric_values):
+        windows = MetricWindows(dt, transient, late_start, cfg.present)
+        metrics = dict(zip(metric_keys, metric_values))
+        state_fm, samples, count, active, t_div, metrics, signals = step(
+            k, t_start, windows, state_fm, samples, count, active, t_div, metrics)
+        return (state_fm, samples, count, active, t_div, _pack_record(signals, cfg.record),
+                *(metrics[key] for key in metric_keys))
+
+    compiled = torch.compile(one, fullgraph=True, dynamic=False, options=COMPILE_OPTIONS)
+    calls = [0]
+
+    def run(n, k0, stride, dt, t_start, transient, late_start, state_fm, samples, count, active, t_div, rec,
+            *metric_values):
+        first, every = int(k0), int(stride)
+        out_rec = torch.empty_like(rec)
+        for i in range(int(n)):
+            # after the first (guarded, compiling) calls every call has the same shapes, strides, dtypes and
+            # closure: skip the guards (torch.compiler.set_stance)
+            with torch.compiler.set_stance(skip_guard_eval_unsafe=calls[0] > 1):
+                state_fm, samples, count, active, t_div, row, *metric_values = compiled(
+                    torch.tensor(first + i), dt, t_start, transient, late_start, state_fm, samples, count, active,
+                    t_div, *metric_values)
+            calls[0] += 1
+            if (first + i) % every == 0:
+                out_rec[i // every] = row
+        return (n, n, state_fm, samples, count, active, t_div, out_rec, *metric_values)
+
+    cache[key] = run
+    return run
+
+
+def _while_loop_chunk(step, cfg: StepConfig, rows: int, metric_keys: tuple[str, ...]):
+    """:func:`_compiled_chunk`'s ``run`` as one compiled ``while_loop`` over the steps."""
+    from torch._higher_order_ops.while_loop import while_loop
 
     def run(n, k0, stride, dt, t_start, transient, late_start, state_fm, samples, count, active, t_div, rec,
             *metric_values):
@@ -396,8 +437,7 @@ def _compiled_chunk(system, step, cfg: StepConfig, rows: int, metric_keys: tuple
         i = torch.zeros_like(n)
         return while_loop(cond, body, (i, n, state_fm, samples, count, active, t_div, rec, *metric_values))
 
-    cache[key] = torch.compile(run, fullgraph=True, dynamic=False, options=COMPILE_OPTIONS)
-    return cache[key]
+    return torch.compile(run, fullgraph=True, dynamic=False, options=COMPILE_OPTIONS)
 
 
 def _resolve_workers(workers, system, path: str, steps: int) -> int:
