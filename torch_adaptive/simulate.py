@@ -19,9 +19,9 @@ load step) are evaluated at the step's start t_k at every stage of the step (``d
   from its ``callback_step`` hook (which re-evaluates the system at t_k: one extra evaluation a step);
 * ``path="fused"``: the same tableau in a loop of our own that reuses the stage-1 evaluation; one
   pure function does a whole step (stages, queue push, metrics, divergence check);
-* ``path="compiled"``: that step through ``torch.compile``, many steps per compiled call (a
-  ``while_loop``), so the per-step Python overhead is gone; it falls back to ``"fused"`` with a
-  warning where the compiler toolchain is missing.
+* ``path="compiled"``: that step through ``torch.compile`` (one compiled step a call, cached on disk;
+  or, with :data:`COMPILED_LOOP` = ``"while_loop"``, many steps a call, not cacheable); it falls back to
+  ``"fused"`` with a warning where the compiler toolchain is missing.
 
 After each step a plant whose state is non-finite or exceeds ``divergence_bound`` is frozen at
 its last finite state (its derivative is masked to exactly 0) and flagged with its divergence time;
