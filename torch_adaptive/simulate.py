@@ -394,19 +394,26 @@ def _compiled_chunk(system, step, cfg: StepConfig, rows: int, metric_keys: tuple
 
     def run(n, k0, stride, dt, t_start, transient, late_start, state_fm, samples, count, active, t_div, rec,
             *metric_values):
-        first, every = int(k0), int(stride)
+        first, every, total = int(k0), int(stride), int(n)
         out_rec = torch.empty_like(rec)
-        for i in range(int(n)):
-            # after the first (guarded, compiling) calls every call has the same shapes, strides, dtypes and
-            # closure: skip the guards (torch.compiler.set_stance)
-            with torch.compiler.set_stance(skip_guard_eval_unsafe=calls[0] > 1):
-                state_fm, samples, count, active, t_div, row, *metric_values = compiled(
-                    torch.tensor(first + i), dt, t_start, transient, late_start, state_fm, samples, count, active,
-                    t_div, *metric_values)
+        carried = [state_fm, samples, count, active, t_div, *metric_values]
+
+        def advance(i: int) -> None:
+            out = compiled(torch.tensor(first + i), dt, t_start, transient, late_start, *carried)
+            carried[:5], row, carried[5:] = out[:5], out[5], out[6:]
             calls[0] += 1
             if (first + i) % every == 0:
                 out_rec[i // every] = row
-        return (n, n, state_fm, samples, count, active, t_div, out_rec, *metric_values)
+
+        i = 0
+        while i < total and calls[0] < 2:  # the first (guarded, compiling) calls
+            advance(i)
+            i += 1
+        # from then on every call has the same shapes, strides, dtypes and closure: skip the guards
+        with torch.compiler.set_stance(skip_guard_eval_unsafe=True):
+            for j in range(i, total):
+                advance(j)
+        return (n, n, *carried[:5], out_rec, *carried[5:])
 
     cache[key] = run
     return run
