@@ -651,7 +651,7 @@ def _wp_section(study: wp.WorkPrecision, figure: str) -> list[str]:
     note = wp.path_note(study)
     if note:
         lines += [note, ""]
-    plateaus = _scipy_plateaus(study)
+    plateaus = _scipy_plateaus(study) if wp.converges(study) else []  # chaotic: no floor to speak of
     if plateaus:
         lines += ["The scipy curves solve the continuous delay problem (spec §1), not the library's fixed-step "
                   "scheme (spec §7): " + "; ".join(plateaus) + ". Below that level the error measures the distance "

@@ -500,7 +500,10 @@ def run_job(kind: str, example: str, runs: list[dict], workdir: Path, *, n_plant
     for i in range(len(runs)):
         with np.load(f"{stem}_{i}.npz") as data:
             arrays = {k: data[k] for k in data.files}
-        outputs.append(RunOutput(json.loads(Path(f"{stem}_{i}.json").read_text()), arrays, process_s))
+        scalars_path = Path(f"{stem}_{i}.json")
+        scalars = json.loads(scalars_path.read_text())
+        scalars_path.write_text(json.dumps(dict(scalars, process_s=process_s)))  # the scratch record is complete
+        outputs.append(RunOutput(scalars, arrays, process_s))
     return outputs
 
 
@@ -556,6 +559,7 @@ def _row(curve: str, method: str, setup: SweepSetup, run: RunOutput, measured: t
     row["n_status_mismatch"] = int(np.sum(mismatch))
     for key in METRICS:  # the nominal plant's metrics, for the spread over a sweep
         row[f"plant0_{key}"] = float(run.arrays[f"m_{key}"][0])
+    row["plant0_comparable"] = bool(not mismatch[0]) if len(mismatch) else False
     row["n_inf_plants"] = int(np.isinf(np.stack(list(errors.values()))).any(axis=0).sum())
     return row
 
@@ -749,6 +753,16 @@ def claims_at_error(study: WorkPrecision, error: float, fast: str) -> list[dict]
     return out
 
 
+def converges(study: WorkPrecision) -> bool:
+    """Whether the library's batched curve converges: observed order >= 0.5 and finest error <= 0.1."""
+    lib = study.frame[study.frame.curve == f"library B={study.setup.batch}"]
+    lib = lib[np.isfinite(lib["err"])].sort_values("dt")
+    if len(lib) < 2:
+        return False
+    order = observed_order(lib["dt"], lib["err"])
+    return bool(np.isfinite(order) and order >= 0.5 and lib["err"].iloc[0] <= 0.1)
+
+
 def convergence_text(study: WorkPrecision) -> str:
     """What the library's batched curve does as dt shrinks, computed from the points (observed order)."""
     frame = study.frame
@@ -773,7 +787,7 @@ def convergence_text(study: WorkPrecision) -> str:
                  "diverge where the reference does not, or the reverse (left out of the error). ")
     errors = lib["err"].to_numpy()
     monotone = bool(np.all(np.diff(errors) >= 0))  # sorted by dt: the error should grow with dt
-    if not np.isfinite(order) or order < 0.5 or not np.isfinite(fine["err"]) or fine["err"] > 0.1:
+    if not converges(study):
         text += ("The errors against the reference do **not** fall with dt, the behaviour of a closed loop that "
                  "amplifies perturbations at the level of the step's truncation error (chaotic after the transient): "
                  "the reported metrics are not converged by shrinking dt. Across the sweep the nominal plant's "
@@ -790,6 +804,7 @@ def _metric_spread(study: WorkPrecision) -> str:
     """The nominal plant's metrics over the library's dt sweep against the reference's, as text."""
     frame = study.frame
     lib = frame[frame.curve == f"library B={study.setup.batch}"]
+    lib = lib[lib["plant0_comparable"].astype(bool)]  # its bounded flag agrees with the reference's
     parts = []
     for key in METRICS:
         values = lib[f"plant0_{key}"].to_numpy(float)
