@@ -276,3 +276,40 @@ def choose_run_step(setup: RunSetup, *, log=print) -> RunSetup:
                          dt=setup.dt if setup.dt_given else None, record_every=setup.record_every_given,
                          fallback_dt=get_example(setup.example).dt, log=log)
     return setup.with_step(choice)
+
+
+def check_output_dir(path, flag: str = "--out"):
+    """Check, before any work, that ``path`` can be (or is) a writable folder; create nothing.
+
+    The nearest existing ancestor must be a folder we can write into (a probe file is created and
+    removed there), and ``path`` itself, if it exists, must be a folder.
+
+    Returns:
+        ``path`` as a :class:`pathlib.Path`.
+
+    Raises:
+        ValueError: naming ``flag`` and the reason (exists as a file, a parent is a file, not writable).
+    """
+    import os
+    import tempfile
+    from pathlib import Path
+
+    path = Path(path)
+    if str(path) == "":
+        raise ValueError(f"{flag}: expected a folder, got an empty path")
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{flag} {path}: exists and is not a folder")
+    ancestor = path
+    while not ancestor.exists():
+        if ancestor.parent == ancestor:
+            break
+        ancestor = ancestor.parent
+    if ancestor.exists() and not ancestor.is_dir():
+        raise ValueError(f"{flag} {path}: {ancestor} is a file, so the folder cannot be created")
+    try:
+        handle, probe = tempfile.mkstemp(prefix=".ta-write-check-", dir=ancestor)
+        os.close(handle)
+        os.remove(probe)
+    except OSError as err:
+        raise ValueError(f"{flag} {path}: cannot write into {ancestor} ({err.strerror or err})") from None
+    return path
