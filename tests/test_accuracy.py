@@ -117,7 +117,7 @@ def test_chosen_step_meets_rel_against_a_finer_run():
     assert choice.source == "chosen" and choice.meets and choice.error <= rel
     assert choice.dt in LADDER2 and choice.probed[-1] == (choice.dt, choice.error)
     assert all(error > rel for _, error in choice.probed[:-1])  # every larger step was probed and failed
-    assert choice.probe_plants == 4 and choice.probe_steps > 0 and choice.probe_wall_s > 0
+    assert choice.probe_plants == accuracy.PROBE_PLANTS + 1 and choice.probe_steps > 0 and choice.probe_wall_s > 0
     assert set(choice.per_metric) == set(PROBED_METRICS)
     population = probe_population("example2", {}, 3, 0)
     overrides = {c: torch.tensor(population[c].tolist(), dtype=torch.float64) for c in population if c != "plant"}
@@ -146,7 +146,7 @@ def test_impossible_rel_falls_back_with_a_warning():
     assert choice.error_dt == 0.025 and choice.error > 1e-9  # the spread at the finest probed step
     assert choice.error == max(choice.per_metric.values())
     with pytest.warns(AccuracyWarning):  # a REL within reach of the extrapolation, not met: both probed
-        reachable = choose_step("example1", "proposed", {}, 0.5, 0.125, 5e-3, candidates=(0.025, 0.005))
+        reachable = choose_step("example1", "proposed", {}, 0.5, 0.125, 1e-2, candidates=(0.025, 0.005))
     assert [dt for dt, _ in reachable.probed] == [0.025, 0.005] and reachable.probed[1][1] < reachable.probed[0][1]
     assert reachable.dt == 0.005 and reachable.error_dt == 0.005  # no fallback_dt: the finest candidate
     assert "numerical error > 1e-09 at every probed step" in choice.caption() and "dt = 0.001" in choice.caption()
@@ -154,19 +154,66 @@ def test_impossible_rel_falls_back_with_a_warning():
     assert record["meets"] is False and record["source"] == "fallback" and record["probed"] == [[0.025, choice.error]]
 
 
-def test_search_stops_when_the_steps_do_not_converge(monkeypatch):
-    """A chaotic metric (spec §12: Example 1 after a few seconds) stops the search after STALL_PROBES probes."""
-    def chaotic(self, dt):  # a bounded metric that wanders with dt instead of converging
-        value = [1.0 + 0.3 * math.sin(7.0 / dt)] * self.batch
-        return {"bounded": [1.0] * self.batch, "t_div": [math.nan] * self.batch, "rms_z1": value}
+def _scripted(monkeypatch, errors: dict):
+    """Replace the probe by a script: dt -> its error (a StepError with one metric)."""
+    def estimate(self, dt):
+        return accuracy.StepError(dt=dt, error=errors[dt], per_metric={"rms_z1": errors[dt]}, bounded_mismatch=0)
 
-    monkeypatch.setattr(accuracy._Prober, "metrics", chaotic)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    monkeypatch.setattr(accuracy._Prober, "estimate", estimate)
+
+
+def test_search_stops_when_the_steps_do_not_converge(monkeypatch):
+    """Errors that wander (no floor within 2x, none converging) stop the search after STALL_PROBES probes."""
+    wandering = [0.5, 0.05, 0.6, 0.2, 0.9, 0.3, 0.8, 0.25, 0.7, 0.3, 0.9, 0.2]
+    _scripted(monkeypatch, dict(zip(NICE_STEPS, wandering)))
+    with pytest.warns(AccuracyWarning, match="no step meets"):
         choice = choose_step("example1", "proposed", {}, 20.0, 5.0, 1e-3, fallback_dt=1e-3)
-    assert any(issubclass(w.category, AccuracyWarning) for w in caught)
     assert choice.source == "fallback" and choice.dt == 1e-3 and "not converging" in choice.note
-    assert len(choice.probed) < len(NICE_STEPS)  # stopped before the finest candidate
+    # T_tr = 5 rules out 0.08, so the probes read 0.5, 0.6, 0.2 (the best, 3rd), 0.9, 0.3, 0.8, 0.25, ...:
+    # the STALL_PROBES probes after the best never go below 0.75 x 0.2
+    assert [e for _, e in choice.probed][:3] == [0.5, 0.6, 0.2]
+    assert len(choice.probed) == 3 + accuracy.STALL_PROBES < len(NICE_STEPS) and choice.floor == ()
+
+
+def test_search_stops_at_an_error_floor_and_runs_at_its_largest_step(monkeypatch):
+    """Example 1's measured probe errors (plant 0 + 3 population plants, 2026-12-15): a floor from 5e-3 down."""
+    measured = {0.1: math.inf, 0.05: math.inf, 0.04: 0.84, 0.025: 0.063, 0.02: 0.72, 0.01: 0.21, 0.005: 0.075,
+                0.004: 0.09, 0.0025: 0.052, 0.002: 0.06, 0.001: 0.05}
+    _scripted(monkeypatch, measured)
+    with pytest.warns(AccuracyWarning):
+        choice = choose_step("example1", "proposed", {}, 20.0, 5.0, 1e-3, fallback_dt=1e-3)
+    assert [dt for dt, _ in choice.probed][-1] == 0.0025  # stopped once the floor spans 2x in dt
+    assert choice.floor == ((0.005, 0.075), (0.004, 0.09), (0.0025, 0.052))
+    assert choice.dt == 0.005 and choice.error_dt == 0.005 and choice.error == 0.075  # the run's own step
+    assert "error floor" in choice.note and "spread 0.075 at dt = 0.005 (" in choice.caption()
+    assert choice.describe()["floor"] == [[0.005, 0.075], [0.004, 0.09], [0.0025, 0.052]]
+
+
+@pytest.mark.parametrize("order", [1.0, 2.0, 4.0])
+def test_a_converging_scheme_shows_no_floor(order):
+    """e = 8 dt^p over the whole ladder: no suffix is a floor (its slope is p >= 1), whatever its length."""
+    probes = [accuracy.StepError(dt=dt, error=8.0 * dt ** order, per_metric={}, bounded_mismatch=0)
+              for dt in NICE_STEPS]
+    assert all(accuracy.error_floor(probes[:k]) is None for k in range(1, len(probes) + 1))
+    flat = [accuracy.StepError(dt=dt, error=0.1, per_metric={}, bounded_mismatch=0) for dt in (0.01, 0.005)]
+    assert accuracy.error_floor(flat) is None  # two probes spanning 2x: too little evidence
+    flat.append(accuracy.StepError(dt=0.004, error=0.1, per_metric={}, bounded_mismatch=0))
+    assert [p.dt for p in accuracy.error_floor(flat)] == [0.01, 0.005, 0.004]
+
+
+def test_error_bound_covers_the_true_error_of_a_first_order_metric(monkeypatch):
+    """m(dt) = 1 + c dt (m(0) = 1): the reported error at dt is >= the true |m(dt) - 1| / 1 to first order."""
+    c = 0.01
+
+    def first_order(self, dt):
+        return {"bounded": [1.0] * self.batch, "t_div": [math.nan] * self.batch, "rms_z1": [1.0 + c * dt] * self.batch}
+
+    monkeypatch.setattr(accuracy._Prober, "metrics", first_order)
+    estimate = accuracy.estimate_error("example2", "proposed", {}, 4.0, 1.0, 0.05)
+    true_error = c * 0.05
+    change = (c * 0.05 - c * 0.025) / (1 + c * 0.025)  # hand-derived: the relative change between dt and dt/2
+    assert estimate.error == pytest.approx(2 * change, rel=1e-12)
+    assert estimate.error >= true_error * (1 - c * 0.05)  # 2 x change = c dt / (1 + c dt / 2)
 
 
 def test_bad_requests_raise_before_any_run(monkeypatch):
@@ -258,7 +305,7 @@ def test_ablate_caption_manifest_and_csv_columns(tmp_path, capsys):
 
 
 def test_search_stops_when_rel_is_out_of_reach(monkeypatch):
-    """A first-order metric, e(dt) = 4 dt: REL = 1e-3 would need dt = 2.5e-4 (below the ladder's 1e-3)."""
+    """A first-order metric, change(dt) = 4 dt: REL = 1e-3 would need dt = 1.25e-4 (below the ladder's 1e-3)."""
     def first_order(self, dt):
         value = [1.0 + 8.0 * dt] * self.batch  # m(dt) - m(dt/2) = 4 dt, relative to m(dt/2) ~ 1
         return {"bounded": [1.0] * self.batch, "t_div": [math.nan] * self.batch, "rms_z1": value}
@@ -268,8 +315,9 @@ def test_search_stops_when_rel_is_out_of_reach(monkeypatch):
         choice = choose_step("example1", "proposed", {}, 20.0, 5.0, 1e-3, fallback_dt=1e-3)
     assert "out of reach" in choice.note and choice.dt == 1e-3
     steps = [dt for dt, _ in choice.probed]
-    # with order >= 2 assumed, 4 dt reaches 1e-3 at dt ~ sqrt(dt 2.5e-4): below 1e-3 once dt < 4e-3
-    assert steps[-1] == 0.0025 and 0.001 not in steps
+    # the bound is 2 x 4 dt = 8 dt; with order >= 2 assumed it reaches 1e-3 at dt' = dt sqrt(1e-3 / (8 dt)),
+    # below the ladder's 1e-3 once dt < 8e-3: at dt = 0.005 (dt' = 7.9e-4) the search stops
+    assert steps[-1] == 0.005 and 0.004 not in steps
 
 
 def test_reproduce_plans_its_studies_at_the_chosen_steps(tmp_path):

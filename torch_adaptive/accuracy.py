@@ -14,10 +14,12 @@ steps or at neither (else the step fails, e = inf); for a plant diverged at both
 compared (the tables leave its metrics out). NaN at both steps counts as agreement, NaN at one as
 inf. The error of the step is the largest e_m.
 
-Why dt against dt/2 bounds the error at dt: for a scheme of order p >= 1, m(dt) - m(0) ~ C dt^p, so
-m(dt) - m(dt/2) ~ C dt^p (1 - 2^-p) is at least half of the error (2^-p <= 1/2), and
-m(dt) - m(dt/4) ~ (1 + 2^-p) (m(dt) - m(dt/2)) is at most 1.5 times the estimate
-(tests/test_accuracy.py checks the chosen dt against dt/4 with that factor).
+The error of a step is the largest e_m times :data:`BOUND_FACTOR` = 2, a bound on the error of dt itself:
+for a scheme of order p >= 1, m(dt) - m(0) ~ C dt^p, so m(dt) - m(dt/2) ~ C dt^p (1 - 2^-p) is at
+least half of the error (2^-p <= 1/2): |m(dt) - m(0)| <= 2 |m(dt) - m(dt/2)|. (Without the factor a
+chosen step measured 1.7e-3 against a dt/10 reference of 32 plants at REL = 1e-3; the probe has
+:data:`PROBE_PLANTS` + 1 = 8 plants for the same reason: the worst of 4 plants under-sampled the
+worst of 32.) tests/test_accuracy.py checks the chosen dt against dt/4 on the probe plants.
 
 Grid rules (:class:`StepRules`): dt divides T, T_tr, 0.75 T (the ``rms_z1_late`` window), the
 recording interval (when one is given; by default it is derived from dt,
@@ -34,13 +36,19 @@ is reused when dt/2 is the next candidate. The search stops early
   shrink dt by at least 2, so a scheme of order >= 1 would have halved it; steps whose boundedness
   differs from dt/2's, e = inf, are too coarse to count). Example 1 is chaotic after a few seconds
   (spec §12);
+* at an error floor (:func:`error_floor`): the last :data:`PLATEAU_PROBES` (or more) probes' errors
+  lie within :data:`PLATEAU_FACTOR` of each other over steps spanning at least :data:`PLATEAU_SPAN`,
+  so the metrics do not converge as dt shrinks (they are sensitive to perturbations at the level of
+  the truncation error); finer steps do not bring them closer, so the run uses the **largest step on
+  the floor**, and says so. Example 1 is chaotic after a few seconds (spec §12): its per-plant
+  metrics change by 5-9 % between dt and dt/2 for every dt from 5e-3 down to 2e-3;
 * when REL is out of reach: after a converging probe, extrapolating its error as C dt^p (p the order
   measured between the last two probes, at least :data:`OPTIMISTIC_ORDER` = 2, the order of the
   delayed input's linear interpolation, spec §7) needs a step below the finest candidate.
 
-Where no step meets REL the run falls back to ``fallback_dt`` (the spec's or the study's step) or
-the finest candidate, an :class:`AccuracyWarning` says so, and the spread measured at the finest
-probed step is reported.
+Where no step meets REL the run uses the floor's largest step when one was measured, else
+``fallback_dt`` (the spec's or the study's step) or the finest candidate; an :class:`AccuracyWarning`
+says so, and the spread measured at the finest probed step is reported.
 """
 
 from __future__ import annotations
@@ -58,9 +66,14 @@ ABSOLUTE_FLOOR = 1e-9  # denominators never below this (a metric that is exactly
 NICE_STEPS = (0.1, 0.08, 0.05, 0.04, 0.025, 0.02, 0.01, 0.005, 0.004, 0.0025, 0.002, 0.001)
 DISCONTINUITY_PARAMETERS = ("t_step",)  # jump-time parameters, for a loop without ``discontinuities()``
 DEFAULT_REL = 1e-3  # the studies' default (ablate, tune, reproduce)
-PROBE_PLANTS = 3  # population plants probed besides plant 0
-STALL_PROBES = 2
+PROBE_PLANTS = 7  # population plants probed besides plant 0 (B = 8: a batch costs about what B = 4 does)
+BOUND_FACTOR = 2.0  # error(dt) <= change(dt, dt/2) / (1 - 2^-p) <= 2 x change for a scheme of order p >= 1
+STALL_PROBES = 6
 STALL_FACTOR = 0.75
+PLATEAU_FACTOR = 2.0  # an error floor: the last probes' errors within this factor of each other ...
+PLATEAU_PROBES = 3  # ... over at least this many probes ...
+PLATEAU_SPAN = 2.0  # ... spanning at least this ratio of steps ...
+PLATEAU_ORDER = 0.75  # ... with a least-squares order below this (a converging scheme shows >= 1)
 OPTIMISTIC_ORDER = 2.0  # the extrapolation's order (at least): linear interpolation of the delayed input
 LATE_FRACTION = 0.75  # rms_z1_late's window [0.75 T, T] (metrics.OnlineMetrics)
 RECORD_AT_LEAST = 0.05  # the default recording interval: the smallest multiple of dt >= this
@@ -231,11 +244,12 @@ def relative_changes(coarse: dict, fine: dict, metrics: Sequence[str] = PROBED_M
 
 @dataclass(frozen=True)
 class StepError:
-    """The probe at one step: the change of the metrics between dt and dt/2.
+    """The probe at one step: the error bound from the change of the metrics between dt and dt/2.
 
     Attributes:
-        dt: the step. error: the largest relative change (inf if a plant's boundedness differs).
-        per_metric: metric -> its largest relative change over the plants. bounded_mismatch: plants whose
+        dt: the step. error: :data:`BOUND_FACTOR` x the largest relative change (inf if a plant's
+            boundedness differs). per_metric: metric -> its bound (the factor x its largest relative change
+            over the plants). bounded_mismatch: plants whose
         ``bounded`` differs between dt and dt/2.
     """
 
@@ -279,7 +293,8 @@ class _Prober:
         return self.runs[key]
 
     def estimate(self, dt: float) -> StepError:
-        per_metric, mismatched = relative_changes(self.metrics(dt), self.metrics(0.5 * dt))
+        changes, mismatched = relative_changes(self.metrics(dt), self.metrics(0.5 * dt))
+        per_metric = {name: BOUND_FACTOR * change for name, change in changes.items()}  # a bound on dt's error
         error = math.inf if mismatched else max(per_metric.values(), default=0.0)
         return StepError(dt=dt, error=error, per_metric=per_metric, bounded_mismatch=mismatched)
 
@@ -305,14 +320,16 @@ class StepChoice:
 
     Attributes:
         dt: the step to run with. rel: the requested REL.
-        error: the estimate at ``error_dt`` (the largest relative change between error_dt and error_dt/2).
-        per_metric: metric -> its relative change at ``error_dt``. meets: error <= rel at dt.
+        error: the error bound at ``error_dt`` (:data:`BOUND_FACTOR` x the largest relative change between
+            error_dt and error_dt/2). per_metric: metric -> its bound at ``error_dt``. meets: error <= rel at dt.
         probed: ((dt, error), ...) in probe order. source: ``"chosen"`` (the largest step meeting REL),
             ``"given"`` (--dt, estimated) or ``"fallback"`` (no step met REL).
-        error_dt: where the error was measured (dt, except for a fallback: the finest probed step).
+        error_dt: where the error was measured (dt, except for a fallback without a floor: the finest
+            probed step).
         probe_wall_s: seconds spent in probe runs. probe_steps: grid steps integrated by them (each run a
             batch of ``probe_plants`` plants). probe_plants: plant 0 plus the population plants.
         example, variant, seed, t_end, transient: what was probed. note: why the search stopped, if it failed.
+        floor: ((dt, error), ...) of the error floor the search stopped at (:func:`error_floor`), else ().
     """
 
     dt: float
@@ -334,14 +351,16 @@ class StepChoice:
     note: str = ""
     bounded_mismatch: int = 0
     candidates: tuple = field(default_factory=tuple)
+    floor: tuple = ()  # ((dt, error), ...) of a measured error floor (see error_floor), else empty
 
     def caption(self) -> str:
         """The caption line of every table computed at this step."""
-        how = (f"largest relative change of the metrics between dt and dt/2 over {self.probe_plants} probe "
-               f"plants, {self.variant}")
+        how = (f"{BOUND_FACTOR:g} x the largest relative change of the metrics between dt and dt/2 over "
+               f"{self.probe_plants} probe plants, {self.variant}")
         if self.source == "fallback":
+            where = "" if self.floor else ", the finest probed"
             return (f"numerical error > {self.rel:g} at every probed step: spread {self.error:.2g} at dt = "
-                    f"{self.error_dt:g}, the finest probed ({how}; {self.note}); run at dt = {self.dt:g}")
+                    f"{self.error_dt:g}{where} ({how}; {self.note}); run at dt = {self.dt:g}")
         given = "given, " if self.source == "given" else ""
         if self.meets:
             return f"numerical error <= {self.error:.1e} at dt = {self.dt:g} ({given}{how}; requested {self.rel:g})"
@@ -355,7 +374,8 @@ class StepChoice:
                 "bounded_mismatch": self.bounded_mismatch,
                 "probed": [[dt, error] for dt, error in self.probed], "candidates": list(self.candidates),
                 "probe_wall_s": self.probe_wall_s, "probe_steps": self.probe_steps,
-                "probe_plants": self.probe_plants, "variant": self.variant, "seed": self.seed,
+                "probe_plants": self.probe_plants, "floor": [[dt, error] for dt, error in self.floor],
+                "variant": self.variant, "seed": self.seed,
                 "t_end": self.t_end, "transient": self.transient, "note": self.note, "caption": self.caption()}
 
     def config_table(self) -> dict:
@@ -370,6 +390,36 @@ def with_accuracy(caption: str | None, step: StepChoice | None = None) -> str | 
     if step is None:
         return caption
     return f"{caption}; {step.caption()}" if caption else step.caption()
+
+
+def error_floor(probed: Sequence, factor: float = PLATEAU_FACTOR, at_least: int = PLATEAU_PROBES,
+                span: float = PLATEAU_SPAN, max_order: float = PLATEAU_ORDER) -> tuple | None:
+    """The probes of an error floor at the end of ``probed``, or None.
+
+    The longest run of the last probes (each with ``.dt`` and ``.error``, in descending dt) whose errors
+    are finite, > 0 and within ``factor`` of each other, if it has at least ``at_least`` probes, its
+    steps span at least ``span`` (largest / smallest dt) and the least-squares slope of log error
+    against log dt over it (the measured order) is below ``max_order``. A scheme of order p >= 1 shows
+    a slope near p (the ladder's first-order errors 0.4, 0.32, 0.2 at dt = 0.05, 0.04, 0.025 lie within
+    2x of each other, but their slope is 1).
+
+    Returns:
+        The floor's probes, largest step first.
+    """
+    run: list = []
+    for probe in reversed(probed):
+        if not (math.isfinite(probe.error) and probe.error > 0):
+            break
+        errors = [p.error for p in run] + [probe.error]
+        if max(errors) > factor * min(errors):
+            break
+        run.append(probe)
+    if len(run) < at_least or run[-1].dt < span * run[0].dt * (1 - GRID_TOLERANCE):
+        return None
+    xs, ys = [math.log(p.dt) for p in run], [math.log(p.error) for p in run]
+    x_mean, y_mean = sum(xs) / len(xs), sum(ys) / len(ys)
+    slope = sum((x - x_mean) * (y - y_mean) for x, y in zip(xs, ys)) / sum((x - x_mean) ** 2 for x in xs)
+    return tuple(reversed(run)) if slope < max_order else None
 
 
 def _step_needed(probed: Sequence[StepError], rel: float) -> float:
@@ -431,7 +481,8 @@ def choose_step(example: str, variant: str, overrides: dict | None, t_end: float
         dt: a given step (``--dt``): no search, its error is estimated and reported.
         record_every: a given recording interval (dt must divide it; None: derived from dt).
         delays: tau of every plant of the study (tau >= dt for each).
-        fallback_dt: the step where none meets REL (default: the finest compatible candidate).
+        fallback_dt: the step where none meets REL and no error floor was measured (default: the finest
+            compatible candidate); at a floor, the floor's largest step.
         stall: stop after this many probes in a row that did not bring the error below
             :data:`STALL_FACTOR` x the best before them.
         path: the simulator path of the probe runs.
@@ -451,7 +502,7 @@ def choose_step(example: str, variant: str, overrides: dict | None, t_end: float
     ladder = (float(dt),) if dt is not None else rules.compatible(NICE_STEPS if candidates is None else candidates)
     prober = _Prober(example, variant, overrides, t_end, transient, probe_plants, seed, path)
     probed: list[StepError] = []
-    best, since_best, note = math.inf, 0, ""
+    best, since_best, note, floor_dt = math.inf, 0, "", None
     for step in ladder:
         estimate = prober.estimate(step)
         probed.append(estimate)
@@ -459,6 +510,15 @@ def choose_step(example: str, variant: str, overrides: dict | None, t_end: float
             verdict = "meets" if estimate.error <= rel else "exceeds"
             log(f"accuracy {example}/{variant}: dt = {step:g}: error {estimate.error:.2g} ({verdict} {rel:g})")
         if estimate.error <= rel or dt is not None:
+            break
+        floor = error_floor(probed)
+        if floor is not None:
+            errors = [p.error for p in floor]
+            note = (f"an error floor: the error stays within {min(errors):.2g}..{max(errors):.2g} from dt = "
+                    f"{floor[0].dt:g} down to {floor[-1].dt:g} (finer steps do not bring the metrics closer: they "
+                    f"are sensitive to perturbations at the truncation error's level); run at the floor's largest "
+                    f"step")
+            floor_dt = floor[0].dt
             break
         if math.isinf(best) or estimate.error < STALL_FACTOR * best:  # converging (inf: too coarse to count)
             best, since_best = estimate.error, 0
@@ -483,9 +543,16 @@ def choose_step(example: str, variant: str, overrides: dict | None, t_end: float
                           source="given" if dt is not None else "chosen", **common)
     note = note or f"every compatible candidate down to dt = {last.dt:g} probed"
     fallback = ladder[-1]
-    if fallback_dt is not None and rules.violation(float(fallback_dt)) is None:
+    if floor_dt is not None:
+        fallback = floor_dt
+    elif fallback_dt is not None and rules.violation(float(fallback_dt)) is None:
         fallback = float(fallback_dt)
-    choice = StepChoice(dt=fallback, error=last.error, meets=False, error_dt=last.dt, source="fallback",
+    at = last
+    if floor_dt is not None:  # the error at the step the run uses, and the floor it sits on
+        at = next(p for p in probed if p.dt == floor_dt)
+        common.update(per_metric=dict(at.per_metric), bounded_mismatch=at.bounded_mismatch,
+                      floor=tuple((p.dt, p.error) for p in floor))
+    choice = StepChoice(dt=fallback, error=at.error, meets=False, error_dt=at.dt, source="fallback",
                         note=note, **common)
     warnings.warn(f"{example}/{variant}: no step meets the requested accuracy {rel:g}; {choice.caption()}",
                   AccuracyWarning, stacklevel=2)

@@ -266,12 +266,15 @@ def _complexity(orders, variants, batch: int, steps: int) -> list[dict]:
 
 
 # ------------------------------------------------------------------------------------------------ the run
-def run_benchmarks(out_dir: Path | str, *, quick: bool = False, progress: bool = True) -> Path:
+def run_benchmarks(out_dir: Path | str, *, quick: bool = False, progress: bool = True,
+                   reproduce_started: float | None = None) -> Path:
     """Run every benchmark and write ``benchmarks.md``, ``benchmarks.csv`` and the figures.
 
     Full mode: both examples' work-precision studies (sizes in :func:`torch_adaptive.workprecision.full_setups`),
     W2 at B = 1, 64, 1024 over T = 40 and B = 8192 over T = 1, the whole-process targets, about 30-40
     minutes on 2 cores. ``quick`` (CI, under 2 minutes): the same code path on tiny sizes.
+    ``reproduce_started``: the ``time.perf_counter()`` at which a ``torch-adaptive reproduce`` calling this
+    began; its row then reports that run (everything up to this report, the benchmarks included).
 
     Raises:
         ValueError: ``--out`` is a file or not writable (before any work).
@@ -324,7 +327,10 @@ def run_benchmarks(out_dir: Path | str, *, quick: bool = False, progress: bool =
         for dtype in ("float64", "float32"):
             run = _w2_run(settings.whole_batch, settings.whole_t, dtype=dtype, warmup="none", library_defaults=True)
             if not settings.quick:  # quick mode runs eager: nothing to warm
-                _library([run], work, threads=cores, name="warm")
+                # the compiled step does not depend on T (dt, t_0 and the windows are run-time tensors), so
+                # 20 steps warm the on-disk compile cache as well as the whole run would
+                _library([dict(run, t_end=20 * W2_DT, transient=0.0, record_every=W2_DT)], work, threads=cores,
+                         name="warm")
             out = _library([run], work, threads=cores, name="whole")[0]
             whole[dtype] = out
             rows.append(_w2_row("whole process", out, run))
@@ -371,8 +377,12 @@ def run_benchmarks(out_dir: Path | str, *, quick: bool = False, progress: bool =
         info["work"] = _work_model()
         bar.update()
         bar.close()
-    info["reproduce"] = reproduce_timing(out_dir)
     info["bench_wall_s"] = time.perf_counter() - started_all
+    if reproduce_started is not None:
+        info["reproduce"] = dict(wall_s=time.perf_counter() - reproduce_started, quick=quick, source="this run",
+                                 bench_s=info["bench_wall_s"])
+    else:
+        info["reproduce"] = reproduce_timing(out_dir)
     throughput = pd.DataFrame(rows)
     targets = _targets(studies, throughput, info, settings)
     frames = [s.frame for s in studies.values()] + [throughput, pd.DataFrame(
@@ -534,7 +544,9 @@ def _targets(studies: dict, throughput, info: dict, settings: BenchSettings) -> 
     rep = info.get("reproduce")
     if rep and not rep["quick"]:
         minutes = rep["wall_s"] / 60
-        add("full `torch-adaptive reproduce`", f"{minutes:.1f} min (previous run, from {rep['source']})",
+        origin = (f"this run, the benchmarks' {rep['bench_s'] / 60:.1f} min included" if rep["source"] == "this run"
+                  else f"previous run, from {rep['source']}")
+        add("full `torch-adaptive reproduce`", f"{minutes:.1f} min ({origin})",
             "<= 15 min", _judge(minutes, "=", 15.0, "max"), minutes)
     else:
         add("full `torch-adaptive reproduce`", "not measured in this run" + (

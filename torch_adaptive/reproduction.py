@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from .accuracy import default_record_every, with_accuracy
@@ -213,12 +214,16 @@ def report_steps(quick: bool = False, accuracy: float | None = None, steps: dict
     for name, (t_end, transient) in report_horizons(quick).items():
         given = (steps or {}).get(name)
         if given is not None and given.t_end == t_end and given.transient == transient:
-            out[name] = given
+            choice = given
         elif accuracy is not None:
-            out[name] = choose_step(name, "proposed", {}, t_end, transient, accuracy,
-                                    fallback_dt=get_example(name).dt)
+            choice = choose_step(name, "proposed", {}, t_end, transient, accuracy, fallback_dt=get_example(name).dt)
         else:
-            out[name] = None
+            choice = None
+        if choice is not None and not choice.meets and choice.source != "given":
+            # no step meets REL (Example 1: an error floor): the report compares its numbers with the spec's,
+            # computed at the spec's step, so it runs at that step (one plant: cheap); the caption keeps the spread
+            choice = replace(choice, dt=get_example(name).dt)
+        out[name] = choice
     return out
 
 

@@ -32,7 +32,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import add_accuracy_argument, positive_int
+from . import add_accuracy_argument, check_output_dir, positive_int
 
 EXAMPLES = ("example1", "example2")
 TUNED_DESIGNS = ("proposed", "multi_nussbaum")
@@ -90,14 +90,13 @@ class Step:
 def run(args: argparse.Namespace) -> int:
     """Run every step, write ``<out>/README.md``; return 0, or 1 if a step failed."""
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out}: exists and is not a folder")
     settings = QUICK if args.quick else FULL
     from ..accuracy import DEFAULT_REL
     from ..studies.sweep import default_workers
 
     workers = args.workers or default_workers()
     accuracy = args.accuracy or DEFAULT_REL
+    check_output_dir(out, "--out")
     plan_studies(out, settings, seed=args.seed, workers=workers)  # validates before any work
     requests = step_requests(settings, seed=args.seed, accuracy=accuracy, quick=args.quick)  # checked too
     # --- the work starts here
@@ -109,14 +108,28 @@ def run(args: argparse.Namespace) -> int:
                       for example in EXAMPLES}
     steps = [probe_step, reproduction_step(out, args.quick, accuracy=accuracy, steps=report_choices)]
     steps += studies_step(plans, args.executor, workers, command=getattr(args, "command_line", None))
-    steps.append(bench_step(out, args.quick))
+    steps.append(bench_step(out, args.quick, started))
     study_choices = {example: choices[("study", example)] for example in EXAMPLES}
     index = write_index(out, steps, settings, quick=args.quick, seed=args.seed, wall_s=time.perf_counter() - started,
                         choices=study_choices)
+    _write_timing(out, time.perf_counter() - started, steps, quick=args.quick)
     failed = [s.name for s in steps if s.status == "failed"]
     print(f"reproduce: {len(steps)} steps in {time.perf_counter() - started:.0f} s; index {index}"
           + (f"; failed: {', '.join(failed)}" if failed else ""))
     return 1 if failed else 0
+
+
+def _write_timing(out: Path, wall_s: float, steps: list, *, quick: bool) -> Path:
+    """``<out>/reproduce_timing.json``: this run's wall time and each step's (read by a later ``bench``)."""
+    import json
+
+    from ..config import git_revision
+
+    path = out / "reproduce_timing.json"
+    record = {"wall_s": wall_s, "quick": quick, "git": git_revision(),
+              "steps": [{"name": s.name, "status": s.status, "wall_s": s.wall_s} for s in steps]}
+    path.write_text(json.dumps(record, indent=1) + "\n")
+    return path
 
 
 # ----------------------------------------------------------------------------------------------- steps
@@ -252,8 +265,12 @@ def _as_paths(result) -> list:
     return []
 
 
-def bench_step(out: Path, quick: bool) -> Step:
-    """Step 3: the benchmarks (``torch_adaptive.bench``); skipped if that module is missing."""
+def bench_step(out: Path, quick: bool, started: float | None = None) -> Step:
+    """Step 3: the benchmarks (``torch_adaptive.bench``); skipped if that module is missing.
+
+    ``started``: the run's ``time.perf_counter()`` at its start, so that the benchmarks' "full reproduce"
+    row reports this run (up to the benchmark report, which is written last but for the index).
+    """
     step = Step("benchmarks")
     since = time.time()
     started = time.perf_counter()
@@ -267,7 +284,7 @@ def bench_step(out: Path, quick: bool) -> Step:
         return step
     bench_dir = out  # reports/benchmarks.md (the Speed issue and the README point there)
     try:
-        result = run_benchmarks(bench_dir, quick=quick)
+        result = run_benchmarks(bench_dir, quick=quick, reproduce_started=started)
     except Exception as err:  # noqa: BLE001 - reported in the index
         step.status, step.note = "failed", " ".join(f"{type(err).__name__}: {err}".split())
         print(f"reproduce: the benchmarks step failed: {step.note}", file=sys.stderr)
@@ -399,8 +416,11 @@ def write_index(out: Path, steps: list[Step], settings: ReproduceSettings, *, qu
     if choices:
         rel = next(iter(choices.values())).rel
         step_text = ("steps: " + ", ".join(f"{ex} dt = {c.dt:g}" for ex, c in choices.items())
-                     + f", each the largest grid-compatible step whose reported metrics change by at most {rel:g} "
-                       "between dt and dt/2 (`torch_adaptive.accuracy`; where none does, the study's default step)")
+                     + f", each the largest grid-compatible step whose error bound (twice the largest relative "
+                       f"change of a reported metric between dt and dt/2) is at most {rel:g} "
+                       "(`torch_adaptive.accuracy`); where none is, the largest step of a measured error floor "
+                       "(the metrics stop converging: Example 1 is chaotic), else the study's default step; "
+                       "each table's caption states its numerical error")
     else:
         step_text = ("dt = " + " and ".join(f"{STUDY_DT[ex]:g} on {ex}" for ex in EXAMPLES)
                      + " (the studies' defaults, spec §7; numerical error not estimated)")
