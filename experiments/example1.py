@@ -4,9 +4,14 @@ A second-order strict-feedback plant with an unknown control direction, input de
 and input saturation |u| <= u_m = 10, to track y_r = cos t with only y = x_1 measured. The
 controller is the observer-based adaptive NN DSC scheme with one Nussbaum gain (the paper's
 §3-§4; spec shared/spec/CONTROLLER.md §4-§6). The paper gives only k_1 = 30, k_2 = 50; every other
-design value below is the spec's choice (§11.1, R18), the best of a random search. The paper's claim
+design value is the spec's choice (§11.1, R18), the best of a random search. The paper's claim
 ("tracked quite well") is not reproduced (spec §12): exact tracking of cos t would need |u| up to
 16.1 (R19), printed below.
+
+The parameter values are not restated here: they are the library's, ``get_example("example1")
+.defaults()`` (torch_adaptive/examples.py), printed below grouped by role. To try other values,
+edit ``overrides`` in the Parameters block (spec names, e.g. ``{"tau": 0.05, "u_max": 1000.0}``);
+an unknown name is refused with the list of known ones.
 
 Run headless (no window is opened)::
 
@@ -23,35 +28,90 @@ from pathlib import Path
 
 from torch_adaptive import report
 from torch_adaptive.design_checks import guideline_table, observer_polynomial_check, reference_feasibility
-from torch_adaptive.examples import build_example
+from torch_adaptive.examples import build_example, get_example, resolve_parameters
 from torch_adaptive.simulate import simulate
+
+EXAMPLE = get_example("example1")  # plant (89), y_r = cos t, and every default value (spec §11.1)
+
+# What each parameter is, by spec name: (symbol in the paper, meaning). The values come from EXAMPLE.
+ROLES = {
+    "Plant (89)": {
+        "g1": ("g_1", "virtual control coefficient, unknown sign"),
+        "b2": ("b_2", "G_2(x) = b_2 / (a_2 + tanh(1 + x_1)): its sign is the control direction"),
+        "a2": ("a_2", "denominator constant of G_2"),
+        "d1_amp": ("d_1", "amplitude of d_1(t) = d1_amp sin(t/3)"),
+        "d2_amp": ("d_2", "amplitude of d_2(t) = -d2_amp cos(t/6)"),
+    },
+    "Initial state": {
+        "x0_1": ("x_1(0)", "plant"), "x0_2": ("x_2(0)", "plant"),
+        "xhat0_1": ("Xhat_1(0)", "observer"), "xhat0_2": ("Xhat_2(0)", "observer"),
+    },
+    "Observer (16) and RBF networks (8)": {
+        "k_1": ("k_1", "observer gain"), "k_2": ("k_2", "observer gain"),
+        "lo": ("", "lowest RBF centre, every input"), "hi": ("", "highest RBF centre, every input"),
+        "width": ("", "RBF width w of exp(-|Z - mu|^2 / w^2)"), "nodes": ("", "RBF centres per input"),
+    },
+    "Controller (26)-(29), (39)-(40)": {
+        "C_1": ("C_1", "surface gain of step 1 (39)"), "C_2": ("C_2", "surface gain of the last step (71)"),
+        "pi_2": ("pi_2", "DSC filter time constant (27)"),
+        "K": ("K", "Nussbaum tuning rate, zetadot = z_1 beta_1 / K (40)"), "zeta0": ("zeta(0)", ""),
+    },
+    "Adaptation laws (41)-(42), (72)-(74)": {
+        "sigma": ("sigma", "sigma-modification (leak) of every law"),
+        "sigma_s1": ("", "leak of the W_s1 law alone (None: sigma)"),
+        "gamma_s1": ("gamma_s1", "rate of W_s1 (42)"), "gamma_1": ("gamma_1", "rate of W_1 (41)"),
+        "gamma_2": ("gamma_2", "rate of W_2 (72)"), "gamma_H": ("gamma_H", "rate of W_H (73)"),
+        "W0": ("W^0", "reference weights of the leak, every element"),
+        "W_s1_0": ("W_s1(0)", ""), "W_1_0": ("W_1(0)", ""), "W_f_0": ("W_i(0)", "i >= 2"),
+        "W_H_0": ("W_H(0)", ""),
+    },
+    "Auxiliary system (63) and control (71)": {
+        "beta": ("beta", "decay of lambda (63)"),
+        "vartheta": ("vartheta", "regularised inverse Hhat/(Hhat^2 + vartheta)"),
+    },
+    "Delay compensation: I(t) and W_S^T S_S(psi) (66), (74)": {
+        "gamma_S": ("gamma_S", "rate of W_S (74)"), "nodes_S": ("", "RBF centres per input of S_S"),
+        "W_S_0": ("W_S(0)", ""),
+    },
+    "Actuator and delay (1)-(2)": {
+        "u_min": ("", "lower limit of sat"), "u_max": ("u_m", "upper limit of sat"),
+        "tau": ("tau", "input delay (s)"), "u_pre": ("", "u(t) for t < 0"),
+    },
+    "Comparators only (spec §8)": {"K_2": ("K_2", "second Nussbaum rate (multi_nussbaum, nussbaum_last_step)")},
+}
+
+
+def print_parameters(params: dict, overrides: dict) -> None:
+    """Every parameter, grouped by role, with the paper's symbol; overridden values are marked."""
+    defaults = EXAMPLE.defaults()
+    known = {name for names in ROLES.values() for name in names}
+    groups = {**ROLES, "Other": {name: ("", "") for name in params if name not in known}}
+    for role, names in groups.items():
+        names = {name: text for name, text in names.items() if name in params}
+        if not names:
+            continue
+        print(role)
+        for name, (symbol, meaning) in names.items():
+            label = f"{symbol}: {meaning}" if symbol and meaning else symbol or meaning
+            note = f"   [override; default {defaults[name]!r}]" if name in overrides else ""
+            print(f"  {name:9s} = {params[name]!s:8s} {label}{note}")
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Example 1 of the paper: second-order plant, y_r = cos t.")
     parser.add_argument("--out", required=True, type=Path, help="output folder")
-    parser.add_argument("--T", type=float, default=20.0, help="horizon in seconds (default 20)")
-    parser.add_argument("--dt", type=float, default=1e-3, help="RK4 step in seconds (default 1e-3)")
+    parser.add_argument("--T", type=float, default=EXAMPLE.t_end,
+                        help=f"horizon in seconds (default: the example's, {EXAMPLE.t_end:g})")
+    parser.add_argument("--dt", type=float, default=EXAMPLE.dt,
+                        help=f"RK4 step in seconds (default: the example's, {EXAMPLE.dt:g})")
     args = parser.parse_args(argv)
 
     # ------------------------------------------------------------------ Parameters
-    plant = dict(g1=0.3,  # g_1, the unknown virtual control coefficient
-                 b2=7.0, a2=15.0,  # G_2(x) = b2 / (a2 + tanh(1 + x_1)) > 0
-                 d1_amp=0.2, d2_amp=0.1)  # d_1 = 0.2 sin(t/3), d_2 = -0.1 cos(t/6)
-    initial = dict(x0_1=1.5, x0_2=1.0,  # x(0), paper
-                   xhat0_1=0.0, xhat0_2=0.0)  # Xhat(0), chosen
-    actuator = dict(u_min=-10.0, u_max=10.0,  # u_m = 10
-                    tau=0.35)  # input delay (s)
-    networks = dict(lo=-10.0, hi=10.0, width=8.0)  # 4 Gaussian centres per input in [-10, 10], width 8, (8)
-    observer = dict(k_1=30.0, k_2=50.0)  # observer gains of (16), paper
-    controller = dict(K=4.0,  # Nussbaum tuning rate, (94)            -- chosen (spec §11.1)
-                      C_1=2.4, C_2=3.0,  # surface gains, (93), (91)
-                      pi_2=0.02,  # DSC filter time constant, (92)
-                      sigma=0.14,  # sigma-modification of every law
-                      gamma_s1=0.09, gamma_1=0.06, gamma_2=0.09, gamma_S=0.0135, gamma_H=0.0133,
-                      beta=0.55, vartheta=0.19,  # auxiliary system (63), regularised inverse (91)
-                      W0=0.08)  # W_j^0, every element (taken from Example 2)
-    params = {**plant, **initial, **actuator, **networks, **observer, **controller}
+    # The library's values (spec §11.1); change one here, by spec name, e.g. {"K": 5.0, "tau": 0.05}.
+    overrides: dict = {}
+    params = resolve_parameters(EXAMPLE, overrides)  # defaults updated by overrides; unknown names raise
+    print(EXAMPLE.description)
+    print_parameters(params, overrides)
 
     # ------------------------------------------------------------------ Plant
     # (89): x_1dot = g_1 x_2 - x_1/(1 + x_1^4) + d_1(t)
@@ -62,29 +122,30 @@ def main(argv: list[str] | None = None) -> int:
     # ------------------------------------------------------------------ Observer
     # (90): Xhatdot_1 = Xhat_2 + W_1^T S_1(y, Xhat_2) + k_1 (y - Xhat_1)
     #       Xhatdot_2 = W_H^T S_H(y, Xhat_2) u(t - tau) + W_2^T S_2(y, Xhat_2) + k_2 (y - Xhat_1)
-    poly = observer_polynomial_check([observer["k_1"], observer["k_2"]])
-    print(f"observer polynomial s^2 + {observer['k_1']:g} s + {observer['k_2']:g}: roots "
+    k_1, k_2 = params["k_1"], params["k_2"]
+    poly = observer_polynomial_check([k_1, k_2])
+    print(f"observer polynomial s^2 + {k_1:g} s + {k_2:g}: roots "
           f"{[round(r.real, 3) for r in poly.roots]}, Hurwitz = {poly.hurwitz}")
 
     # ------------------------------------------------------------------ Controller
     # alpha_1 = N(zeta) (C_1 z_1 + 5 z_1 + W_S1^T S_S1(y) - ydot_r) (93), zetadot = z_1 beta_1 / K (94),
     # pi_2 omegadot_2 + omega_2 = alpha_1 (92), v from (91) with (Wdot_H^T S_H) I in C_H (R7),
     # lambda from (63)
-    guidelines = guideline_table(2, params)
+    guidelines = guideline_table(EXAMPLE.order, params)
     for row in guidelines.itertuples():
         print(f"guideline {row.guideline}: {row.lhs:.4g} {row.relation} {row.rhs:.4g} -> "
               f"{'holds' if row.passed else 'violated'}")
 
     # ------------------------------------------------------------------ Run
-    loop = build_example("example1", "proposed", batch=1, overrides=params)
-    result = simulate(loop, args.T, args.dt, record_every=0.05, transient=min(5.0, args.T), progress=True,
-                      record=("y", "y_ref", "v", "u", "x", "x_hat", "zeta", "nussbaum", "lambda", "z1",
-                              "h_hat", "I"))
+    loop = build_example(EXAMPLE, "proposed", batch=1, overrides=overrides)
+    result = simulate(loop, args.T, args.dt, record_every=0.05, transient=min(EXAMPLE.transient, args.T),
+                      progress=True, record=("y", "y_ref", "v", "u", "x", "x_hat", "zeta", "nussbaum", "lambda",
+                                             "z1", "h_hat", "I"))
 
     # ------------------------------------------------------------------ Report
     args.out.mkdir(parents=True, exist_ok=True)
-    figures = report.write_example_figures(result, args.out, "example1", u_min=actuator["u_min"],
-                                           u_max=actuator["u_max"])
+    figures = report.write_example_figures(result, args.out, "example1", u_min=params["u_min"],
+                                           u_max=params["u_max"])
     result.to_frame(plant=0).to_csv(args.out / "example1.csv", index=False, float_format="%.10g")
     metrics = result.metrics_frame()
     metrics.to_csv(args.out / "example1_metrics.csv", index=False, float_format="%.10g")

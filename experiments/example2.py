@@ -7,6 +7,11 @@ observer-based adaptive NN DSC scheme with one Nussbaum gain (the paper's §3-§
 shared/spec/CONTROLLER.md §4-§6). Values are the paper's (Table 1 and the text after (102));
 N(zeta) = zeta^2 cos(zeta) and T = 40 min are the spec's choices (R11, R25).
 
+The parameter values are not restated here: they are the library's, ``get_example("example2")
+.defaults()`` (torch_adaptive/examples.py), printed below grouped by role. To try other values,
+edit ``overrides`` in the Parameters block (spec names, e.g. ``{"sigma_s1": 0.0}``, the leak-free
+W_s1 law of spec §12); an unknown name is refused with the list of known ones.
+
 Run headless (no window is opened)::
 
     python experiments/example2.py --out runs/example2 [--T 40] [--dt 2e-3]
@@ -22,38 +27,94 @@ from pathlib import Path
 
 from torch_adaptive import report
 from torch_adaptive.design_checks import guideline_table, observer_polynomial_check, reference_feasibility
-from torch_adaptive.examples import build_example
+from torch_adaptive.examples import build_example, get_example, resolve_parameters
 from torch_adaptive.simulate import simulate
+
+EXAMPLE = get_example("example2")  # CSTRs (100)-(102), y_r = 1.15, and every default value (spec §11.2)
+
+# What each parameter is, by spec name: (symbol in the paper, meaning). The values come from EXAMPLE.
+ROLES = {
+    "Plant (100)-(102), Table 1": {
+        "V1": ("V_1", "volume of reactor 1 (L)"), "V2": ("V_2", "volume of reactor 2 (L)"),
+        "Fi": ("F_i", "feed flow (L/min): G_2 = F_i/V_1"), "F1": ("F_1", "flow 1 -> 2 (L/min): g_1 = F_1/V_2"),
+        "F2": ("F_2", "outlet flow (L/min)"),
+        "kr1": ("k_r1", "reaction coefficient, reactor 1 (L/(mol min)), order 2"),
+        "kr2": ("k_r2", "reaction coefficient, reactor 2 (L/(mol min)), order 2"),
+        "d2": ("d_2", "constant inlet mole flow into reactor 1 (mol/min)"),
+        "d1_step": ("d_1", "load step (102) into reactor 2 (mol/min)"), "t_step": ("", "time of the load step (min)"),
+    },
+    "Initial state (R23)": {
+        "x0_1": ("C_A2(0)", "plant, x_1 = y"), "x0_2": ("C_A1(0)", "plant, x_2"),
+        "xhat0_1": ("Xhat_1(0)", "observer"), "xhat0_2": ("Xhat_2(0)", "observer"),
+    },
+    "Observer (16) and RBF networks (8)": {
+        "k_1": ("k_1", "observer gain"), "k_2": ("k_2", "observer gain"),
+        "lo": ("", "lowest RBF centre, every input"), "hi": ("", "highest RBF centre, every input"),
+        "width": ("", "RBF width w of exp(-|Z - mu|^2 / w^2)"), "nodes": ("", "RBF centres per input"),
+    },
+    "Controller (26)-(29), (39)-(40)": {
+        "C_1": ("C_1", "surface gain of step 1 (39)"), "C_2": ("C_2", "surface gain of the last step (71)"),
+        "pi_2": ("pi_2", "DSC filter time constant (27)"),
+        "K": ("K", "Nussbaum tuning rate, zetadot = z_1 beta_1 / K (40)"), "zeta0": ("zeta(0)", ""),
+    },
+    "Adaptation laws (41)-(42), (72)-(74)": {
+        "sigma": ("sigma", "sigma-modification (leak) of every law"),
+        "sigma_s1": ("", "leak of the W_s1 law alone (None: sigma)"),
+        "gamma_s1": ("gamma_s1", "rate of W_s1 (42)"), "gamma_1": ("gamma_1", "rate of W_1 (41)"),
+        "gamma_2": ("gamma_2", "rate of W_2 (72)"), "gamma_H": ("gamma_H", "rate of W_H (73)"),
+        "W0": ("W^0", "reference weights of the leak, every element"),
+        "W_s1_0": ("W_s1(0)", ""), "W_1_0": ("W_1(0)", ""), "W_f_0": ("W_i(0)", "i >= 2"),
+        "W_H_0": ("W_H(0)", ""),
+    },
+    "Auxiliary system (63) and control (71)": {
+        "beta": ("beta", "decay of lambda (63)"),
+        "vartheta": ("vartheta", "regularised inverse Hhat/(Hhat^2 + vartheta)"),
+    },
+    "Delay compensation: I(t) and W_S^T S_S(psi) (66), (74)": {
+        "gamma_S": ("gamma_S", "rate of W_S (74)"), "nodes_S": ("", "RBF centres per input of S_S"),
+        "W_S_0": ("W_S(0)", ""),
+    },
+    "Actuator and delay (1)-(2)": {
+        "u_min": ("C_AD", "lower limit of sat, C_Ai (mol/L), R2"),
+        "u_max": ("C_AC", "upper limit of sat, C_Ai (mol/L)"),
+        "tau": ("tau", "transport delay (min)"), "u_pre": ("", "u(t) for t < 0"),
+    },
+    "Comparators only (spec §8)": {"K_2": ("K_2", "second Nussbaum rate (multi_nussbaum, nussbaum_last_step)")},
+}
+
+
+def print_parameters(params: dict, overrides: dict) -> None:
+    """Every parameter, grouped by role, with the paper's symbol; overridden values are marked."""
+    defaults = EXAMPLE.defaults()
+    known = {name for names in ROLES.values() for name in names}
+    groups = {**ROLES, "Other": {name: ("", "") for name in params if name not in known}}
+    for role, names in groups.items():
+        names = {name: text for name, text in names.items() if name in params}
+        if not names:
+            continue
+        print(role)
+        for name, (symbol, meaning) in names.items():
+            label = f"{symbol}: {meaning}" if symbol and meaning else symbol or meaning
+            note = f"   [override; default {defaults[name]!r}]" if name in overrides else ""
+            print(f"  {name:9s} = {params[name]!s:8s} {label}{note}")
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Example 2 of the paper: two CSTRs in series.")
     parser.add_argument("--out", required=True, type=Path, help="output folder")
-    parser.add_argument("--T", type=float, default=40.0, help="horizon in minutes (default 40)")
-    parser.add_argument("--dt", type=float, default=2e-3, help="RK4 step in minutes (default 2e-3)")
+    parser.add_argument("--T", type=float, default=EXAMPLE.t_end,
+                        help=f"horizon in minutes (default: the example's, {EXAMPLE.t_end:g})")
+    parser.add_argument("--dt", type=float, default=EXAMPLE.dt,
+                        help=f"RK4 step in minutes (default: the example's, {EXAMPLE.dt:g})")
     args = parser.parse_args(argv)
 
     # ------------------------------------------------------------------ Parameters
-    # Table 1; state x = [C_A2, C_A1] (x_1 = C_A2 is the output y), input u = C_Ai (spec R22)
-    plant = dict(V1=25.0, V2=25.0,  # reactor volumes (L)
-                 Fi=10.0, F1=10.0, F2=10.0,  # flows (L/min)
-                 kr1=0.428, kr2=0.454,  # reaction coefficients (L/(mol min)), order m = 2
-                 d2=6.0,  # d_2: constant inlet mole flow (mol/min)
-                 d1_step=5.0, t_step=20.0)  # d_1: load step (102), 0 -> 5 mol/min at t = 20 min
-    initial = dict(x0_1=3.10, x0_2=5.05,  # C_A2(0), C_A1(0) (reactor index, R23)
-                   xhat0_1=2.10, xhat0_2=2.65)  # observer Xhat(0)
-    actuator = dict(u_min=0.0, u_max=20.0,  # C_Ai in [C_AD, C_AC] = [0, 20] mol/L (R2)
-                    tau=0.18)  # transport delay (min)
-    networks = dict(lo=-8.0, hi=8.0, width=6.0)  # 4 Gaussian centres per input in [-8, 8], width 6, (8)
-    observer = dict(k_1=12.0, k_2=19.5)  # observer gains of (16)
-    controller = dict(K=45.0,  # Nussbaum tuning rate, (40)
-                      C_1=7.0, C_2=5.0,  # surface gains, (39), (71)
-                      pi_2=0.65,  # DSC filter time constant, (27)
-                      sigma=6.8,  # sigma-modification, (41)-(42), (72)-(74)
-                      gamma_s1=0.15, gamma_1=0.1, gamma_2=0.1, gamma_S=0.1, gamma_H=0.015,  # adaptation rates
-                      beta=1.5, vartheta=1.0,  # auxiliary system (63) and regularised inverse (71)
-                      W0=0.08)  # W_j^0 of the sigma-modification, every element
-    params = {**plant, **initial, **actuator, **networks, **observer, **controller}
+    # The library's values (Table 1, spec §11.2); change one here, by spec name, e.g. {"K": 5.0}.
+    # State x = [C_A2, C_A1] (x_1 = C_A2 is the output y), input u = C_Ai (spec R22).
+    overrides: dict = {}
+    params = resolve_parameters(EXAMPLE, overrides)  # defaults updated by overrides; unknown names raise
+    print(EXAMPLE.description)
+    print_parameters(params, overrides)
 
     # ------------------------------------------------------------------ Plant
     # (100): dC_A2/dt = (F1/V2) C_A1 - (F2/V2) C_A2 - kr2 C_A2^2 + d_1(t)/V2
@@ -65,8 +126,9 @@ def main(argv: list[str] | None = None) -> int:
     # ------------------------------------------------------------------ Observer
     # (16): Xhatdot_1 = Xhat_2 + W_1^T S(y, Xhat_2) + k_1 (y - Xhat_1)
     #       Xhatdot_2 = W_H^T S(y, Xhat_2) u(t - tau) + W_2^T S(y, Xhat_2) + k_2 (y - Xhat_1)
-    poly = observer_polynomial_check([observer["k_1"], observer["k_2"]])
-    print(f"observer polynomial s^2 + {observer['k_1']:g} s + {observer['k_2']:g}: roots "
+    k_1, k_2 = params["k_1"], params["k_2"]
+    poly = observer_polynomial_check([k_1, k_2])
+    print(f"observer polynomial s^2 + {k_1:g} s + {k_2:g}: roots "
           f"{[round(r.real, 3) for r in poly.roots]}, Hurwitz = {poly.hurwitz}")
 
     # ------------------------------------------------------------------ Controller
@@ -74,21 +136,21 @@ def main(argv: list[str] | None = None) -> int:
     # zetadot = z_1 beta_1 / K (40)
     # pi_2 omegadot_2 + omega_2 = alpha_1 (27);  z_2 = Xhat_2 - omega_2 - lambda + Hhat I (26)
     # v = -Hhat/(Hhat^2 + vartheta) M - beta lambda sign(Hhat), u = sat(v) (71); lambda from (63)
-    guidelines = guideline_table(2, params)
+    guidelines = guideline_table(EXAMPLE.order, params)
     for row in guidelines.itertuples():
         print(f"guideline {row.guideline}: {row.lhs:.4g} {row.relation} {row.rhs:.4g} -> "
               f"{'holds' if row.passed else 'violated'}")
 
     # ------------------------------------------------------------------ Run
-    loop = build_example("example2", "proposed", batch=1, overrides=params)
-    result = simulate(loop, args.T, args.dt, record_every=0.05, transient=min(10.0, args.T), progress=True,
-                      record=("y", "y_ref", "v", "u", "x", "x_hat", "zeta", "nussbaum", "lambda", "z1",
-                              "h_hat", "I"))
+    loop = build_example(EXAMPLE, "proposed", batch=1, overrides=overrides)
+    result = simulate(loop, args.T, args.dt, record_every=0.05, transient=min(EXAMPLE.transient, args.T),
+                      progress=True, record=("y", "y_ref", "v", "u", "x", "x_hat", "zeta", "nussbaum", "lambda",
+                                             "z1", "h_hat", "I"))
 
     # ------------------------------------------------------------------ Report
     args.out.mkdir(parents=True, exist_ok=True)
-    figures = report.write_example_figures(result, args.out, "example2", u_min=actuator["u_min"],
-                                           u_max=actuator["u_max"])
+    figures = report.write_example_figures(result, args.out, "example2", u_min=params["u_min"],
+                                           u_max=params["u_max"])
     result.to_frame(plant=0).to_csv(args.out / "example2.csv", index=False, float_format="%.10g")
     metrics = result.metrics_frame()
     metrics.to_csv(args.out / "example2_metrics.csv", index=False, float_format="%.10g")

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import math
-import warnings
 
 import numpy as np
 import pandas as pd
@@ -328,7 +327,12 @@ def test_reproduce_plans_its_studies_at_the_chosen_steps(tmp_path):
 
     full = step_requests(FULL, seed=0, accuracy=1e-3, quick=False)
     assert set(full) == {("study", "example1"), ("study", "example2")}  # the report's T and T_tr are the studies'
-    assert len(full[("study", "example2")]["delays"]) == FULL.plants and full[("study", "example2")]["t_end"] == 40.0
+    # tau >= dt for every plant of the ablation and of every margin-map cell (delays scaled by each tau scale)
+    scales = 5  # the default margin grid's delay scales (torch_adaptive.studies.margins.DEFAULT_GRIDS)
+    assert len(full[("study", "example2")]["delays"]) == FULL.plants + scales * FULL.margin_plants
+    assert full[("study", "example2")]["t_end"] == 40.0
+    delays1 = full[("study", "example1")]["delays"]  # per-plant draws: the maps' 16 plants are the first 16
+    assert min(delays1) == 0.125 * min(delays1[:FULL.margin_plants])  # the shortest: the 1/8 scale's
     quick = step_requests(QUICK, seed=0, accuracy=1e-3, quick=True)
     assert ("report", "example1") in quick and quick[("report", "example1")]["t_end"] == 2.0
     steps = {("study", ex): StepChoice(dt=dt, rel=1e-3, error=5e-4, per_metric={}, meets=True, probed=((dt, 5e-4),),
@@ -339,6 +343,7 @@ def test_reproduce_plans_its_studies_at_the_chosen_steps(tmp_path):
     assert plans.ablations["example2"].run.dt == 0.04 and plans.ablations["example2"].run.record_every == 0.08
     assert plans.tunings["example1"]["proposed"].run.dt == 0.005
     assert all(t.run.dt == 0.04 for t in plans.ablations["example2"].all_tasks)
+    assert all(t.run.dt == 0.005 for t in plans.margins["example1"].all_tasks)  # the maps share the studies' step
     index = write_index(tmp_path, [Step("examples")], QUICK, quick=True, seed=0, wall_s=1.0,
                         choices={ex: steps[("study", ex)] for ex in ("example1", "example2")})
     text = index.read_text()

@@ -123,8 +123,11 @@ def test_diverging_plant_frozen_neighbours_bitwise(path):
     plants 0 and 2 are bit-identical to the batch in which plant 1 is nominal."""
     kr = torch.tensor([0.428, -5.0, 0.5], dtype=F64)
     kr_ok = torch.tensor([0.428, 0.428, 0.5], dtype=F64)
-    run = lambda k, t_end=0.2: simulate(build_example("example2", batch=3, overrides={"kr1": k}),  # noqa: E731
-                                        t_end, 2e-3, path=path, record_every=2e-3, commit=False)
+    def run(k, t_end=0.2):  # build_example refuses a negative rate: the fault is injected into the built plant
+        loop = build_example("example2", batch=3, overrides={"kr1": kr_ok})
+        loop.plant.kr1 = k.clone()
+        return simulate(loop, t_end, 2e-3, path=path, record_every=2e-3, commit=False)
+
     r, r_ok = run(kr), run(kr_ok)
     assert r.bounded.tolist() == [True, False, True]
     assert r_ok.bounded.all()

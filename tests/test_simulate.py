@@ -171,11 +171,16 @@ def test_divergence_isolation_example2():
 
     It is flagged (bounded False, t_div set), frozen at a finite state <= 1e6, and plants 0 and 2
     are bit-identical (series, final state, metrics) to the batch in which plant 1 is nominal.
+    build_example refuses a negative rate constant, so the fault is injected into the built plant.
     """
     kr = torch.tensor([0.428, -5.0, 0.5], dtype=F64)
     kr_ok = torch.tensor([0.428, 0.428, 0.5], dtype=F64)
-    run = lambda k: simulate(build_example("example2", batch=3, overrides={"kr1": k}), 0.2, 2e-3,  # noqa: E731
-                             record_every=2e-3)
+
+    def run(k):
+        loop = build_example("example2", batch=3, overrides={"kr1": kr_ok})
+        loop.plant.kr1 = k.clone()  # the fault: an unphysical plant behind the validation
+        return simulate(loop, 0.2, 2e-3, record_every=2e-3)
+
     r, r_ok = run(kr), run(kr_ok)
     assert r.bounded.tolist() == [True, False, True]
     assert r_ok.bounded.all()

@@ -43,7 +43,9 @@ def test_mean_std_failure_rate_cvar_by_hand():
     assert a["rms_z1_std"] == pytest.approx(math.sqrt(0.14 / 3))
     assert a["tv_u_mean"] == pytest.approx(25.0)
     assert a["tv_u_std"] == pytest.approx(math.sqrt(500 / 3))
-    assert a["rms_z1_cvar10"] == pytest.approx(0.6)  # ceil(0.1 * 4) = 1 worst value
+    # CVaR over all 5 plants, the diverged one counted as +inf: ceil(0.1 * 5) = 1 worst value = inf (spec §9)
+    assert math.isinf(a["rms_z1_cvar10"]) and a["rms_z1_cvar10_n"] == 5
+    assert a["rms_z1_n"] == 4  # the survivor statistics name their count
     b = s.loc["B"]
     assert b["failure_rate"] == 0.0
     assert b["rms_z1_mean"] == pytest.approx(10.5)
@@ -51,7 +53,8 @@ def test_mean_std_failure_rate_cvar_by_hand():
     assert b["tv_u_std"] == 0.0
     c = s.loc["C"]
     assert c["failure_rate"] == 1.0 and c["bounded"] == 0
-    assert math.isnan(c["rms_z1_mean"]) and math.isnan(c["rms_z1_std"]) and math.isnan(c["rms_z1_cvar10"])
+    assert math.isnan(c["rms_z1_mean"]) and math.isnan(c["rms_z1_std"]) and c["rms_z1_n"] == 0
+    assert math.isinf(c["rms_z1_cvar10"])  # every plant diverged: the risk is +inf, not "no value"
     assert math.isnan(c["tv_u_mean"])  # every plant diverged: no statistic, never 0
     d = s.loc["D"]
     assert d["rms_z1_mean"] == 0.5 and math.isnan(d["rms_z1_std"])  # one value: no sample std
@@ -65,7 +68,8 @@ def test_mean_std_failure_rate_cvar_by_hand():
     (list(range(1, 11)), 10.0),  # ceil(1.0) = 1
     (list(range(1, 12)), 10.5),  # ceil(1.1) = 2: 10, 11
     (list(range(1, 31)), 29.0),  # ceil(0.1 * 30) = 3 (0.1 * 30 = 3.0000000000000004 in floats): 28, 29, 30
-    ([1.0, math.nan, math.inf, 2.0], 2.0),  # non-finite values are ignored
+    ([1.0, math.nan, 2.0], 2.0),  # NaN is ignored
+    ([1.0, math.nan, math.inf, 2.0], math.inf),  # +inf (a diverged plant) is a value: the tail holds it
     ([5.0, 5.0, 1.0], 5.0),  # ties
 ])
 def test_cvar_edges(values, expected):
@@ -86,9 +90,11 @@ def test_format_and_write_tables(tmp_path):
     s = summarize_population(_table(), metrics=("rms_z1", "tv_u"))
     display = format_summary(s, metrics=("rms_z1", "tv_u"), labels={"A": "a"})
     row_a = display.iloc[0]
-    assert row_a["row"] == "a" and row_a["bounded"] == "4/5" and row_a["failure rate"] == "20 %"
-    assert row_a["rms_z1"].startswith("0.3 ± 0.2")
-    assert display.iloc[2]["rms_z1"] == "-"  # all diverged
+    assert row_a["row"] == "a" and row_a["bounded"] == "4/5"
+    assert row_a["failure rate [95 % CI]"] == "20 % [3.6, 62.4]"  # Wilson: k = 1, n = 5
+    assert row_a["rms_z1 among bounded"].startswith("0.3 ± 0.2") and row_a["rms_z1 among bounded"].endswith("(n = 4)")
+    assert display.iloc[2]["rms_z1 among bounded"] == "- (n = 0)"  # all diverged
+    assert row_a["CVaR10 rms_z1, all plants"] == "inf (1 of 5 failed)"
     paths = write_tables(s, display, tmp_path / "summary", caption="a caption with 10 % and rms_z1")
     assert {p.suffix for p in paths.values()} == {".md", ".csv", ".tex"}
     back = read_csv_exact(paths["csv"])
@@ -111,12 +117,12 @@ def test_tuned_comparison_by_hand():
     value = numeric.set_index(["statistic", "design"])["value"]
     assert value[("bounded", "proposed")] == pytest.approx(0.75)
     assert value[("bounded", "multi_nussbaum")] == 1.0
-    assert value[("best rms_z1", "proposed")] == 0.05
+    assert value[("best rms_z1 among bounded", "proposed")] == 0.05
     assert value[("lowest TV among sets with rms_z1 <= 0.1", "proposed")] == 30.0
     assert value[("lowest TV among sets with rms_z1 <= 0.1", "multi_nussbaum")] == 200.0
     assert value[("lowest TV among sets with rms_z1 <= 0.15", "proposed")] == 10.0
-    assert value[("median rms_z1 (bounded)", "proposed")] == pytest.approx(0.12)
-    assert value[("median tv_u (bounded)", "multi_nussbaum")] == pytest.approx(125.0)
+    assert value[("median rms_z1 among bounded", "proposed")] == pytest.approx(0.12)
+    assert value[("median tv_u among bounded", "multi_nussbaum")] == pytest.approx(125.0)
     # pairs bounded for both: candidates 0, 1, 2; proposed TV lower in all 3, rms lower in 1 (0.05 < 0.08)
     pair = "proposed vs multi_nussbaum"
     assert value[(f"pairs bounded for both ({pair})", "multi_nussbaum")] == 3

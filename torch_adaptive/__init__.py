@@ -1,45 +1,89 @@
 """torch_adaptive: batched observer-based adaptive NN control with one Nussbaum gain, DSC, input delay and
-saturation (spec: shared/spec/CONTROLLER.md), on torchdiffeq. The public API is listed here."""
+saturation (spec: shared/spec/CONTROLLER.md), on torchdiffeq. The public API is listed here.
 
-from .accuracy import AccuracyWarning as AccuracyWarning
-from .accuracy import StepChoice as StepChoice
-from .accuracy import StepError as StepError
-from .accuracy import choose_step as choose_step
-from .accuracy import estimate_error as estimate_error
-from .actuator import Saturation as Saturation
-from .actuator import saturate as saturate
-from .closed_loop import ClosedLoop as ClosedLoop
-from .compensators import AuxiliarySystem as AuxiliarySystem
-from .compensators import IntegralDelayCompensator as IntegralDelayCompensator
-from .compensators import NoAuxiliarySystem as NoAuxiliarySystem
-from .compensators import NoDelayCompensation as NoDelayCompensation
-from .controller import Measurements as Measurements
-from .controller import ObserverDSCController as ObserverDSCController
-from .dde import LinearDDE as LinearDDE
-from .delay import ConstantDelay as ConstantDelay
-from .delay import DelayLine as DelayLine
-from .delay import TimeVaryingDelay as TimeVaryingDelay
-from .examples import EXAMPLES as EXAMPLES
-from .examples import build_example as build_example
-from .examples import get_example as get_example
-from .filters import ExactDerivative as ExactDerivative
-from .filters import FirstOrderFilter as FirstOrderFilter
-from .gains import NussbaumLastStepGain as NussbaumLastStepGain
-from .gains import RegularizedInverseGain as RegularizedInverseGain
-from .multi_nussbaum import MultiNussbaumController as MultiNussbaumController
-from .nussbaum import NUSSBAUM_FUNCTIONS as NUSSBAUM_FUNCTIONS
-from .nussbaum import nussbaum_function as nussbaum_function
-from .observer import NNObserver as NNObserver
-from .plants import ChainBenchmarkPlant as ChainBenchmarkPlant
-from .plants import CSTRPlant as CSTRPlant
-from .plants import Example1Plant as Example1Plant
-from .plants import StrictFeedbackPlant as StrictFeedbackPlant
-from .rbf import CenteredRBF as CenteredRBF
-from .rbf import GridRBF as GridRBF
-from .rbf import RBFApproximator as RBFApproximator
-from .results import SimResult as SimResult
-from .simulate import simulate as simulate
-from .variants import VARIANTS as VARIANTS
-from .variants import Design as Design
+Names are imported on first use (PEP 562), so that ``import torch_adaptive`` (and the command line's
+usage errors and ``--version``) do not import torch.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import types
 
 __version__ = "0.1.0"
+
+_PUBLIC = {  # name -> the module that defines it
+    "AccuracyWarning": "accuracy",
+    "StepChoice": "accuracy",
+    "StepError": "accuracy",
+    "choose_step": "accuracy",
+    "estimate_error": "accuracy",
+    "Saturation": "actuator",
+    "saturate": "actuator",
+    "ClosedLoop": "closed_loop",
+    "AuxiliarySystem": "compensators",
+    "IntegralDelayCompensator": "compensators",
+    "NoAuxiliarySystem": "compensators",
+    "NoDelayCompensation": "compensators",
+    "Measurements": "controller",
+    "ObserverDSCController": "controller",
+    "LinearDDE": "dde",
+    "ConstantDelay": "delay",
+    "DelayLine": "delay",
+    "TimeVaryingDelay": "delay",
+    "EXAMPLES": "examples",
+    "build_example": "examples",
+    "get_example": "examples",
+    "ExactDerivative": "filters",
+    "FirstOrderFilter": "filters",
+    "NussbaumLastStepGain": "gains",
+    "RegularizedInverseGain": "gains",
+    "MultiNussbaumController": "multi_nussbaum",
+    "NUSSBAUM_FUNCTIONS": "nussbaum",
+    "nussbaum_function": "nussbaum",
+    "NNObserver": "observer",
+    "ChainBenchmarkPlant": "plants",
+    "CSTRPlant": "plants",
+    "Example1Plant": "plants",
+    "StrictFeedbackPlant": "plants",
+    "CenteredRBF": "rbf",
+    "GridRBF": "rbf",
+    "RBFApproximator": "rbf",
+    "SimResult": "results",
+    "simulate": "simulate",
+    "VARIANTS": "variants",
+    "DESIGNS": "variants",
+    "Design": "variants",
+}
+__all__ = sorted(_PUBLIC) + ["__version__"]
+
+
+def __getattr__(name: str):
+    """The public name ``name``, imported from its module on first use."""
+    if name in _PUBLIC:
+        value = getattr(importlib.import_module(f".{_PUBLIC[name]}", __name__), name)
+        globals()[name] = value  # later look-ups skip this function
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_PUBLIC))
+
+
+class _Package(types.ModuleType):
+    """The package module: a public name that is also a submodule's name (``simulate``) stays the function.
+
+    Importing a submodule binds it on its package (``torch_adaptive.simulate = <module>``) once it has run;
+    an eager ``from .simulate import simulate`` used to rebind the function afterwards, and this keeps the
+    same result when the function is imported lazily.
+    """
+
+    def __setattr__(self, name: str, value) -> None:
+        if isinstance(value, types.ModuleType) and _PUBLIC.get(name) == name and hasattr(value, name):
+            value = getattr(value, name)
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package

@@ -179,9 +179,10 @@ def _discontinuities(example: str, nominal: dict) -> tuple[float, ...]:
     """The jump times of the nominal plant: ``discontinuities()`` of the built loop where it has one, else
     the parameters of :data:`DISCONTINUITY_PARAMETERS`."""
     from .examples import build_example
+    from .protocols import HasDiscontinuities
 
     loop = build_example(example, "proposed", batch=1, overrides=nominal)
-    if hasattr(loop, "discontinuities"):
+    if isinstance(loop, HasDiscontinuities):
         times = loop.discontinuities()
         return () if times is None else tuple(sorted({float(t) for t in times.flatten().tolist()}))
     return tuple(float(nominal[name]) for name in DISCONTINUITY_PARAMETERS if nominal.get(name) is not None)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from .delay import check_batch_size, check_float_dtype
+
 
 def saturate(v: Tensor, u_min: Tensor, u_max: Tensor) -> Tensor:
     """sat(v) = min(max(v, u_min), u_max), eq. (2)/R2. v: (B,); limits: (B,) or scalars."""
@@ -15,8 +17,15 @@ def as_limits(u_min, u_max, batch: int, dtype: torch.dtype, device=None) -> tupl
     """Check and broadcast saturation limits to (B,) tensors.
 
     Raises:
+        TypeError: if a limit is not numeric (a string, None, a bool), or ``batch`` / ``dtype`` is not valid.
         ValueError: if a limit is NaN, has the wrong shape, or u_min >= u_max anywhere.
     """
+    batch = check_batch_size(batch)
+    check_float_dtype(dtype)
+    for name, value in (("u_min", u_min), ("u_max", u_max)):
+        if value is None or isinstance(value, (str, bytes, bool)):
+            raise TypeError(f"{name}: expected a number or a ({batch},) tensor, got {value!r} "
+                            f"({type(value).__name__})")
     lo = torch.as_tensor(u_min, dtype=dtype, device=device)
     hi = torch.as_tensor(u_max, dtype=dtype, device=device)
     for name, val in (("u_min", lo), ("u_max", hi)):

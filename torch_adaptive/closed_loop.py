@@ -7,6 +7,8 @@ in module order, to one (B, N) tensor.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor, nn
 
@@ -36,6 +38,8 @@ class ClosedLoop(nn.Module):
     def __init__(self, plant: StrictFeedbackPlant, controller: nn.Module, reference: nn.Module, delay: nn.Module,
                  history: float = 0.0) -> None:
         super().__init__()
+        if not math.isfinite(history):
+            raise ValueError(f"history (u_pre): expected a finite input before t = 0, got {history!r}")
         self.plant, self.controller, self.reference, self.delay = plant, controller, reference, delay
         self.history = float(history)
         self.batch = plant.batch

@@ -10,6 +10,8 @@ A configuration file has the layout (every part optional)::
     dt = 2e-3           # RK4 step
     record_every = 0.05 # recording interval of the CSV
     plants = 1          # B, copies of the nominal plant
+    transient = 10.0    # T_tr of the metrics (default: the example's, or T/4 where that leaves < T/2)
+    path = "compiled"   # simulator path ("auto", "fused", "compiled", "torchdiffeq"; default "auto")
 
     [parameters]        # spec names (CONTROLLER.md §11), see ``get_example(name).defaults()``
     K = 45.0
@@ -19,15 +21,23 @@ A configuration file has the layout (every part optional)::
     rel = 1e-3          # the setting: a replay estimates the error at [run] dt again
     error = 6.5e-4      # the rest is a record: the estimate, where it was measured, whether it met rel
 
-Parameters are resolved as: the example's defaults, then the file's ``[parameters]`` table, then
-the ``--set`` items (:func:`resolve`). :func:`write_manifest` records a run (resolved config,
-seed, versions, git revision, command line, date) so that it can be repeated with
+    [tune]              # tune's settings (samples, seed, method) and, in the files it writes, a record
+    [ablation]          # ablate's settings (variants, seed) and, in the files it writes, a record
+    [margins]           # margins' grid (variants, tau_scales, u_limits, plants, seed)
+
+Every key and table is checked (:data:`TABLE_KEYS`): an unknown one is an error naming it, with the
+closest known name ("unknown table [paramters] (did you mean [parameters]?)"), so that a typo never
+runs the defaults. Parameters are resolved as: the example's defaults, then the file's
+``[parameters]`` table, then the ``--set`` items (:func:`resolve`; an unknown name is an error with a
+did-you-mean too). :func:`write_manifest` records a run (resolved config, seed, versions, git
+revision, command line, date) so that it can be repeated with
 ``torch-adaptive simulate --config OUT/config.toml``.
 """
 
 from __future__ import annotations
 
 import datetime
+import difflib
 import json
 import math
 import numbers
@@ -42,7 +52,22 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 LAYOUT_KEYS = ("example", "variant", "run", "parameters", "accuracy")
-RUN_KEYS = ("T", "dt", "record_every", "plants")
+RUN_KEYS = ("T", "dt", "record_every", "plants", "transient", "path")
+RUN_FLAGS = ("T", "dt", "record_every", "plants", "transient")  # the [run] keys that simulate has a flag for
+RUN_PATHS = ("auto", "fused", "compiled", "torchdiffeq")  # torch_adaptive.simulate.PATHS (not imported: torch)
+# The keys of each table (``[parameters]`` is checked by :func:`resolve`, which knows the example). The study
+# tables hold the command's settings (tune: samples, seed, method; ablation: variants, seed; margins: its grid)
+# and the record the commands write (the searched parameters, T_tr, best candidate; the population, path, tuned
+# sets). A command that writes a new key or table must add it here, or its own config.toml is refused.
+TABLE_KEYS = {
+    "run": RUN_KEYS,
+    "accuracy": ("rel", "source", "error", "error_dt", "meets"),  # accuracy.StepChoice.config_table
+    "tune": ("samples", "seed", "method", "parameters", "transient", "candidate", "score_rms_z1"),
+    "ablation": ("variants", "seed", "plants", "transient", "path", "population", "tuned"),
+    "margins": ("variants", "tau_scales", "u_limits", "plants", "seed"),  # commands/margins.py
+    "search": ("candidate", "score_rms_z1"),  # the best.toml record of earlier versions (now in [tune])
+}
+TOP_KEYS = ("example", "variant", "parameters", *TABLE_KEYS)
 MANIFEST_NAME = "manifest.json"
 CONFIG_NAME = "config.toml"
 
@@ -57,9 +82,10 @@ def load_config(path) -> dict:
         The parsed table; ``run`` and ``parameters`` are dicts when present.
 
     Raises:
-        ValueError: naming the path, if the file is missing, unreadable, not valid TOML, or a known
-            key has the wrong type (``example``/``variant`` not strings, ``run``/``parameters`` not
-            tables, an unknown key in ``[run]``).
+        ValueError: naming the path, if the file is missing, unreadable, not valid TOML, has an unknown
+            key or table (:func:`check_layout`, with a did-you-mean), or a known key has the wrong type
+            (``example``/``variant`` not strings, ``run``/``parameters`` not tables, a non-numeric ``[run]``
+            value, a ``[run] path`` that is not a simulator path).
     """
     path = Path(path)
     try:
@@ -71,23 +97,104 @@ def load_config(path) -> dict:
         config = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ValueError(f"--config {path}: not valid TOML ({err})") from None
+    check_layout(config, f"--config {path}")
     for key in ("example", "variant"):
         if key in config and not isinstance(config[key], str):
             raise ValueError(f"--config {path}: '{key}' must be a string, got {config[key]!r}")
-    for key in ("run", "parameters", "accuracy"):
-        if key in config and not isinstance(config[key], dict):
-            raise ValueError(f"--config {path}: '{key}' must be a table ([{key}]), got {config[key]!r}")
-    unknown = sorted(set(config.get("run", {})) - set(RUN_KEYS))
-    if unknown:
-        raise ValueError(f"--config {path}: unknown key(s) {unknown} in [run]; expected some of "
-                         f"{list(RUN_KEYS)}")
     for key, value in config.get("run", {}).items():
-        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        if key == "path":
+            if value not in RUN_PATHS:
+                raise ValueError(f"--config {path}: [run] path must be one of {list(RUN_PATHS)}, got {value!r}")
+        elif isinstance(value, bool) or not isinstance(value, numbers.Real):
             raise ValueError(f"--config {path}: [run] {key} must be a number, got {value!r}")
     rel = config.get("accuracy", {}).get("rel")
     if rel is not None and (isinstance(rel, bool) or not isinstance(rel, numbers.Real) or not 0 < rel < 1):
         raise ValueError(f"--config {path}: [accuracy] rel must be a relative error in (0, 1), got {rel!r}")
     return config
+
+
+def did_you_mean(name: str, choices, *, table: bool = False) -> str:
+    """`` (did you mean X?)`` for the known name closest to ``name`` (difflib; case-insensitive), else ``""``.
+
+    Args:
+        table: write the suggestion as a table, ``[X]``, where X is one of :data:`TABLE_KEYS` or ``parameters``.
+    """
+    choices = [str(c) for c in choices]
+    folded = {c.lower(): c for c in choices}
+    match = [folded[name.lower()]] if name.lower() in folded else difflib.get_close_matches(name, choices, n=1)
+    if not match:
+        match = [folded[m] for m in difflib.get_close_matches(name.lower(), list(folded), n=1)]
+    if not match:
+        return ""
+    shown = f"[{match[0]}]" if table and (match[0] in TABLE_KEYS or match[0] == "parameters") else match[0]
+    return f" (did you mean {shown}?)"
+
+
+def check_layout(config: dict, source: str = "--config") -> None:
+    """Check that a parsed configuration has only known tables and keys (:data:`TOP_KEYS`, :data:`TABLE_KEYS`).
+
+    ``[parameters]`` is checked by :func:`resolve` (its names depend on the example); the nested tables of a
+    study record (``[ablation] population``, ``tuned``) are not looked into.
+
+    Raises:
+        ValueError: naming ``source`` and the unknown key or table, with the closest known name, e.g.
+            ``unknown table [paramters] (did you mean [parameters]?)`` or ``unknown key 'varient' (did you mean
+            variant?)``; or if a table is not a table.
+    """
+    for key, value in config.items():
+        if key in TOP_KEYS:
+            continue
+        if isinstance(value, dict):
+            raise ValueError(f"{source}: unknown table [{key}]{did_you_mean(key, TOP_KEYS, table=True)}; "
+                             f"expected some of {', '.join(f'[{t}]' for t in ('parameters', *TABLE_KEYS))}")
+        owners = [table for table, keys in TABLE_KEYS.items() if key in keys]
+        hint = f" (did you mean [{owners[0]}] {key}?)" if owners else did_you_mean(key, TOP_KEYS, table=True)
+        raise ValueError(f"{source}: unknown key '{key}'{hint}; expected some of {list(TOP_KEYS)}")
+    for table in ("parameters", *TABLE_KEYS):
+        if table in config and not isinstance(config[table], dict):
+            raise ValueError(f"{source}: '{table}' must be a table ([{table}]), got {config[table]!r}")
+    for table, keys in TABLE_KEYS.items():
+        unknown = [key for key in config.get(table, {}) if key not in keys]
+        if unknown:
+            key = unknown[0]
+            raise ValueError(f"{source}: unknown key '{key}' in [{table}]{did_you_mean(key, keys)}; expected some "
+                             f"of {list(keys)}")
+
+
+def recorded_transient(config: dict, source: str = "--config") -> tuple[float, str] | None:
+    """The T_tr a configuration records, and where: ``[run] transient``, else the transient of the study that
+    wrote the file (``[tune] transient`` of tune's best.toml and config.toml, ``[ablation] transient``).
+
+    Returns:
+        (T_tr, e.g. ``"[run] transient"``), or None where the file records none.
+
+    Raises:
+        ValueError: naming ``source`` and the key, if the value is not a finite number >= 0.
+    """
+    for table in ("run", "tune", "ablation"):
+        value = config.get(table, {}).get("transient")
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (
+                math.isfinite(value) and value >= 0):
+            raise ValueError(f"{source}: [{table}] transient must be a finite number >= 0, got {value!r}")
+        return float(value), f"[{table}] transient"
+    return None
+
+
+def recorded_path(config: dict) -> str | None:
+    """The simulator path a configuration records (fused and compiled differ in the last bits): ``[run] path``,
+    else that of the study that wrote the file: ``[ablation] path``, or ``"fused"`` for tune's files (a ``[tune]``
+    record with a transient: tune runs its candidates on the study path, fused unless ``[run] path`` says
+    otherwise). None where the file records none (``"auto"`` then)."""
+    if "path" in config.get("run", {}):
+        return config["run"]["path"]
+    path = config.get("ablation", {}).get("path")
+    if path is not None:
+        if path not in RUN_PATHS:
+            raise ValueError(f"--config: [ablation] path must be one of {list(RUN_PATHS)}, got {path!r}")
+        return path
+    return "fused" if "transient" in config.get("tune", {}) else None
 
 
 def parse_value(text: str) -> float | str:
@@ -157,7 +264,12 @@ def resolve(example: str, config: dict | None, sets: dict) -> dict:
     for source, table in layers:
         for name, value in table.items():
             if name not in defaults:
-                raise ValueError(f"{source} {name}: unknown parameter for {spec.name}; "
+                if name in RUN_KEYS:
+                    flag = f"--{name.replace('_', '-')} or " if name in RUN_FLAGS else ""
+                    hint = f" ({name} is a run setting, not a parameter: {flag}[run] {name} in --config)"
+                else:
+                    hint = did_you_mean(name, defaults)
+                raise ValueError(f"{source} {name}: unknown parameter for {spec.name}{hint}; "
                                  f"expected one of {sorted(defaults)}")
             params[name] = _coerce_parameter(spec.name, name, value, defaults[name], source)
     return params

@@ -9,10 +9,12 @@ queue is y itself. ``a = 0, b = -1, tau = 1, history = 1`` is the classic y' = -
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor, nn
 
-from .delay import ConstantDelay
+from .delay import ConstantDelay, check_batch_size, check_float_dtype, per_plant
 
 
 class LinearDDE(nn.Module):
@@ -20,16 +22,22 @@ class LinearDDE(nn.Module):
 
     Args:
         a, b: coefficients (scalars or (B,)). delay: tau (scalar or (B,)), or a delay model.
-        history: y(s) for s <= 0 (also y(0)). batch: B.
+        history: y(s) for s <= 0 (also y(0)), one number for every plant. batch: B.
+
+    Raises:
+        TypeError, ValueError: naming the argument (a, b, tau of a wrong shape or not finite, a history that
+            is not one finite number, a batch that is not an integer >= 1, a dtype that is not floating).
     """
 
     def __init__(self, a=0.0, b=-1.0, delay=1.0, history: float = 1.0, batch: int = 1,
                  dtype: torch.dtype = torch.float64) -> None:
         super().__init__()
+        batch = check_batch_size(batch)
+        check_float_dtype(dtype)
         self.batch = batch
-        self.history = float(history)
-        self.register_buffer("a", torch.as_tensor(a, dtype=dtype).expand(batch).clone())
-        self.register_buffer("b", torch.as_tensor(b, dtype=dtype).expand(batch).clone())
+        self.history = _history(history)
+        self.register_buffer("a", per_plant(a, batch, dtype, "a"))
+        self.register_buffer("b", per_plant(b, batch, dtype, "b"))
         self.delay = delay if isinstance(delay, nn.Module) else ConstantDelay(delay, batch, dtype)
         self.register_buffer("y", torch.full((batch, 1), float(history), dtype=dtype))
 
@@ -46,3 +54,18 @@ class LinearDDE(nn.Module):
 
     def pushed_signal(self, signals: dict[str, Tensor]) -> Tensor:
         return signals["u"]
+
+
+def _history(value) -> float:
+    """y(s), s <= 0: one finite number (or a one-element tensor) for every plant."""
+    expected = "expected one number y(s), s <= 0, for every plant"
+    if value is None or isinstance(value, (str, bytes, bool)):
+        raise TypeError(f"history: {expected}, got {value!r} ({type(value).__name__})")
+    try:
+        history = float(value)
+    except (TypeError, ValueError, RuntimeError):
+        shape = tuple(getattr(value, "shape", ()))
+        raise TypeError(f"history: {expected}, got {type(value).__name__} of shape {shape}") from None
+    if not math.isfinite(history):
+        raise ValueError(f"history: expected a finite y(s), s <= 0, got {history!r}")
+    return history

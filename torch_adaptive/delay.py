@@ -8,28 +8,83 @@ interpolation between grid samples, with u = u_pre at the grid points before t =
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable
 
 import torch
 from torch import Tensor, nn
+
+TAU = "tau (input delay)"  # how messages name the delay: the spec's name, as --set and overrides write it
+
+
+def check_batch_size(batch, name: str = "batch") -> int:
+    """B as an ``int``.
+
+    Raises:
+        TypeError: naming ``name`` if ``batch`` is not an integer (a bool, a float, a string).
+        ValueError: naming ``name`` if ``batch < 1``.
+    """
+    if isinstance(batch, bool) or not isinstance(batch, numbers.Integral):
+        raise TypeError(f"{name}: expected an integer >= 1, got {batch!r} ({type(batch).__name__})")
+    if batch < 1:
+        raise ValueError(f"{name}: expected an integer >= 1, got {batch!r}")
+    return int(batch)
+
+
+def check_float_dtype(dtype, name: str = "dtype") -> torch.dtype:
+    """``dtype`` if it is a floating-point ``torch.dtype`` (states and parameters are real numbers).
+
+    Raises:
+        TypeError: naming ``name`` otherwise (an integer or complex dtype, a string).
+    """
+    if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+        raise TypeError(f"{name}: expected a floating-point torch.dtype (torch.float64 or torch.float32), "
+                        f"got {dtype!r}")
+    return dtype
+
+
+def as_numeric(value, dtype: torch.dtype, name: str, expected: str = "a number", device=None) -> Tensor:
+    """``torch.as_tensor(value, dtype)``, or a TypeError naming ``name`` if ``value`` is not numeric (a string,
+    None, a bool: ``True`` is not a gain)."""
+    if value is None or isinstance(value, (str, bytes, bool)) or (
+            isinstance(value, Tensor) and value.dtype == torch.bool):
+        raise TypeError(f"{name}: expected {expected}, got {value!r} ({type(value).__name__})")
+    try:
+        return torch.as_tensor(value, dtype=dtype, device=device)
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise TypeError(f"{name}: expected {expected}, got {value!r} ({err})") from None
+
+
+def per_plant(value, batch: int, dtype: torch.dtype, name: str, device=None) -> Tensor:
+    """``value``, a number (every plant) or a (B,) tensor or sequence (one a plant), as a finite (B,) tensor.
+
+    Raises:
+        TypeError: naming ``name`` if ``value`` is not numeric (a string, None, a bool).
+        ValueError: naming ``name`` for a wrong shape or a value that is not finite.
+    """
+    val = as_numeric(value, dtype, name, f"a number or a ({batch},) tensor", device=device)
+    if val.ndim > 1 or (val.ndim == 1 and val.shape[0] not in (1, batch)):
+        raise ValueError(f"{name}: expected a scalar or a ({batch},) tensor, got shape {tuple(val.shape)}")
+    val = val.expand(batch).clone()
+    if not bool(torch.isfinite(val).all()):
+        raise ValueError(f"{name}: expected finite values, got {val.tolist()[:8]}")
+    return val
 
 
 class ConstantDelay(nn.Module):
     """Constant delay tau_b > 0 per plant (both examples), taudot = 0.
 
     Args:
-        delay: tau, a scalar or a (B,) tensor.
+        delay: tau, a scalar or a (B,) tensor (messages name it ``tau``).
         batch: B.
     """
 
     def __init__(self, delay, batch: int, dtype: torch.dtype = torch.float64) -> None:
         super().__init__()
-        tau = torch.as_tensor(delay, dtype=dtype)
-        if tau.ndim > 1 or (tau.ndim == 1 and tau.shape[0] not in (1, batch)):
-            raise ValueError(f"delay: expected a scalar or a ({batch},) tensor, got shape {tuple(tau.shape)}")
-        tau = tau.expand(batch).clone()
-        if not bool(torch.isfinite(tau).all()) or bool((tau <= 0).any()):
-            raise ValueError(f"delay: expected finite delays tau > 0, got {tau.tolist()[:8]}")
+        batch = check_batch_size(batch)
+        tau = per_plant(delay, batch, check_float_dtype(dtype), TAU)
+        if bool((tau <= 0).any()):
+            raise ValueError(f"{TAU}: expected delays tau > 0, got {tau.tolist()[:8]}")
         self.register_buffer("tau", tau)  # (B,)
 
     @property
@@ -76,26 +131,26 @@ def check_delay_on_grid(delay: nn.Module, t_grid: Tensor, dt: float, capacity: i
     """Validate tau(t) on the integration grid before any work (spec §7: tau >= dt).
 
     Raises:
-        ValueError: naming ``delay`` and the first offending value.
+        ValueError: naming ``tau`` (the input delay) and the first offending value.
     """
     times = t_grid if isinstance(delay, TimeVaryingDelay) else t_grid[:1]
     for t in times:
         tau = delay(t)
         rate = delay.rate(t)
         if not bool(torch.isfinite(tau).all()):
-            raise ValueError(f"delay: expected finite tau(t), got NaN/inf at t={float(t)}")
+            raise ValueError(f"{TAU}: expected finite tau(t), got NaN/inf at t={float(t)}")
         if bool((tau < dt * (1 - 1e-9)).any()):
             raise ValueError(
-                f"delay: expected tau(t) >= dt = {dt} (the queue holds grid samples and the stage at t+dt "
+                f"{TAU}: expected tau(t) >= dt = {dt} (the queue holds grid samples and the stage at t+dt "
                 f"reads t+dt-tau), got tau={float(tau.min())} at t={float(t)}"
             )
         if bool((tau > (capacity - 2) * dt).any()) or bool((tau > delay.max_delay * (1 + 1e-12)).any()):
             raise ValueError(
-                f"delay: tau(t)={float(tau.max())} at t={float(t)} is longer than the queue "
+                f"{TAU}: tau(t)={float(tau.max())} at t={float(t)} is longer than the queue "
                 f"({capacity} slots of dt={dt}, max_delay={delay.max_delay})"
             )
         if bool((rate >= 1).any()):
-            raise ValueError(f"delay: expected taudot(t) < 1, got {float(rate.max())} at t={float(t)}")
+            raise ValueError(f"{TAU}: expected taudot(t) < 1, got {float(rate.max())} at t={float(t)}")
 
 
 class DelayLine(nn.Module):
@@ -117,17 +172,21 @@ class DelayLine(nn.Module):
     def __init__(self, batch: int, dt: float, max_delay: float, history=0.0,
                  dtype: torch.dtype = torch.float64, device=None, capacity: int | None = None) -> None:
         super().__init__()
+        batch = check_batch_size(batch)
+        check_float_dtype(dtype)
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt: expected a positive finite step, got {dt!r}")
         if not (max_delay >= 0 and math.isfinite(max_delay)):
             raise ValueError(f"max_delay: expected a finite delay >= 0, got {max_delay!r}")
         self.dt = float(dt)
         needed = int(math.ceil(max_delay / dt)) + 3
+        if capacity is not None and (isinstance(capacity, bool) or not isinstance(capacity, numbers.Integral)):
+            raise TypeError(f"capacity: expected an integer number of slots, got {capacity!r}")
         if capacity is not None and capacity < needed:
             raise ValueError(f"capacity: expected at least {needed} slots for max_delay={max_delay}, dt={dt}, "
                              f"got {capacity}")
         self.capacity = needed if capacity is None else int(capacity)
-        u_pre = torch.as_tensor(history, dtype=dtype, device=device).expand(batch).clone()
+        u_pre = per_plant(history, batch, dtype, "history (u_pre)", device=device)
         self.register_buffer("history", u_pre)  # (B,)
         self.register_buffer("samples", u_pre[:, None].repeat(1, self.capacity))  # (B, L)
         self.register_buffer("count", torch.zeros((), dtype=torch.long, device=device))  # samples pushed

@@ -4,7 +4,8 @@ Each check is a pure function of the example's parameters returning a dataclass 
 DataFrame; :func:`run_design_checks` collects them and ``torch-adaptive check`` prints them.
 
 * Step 1: the observer gains k make s^n + k_1 s^{n-1} + ... + k_n Hurwitz (:func:`observer_polynomial_check`).
-* Step 2: inequality (76) has a solution P > 0 (:func:`riccati_lmi_check`).
+* Step 2: inequality (76) has a solution P > 0 (:func:`riccati_lmi_check`); an observer gain for which it
+  has one, if any exists (:func:`feasible_observer_gain`).
 * Step 3: the networks (8) and their node counts r_i (:func:`network_table`).
 * Step 4: the guideline inequalities sigma/gamma_i >= (5/2) r_i, pi_{j+1} < 2,
   sigma/gamma_H >= (1/2 + 2 u_m) r_H (spec R2, R27; :func:`guideline_table`).
@@ -30,6 +31,16 @@ equality, and P > 0 because A^T P + P A < 0 with A Hurwitz). No SDP solver is ne
 
 Because A^{-1} e_1 = e_2 for every gain vector (n >= 2), sup_w sigma_max((jwI - A)^{-1}) >= 1, so
 (76) can only be solvable (for some Q > 0 and some observer gains) if gbar'^2 (4 + 3 u_m) < 4.
+
+Turned around (:func:`feasible_observer_gain`): with Q = q I the norm is
+sqrt(c (gbar'^2/4 + q)) ||(sI - A)^{-1}||_inf, so one gain minimises it for every q, and
+q_max = (gbar'^2/4)(1/norm_{Q->0}^2 - 1). For n = 2 the bound 1 on ||(sI - A)^{-1}||_inf is the infimum
+over all Hurwitz gains, approached only as the poles go to infinity (the (2, 1) entry -k_2/p(s) keeps its
+DC gain 1, the other entries fall as 1/|p|); with the poles bounded by |p| <= rho the search finds the
+Butterworth placement k = (sqrt(2) rho, rho^2). Example 1 (u_m = 10, gbar' = 0.3): the paper's
+k = (30, 50) gives 1.02, infeasible; k = (42.43, 900) (|p| = 30) gives 0.8756, feasible for q < 0.00685;
+the infimum is 0.8746 (q < 1/c - gbar'^2/4 = 0.00691). Example 2 (u_m = 20, gbar' = 0.4):
+gbar'^2 (4 + 3 u_m) = 10.24 >= 4, infeasible for every gain.
 """
 
 from __future__ import annotations
@@ -228,6 +239,233 @@ def riccati_lmi_check(observer_gain, u_m: float, g_bar: float, q: float = 1.0) -
         q_max = lo
     return RiccatiLMICheck(feasible, norm, w_peak, h_eigs, P, P_eigs, residual, norm_q0, q_max, gain_free, c,
                            g_bar, u_m, q)
+
+
+# ----------------------------------------------------------------------------------- step 2: a gain for (76)
+def _polymul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise product of polynomials (highest power first): (m, p) x (m, q) -> (m, p + q - 1)."""
+    out = np.zeros((a.shape[0], a.shape[1] + b.shape[1] - 1))
+    for j in range(b.shape[1]):
+        out[:, j:j + a.shape[1]] += a * b[:, j:j + 1]
+    return out
+
+
+def _gains_from_placement(x: np.ndarray, order: int) -> np.ndarray:
+    r"""Observer gains k (m, n) of the pole placements x (m, n), a box parametrisation of every Hurwitz k.
+
+    x = [log rho_1, u_1, log rho_2, u_2, ..., (log rho_0 if n is odd)]: each pair is a quadratic factor
+    whose fastest pole has magnitude rho; u in (0, 1] is a complex pair rho (-u +- j sqrt(1 - u^2))
+    (damping u), u in [1, 2) the real pair -rho, -rho (2 - u) (u = 1: the double pole -rho in both
+    readings); the lone real pole of odd n is -rho_0. Every Hurwitz s^n + k_1 s^(n-1) + ... + k_n is
+    a product of such factors.
+    """
+    x = np.atleast_2d(np.asarray(x, dtype=float))
+    poly = np.ones((x.shape[0], 1))
+    for i in range(order // 2):
+        rho, u = np.exp(x[:, 2 * i]), x[:, 2 * i + 1]
+        r = 2.0 - u  # slow/fast ratio of a real pair
+        a1 = np.where(u <= 1.0, 2.0 * u * rho, rho * (1.0 + r))
+        a0 = np.where(u <= 1.0, rho**2, rho**2 * r)
+        poly = _polymul(poly, np.stack([np.ones_like(rho), a1, a0], axis=1))
+    if order % 2:
+        poly = _polymul(poly, np.stack([np.ones(x.shape[0]), np.exp(x[:, -1])], axis=1))
+    return poly[:, 1:]
+
+
+def _resolvent_peak(gains: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """max over the grid w of sigma_max((jwI - A)^(-1)) for each row of gains (m, n) (A of (18)); (m,).
+
+    n = 2 in closed form: (jwI - A)^(-1) = [[s, 1], [-k_2, s + k_1]] / p(s), p(s) = s^2 + k_1 s + k_2, so
+    ||.||_F^2 = (2 w^2 + 1 + k_1^2 + k_2^2) / |p|^2, |det| = 1/|p| and
+    sigma_max^2 = (||.||_F^2 + sqrt(||.||_F^4 - 4 |det|^2)) / 2. Other n: batched inverse and SVD.
+    """
+    gains = np.atleast_2d(np.asarray(gains, dtype=float))
+    m, n = gains.shape
+    if n == 1:
+        return 1.0 / np.abs(1j * w[None, :] + gains[:, :1]).min(axis=1)
+    if n == 2:
+        k1, k2 = gains[:, :1], gains[:, 1:]
+        p2 = (k2 - w**2) ** 2 + (k1 * w) ** 2  # |p(jw)|^2, (m, W)
+        fro = (2.0 * w**2 + 1.0 + k1**2 + k2**2) / p2
+        smax2 = 0.5 * (fro + np.sqrt(np.maximum(fro**2 - 4.0 / p2, 0.0)))
+        return np.sqrt(smax2.max(axis=1))
+    A = np.zeros((m, n, n))
+    A[:, :, 0] = -gains
+    A[:, np.arange(n - 1), np.arange(1, n)] = 1.0
+    resolvent = np.linalg.inv(1j * w[None, :, None, None] * np.eye(n) - A[:, None])
+    return np.linalg.svd(resolvent, compute_uv=False)[..., 0].max(axis=1)
+
+
+@dataclass
+class FeasibleGain:
+    r"""Design step 2 turned around: an observer gain k for which inequality (76) holds, if one exists.
+
+    With Q = q I the weight of (76)'s bounded-real form is a multiple of I, so its norm factors as
+    sqrt(c (gbar'^2/4 + q)) ||(sI - A)^(-1)||_inf: the gain that minimises the norm as Q -> 0 maximises
+    q_max too, and q_max = (gbar'^2/4)(1/hinf_norm_q0^2 - 1) (module docstring).
+
+    Attributes:
+        observer_gain: the best k found (rounded to 4 significant digits; every figure is for this k).
+        poles: roots of s^n + k_1 s^(n-1) + ... + k_n.
+        hinf_norm_q0: the bounded-real norm of (76) as Q -> 0 with that k (:func:`riccati_lmi_check`).
+        feasible: hinf_norm_q0 < 1, i.e. (76) has a P > 0 for Q = q I with 0 < q < q_max.
+        q_max: the largest such q (bisection of :func:`riccati_lmi_check`; 0 if not feasible).
+        check: :func:`riccati_lmi_check` of k at ``check.q`` (q if given, else q_max/2 when feasible,
+            else 1), with its P.
+        max_pole: the bound |p| <= max_pole on the observer poles the search kept to.
+        norm_lower_bound: gbar' sqrt(c)/2, below which no gain goes (n >= 2; 0 for n = 1). For n = 2 it
+            is the infimum over all Hurwitz k, approached as the poles go to infinity with damping
+            >= 1/sqrt(2) and never attained.
+        q_sup: 1/c - gbar'^2/4 (n >= 2, 0 if negative): no gain gives q_max above it (n = 2: the supremum).
+        necessary_lhs: gbar'^2 (4 + 3 u_m); (76) can hold for some gain only if < 4 (n >= 2).
+        ruled_out: the necessary condition fails, so no observer gain satisfies (76).
+        reason: why no gain was found ("" when feasible).
+        order, u_m, g_bar, q: the arguments; quad_coeff: c = 4 + 3 u_m.
+        evaluations: norm evaluations of the search.
+        method: how the search ran (one sentence).
+    """
+
+    observer_gain: tuple[float, ...]
+    poles: tuple[complex, ...]
+    hinf_norm_q0: float
+    feasible: bool
+    q_max: float
+    check: RiccatiLMICheck
+    max_pole: float
+    norm_lower_bound: float
+    q_sup: float
+    necessary_lhs: float
+    ruled_out: bool
+    reason: str
+    order: int
+    u_m: float
+    g_bar: float
+    q: float | None
+    quad_coeff: float
+    evaluations: int
+    method: str = field(default=(
+        "minimise sup_w sigma_max((jwI - A)^(-1)) over pole placements with |p| <= max_pole (box "
+        "parametrisation of every Hurwitz polynomial: quadratic factors by fastest-pole magnitude and "
+        "damping/ratio, a real pole for odd n): coarse grid, then Nelder-Mead from the three best points; "
+        "the norm and q_max of the result from riccati_lmi_check"))
+
+    @property
+    def feasible_at_q(self) -> bool | None:
+        """(76) holds with Q = q I for the given q (None when no q was given)."""
+        return None if self.q is None else bool(self.check.feasible)
+
+    def summary(self) -> str:
+        """One sentence: the gain and its figures, or why there is none."""
+        k = ", ".join(f"{v:.4g}" for v in self.observer_gain)
+        tail = ""
+        if self.order == 2 and not self.ruled_out:
+            tail = (f"; no gain does better than gbar' sqrt(c)/2 = {self.norm_lower_bound:.4g} (q < "
+                    f"{self.q_sup:.4g}), approached only as the observer poles go to infinity")
+        if self.feasible:
+            return (f"k = ({k}) (poles |p| <= {self.max_pole:.4g}): norm {self.hinf_norm_q0:.4g} < 1, (76) "
+                    f"holds for Q = qI with q < {self.q_max:.4g}{tail}.")
+        return f"no observer gain satisfies (76): {self.reason}."
+
+
+def feasible_observer_gain(order: int, u_m: float, g_bar: float, *, q: float | None = None,
+                           max_pole: float = 30.0, min_pole_ratio: float = 1e-3) -> FeasibleGain:
+    r"""An observer gain k for which (76) holds: minimise its bounded-real norm as Q -> 0 over Hurwitz k.
+
+    The norm of (76) with Q -> 0 is gbar' sqrt(c)/2 ||(sI - A)^(-1)||_inf (c = 4 + 3 u_m), so the search
+    minimises the scale-free ||(sI - A)^(-1)||_inf over the pole placements of s^n + k_1 s^(n-1) + ... + k_n
+    with every pole in min_pole_ratio max_pole <= |p| <= max_pole. It is bounded because for n = 2 the
+    infimum (1, i.e. the norm gbar' sqrt(c)/2) is approached only as the poles go to infinity: the
+    (2, 1) entry -k_2/p(s) keeps its DC gain 1 while the other entries fall as 1/|p|. For n >= 3 the
+    search is local (grid + Nelder-Mead), so a gain it misses may exist.
+
+    Args:
+        order: n, the number of observer gains.
+        u_m: the saturation bound of the analysis, max(|u_min|, |u_max|) (R2).
+        g_bar: gbar', the known bound on |g'| (Assumption 2).
+        q: also check Q = q I with the gain found (``check``, ``feasible_at_q``); None: check q_max/2.
+        max_pole: bound on the observer poles' magnitude (default 30: about the paper's Example 1
+            observer, fastest pole 28.2).
+        min_pole_ratio: the slowest pole allowed, as a fraction of max_pole.
+
+    Returns:
+        A :class:`FeasibleGain`.
+    """
+    from scipy.optimize import minimize
+
+    order = int(order)
+    if order < 1:
+        raise ValueError(f"order: expected n >= 1, got {order!r}")
+    if not max_pole > 0:
+        raise ValueError(f"max_pole: expected > 0, got {max_pole!r}")
+    if q is not None and not q > 0:
+        raise ValueError(f"Q: expected q > 0 for Q = q I, got {q!r}")
+    if not 0 < min_pole_ratio < 1:
+        raise ValueError(f"min_pole_ratio: expected 0 < ratio < 1, got {min_pole_ratio!r}")
+    c = 3.0 * (4.0 / 3.0 + u_m)
+    bound = g_bar * math.sqrt(c) / 2.0 if order >= 2 else 0.0
+    necessary_lhs = g_bar**2 * c
+    ruled_out = order >= 2 and not necessary_lhs < 4.0
+    q_sup = max(1.0 / c - g_bar**2 / 4.0, 0.0) if order >= 2 else math.inf
+
+    # the box: [log rho_i, u_i] per quadratic factor, [log rho_0] for odd n
+    lo_rho, hi_rho = math.log(min_pole_ratio * max_pole), math.log(max_pole)
+    bounds = []
+    for _ in range(order // 2):
+        bounds += [(lo_rho, hi_rho), (0.05, 1.95)]
+    if order % 2:
+        bounds.append((lo_rho, hi_rho))
+    dim = len(bounds)
+    # frequencies: 0 and two decades either side of the pole range, 40 (coarse) / 120 (fine) per decade
+    w_lo, w_hi = math.log10(min_pole_ratio * max_pole) - 2.0, math.log10(max_pole) + 2.0
+    w_coarse = np.concatenate([[0.0], np.logspace(w_lo, w_hi, int(40 * (w_hi - w_lo)))])
+    w_fine = np.concatenate([[0.0], np.logspace(w_lo, w_hi, int(120 * (w_hi - w_lo)))])
+
+    budget = 1000 if order <= 2 else 300
+    per_dim = max(2, int(round(budget ** (1.0 / dim))))
+    if per_dim**dim <= 4 * budget:
+        axes = [np.linspace(a + 1e-9, b - 1e-9, per_dim) for a, b in bounds]
+        grid = np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=1)
+    else:
+        rng = np.random.default_rng(0)
+        lows, highs = np.array(bounds).T
+        grid = lows + (highs - lows) * rng.random((budget, dim))
+    peaks = np.concatenate([_resolvent_peak(_gains_from_placement(chunk, order), w_coarse)
+                            for chunk in np.array_split(grid, max(1, grid.shape[0] // 250))])
+    evaluations = grid.shape[0]
+
+    def objective(x: np.ndarray) -> float:
+        return float(np.log(_resolvent_peak(_gains_from_placement(x[None], order), w_fine)[0]))
+
+    best_x, best_f = grid[int(np.argmin(peaks))], math.inf
+    for i in np.argsort(peaks)[:3]:
+        res = minimize(objective, grid[i], method="Nelder-Mead", bounds=bounds,
+                       options={"xatol": 1e-6, "fatol": 1e-9, "maxiter": 400 * dim})
+        evaluations += int(res.nfev)
+        if res.fun < best_f:
+            best_x, best_f = res.x, float(res.fun)
+    gains = _gains_from_placement(best_x[None], order)[0]
+    gains = np.array([float(f"{v:.4g}") for v in gains])  # the printed k reproduces the printed figures
+
+    base = riccati_lmi_check(gains, u_m, g_bar, 1.0 if q is None else q)
+    feasible = bool(base.hinf_norm_q0 < 1.0)
+    q_max = base.q_max if feasible else 0.0
+    check = base
+    if q is None and feasible and q_max > 0:
+        check = riccati_lmi_check(gains, u_m, g_bar, 0.5 * q_max)
+    reason = ""
+    if ruled_out:
+        reason = (f"gbar'^2 (4 + 3 u_m) = {g_bar:g}^2 x {c:g} = {necessary_lhs:.4g} >= 4, and since A^(-1) e_1 "
+                  f"= e_2 for every k, ||(sI - A)^(-1)||_inf >= 1, so the norm is >= gbar' sqrt(c)/2 = "
+                  f"{bound:.4g} >= 1 for every observer gain")
+    elif not feasible:
+        reason = (f"the best gain with observer poles |p| <= {max_pole:.4g}, k = ("
+                  + ", ".join(f"{v:.4g}" for v in gains) + f"), has norm {base.hinf_norm_q0:.4g} >= 1"
+                  + (f" (faster observers approach gbar' sqrt(c)/2 = {bound:.4g} < 1: raise max_pole)"
+                     if order == 2 else " (a local search: another max_pole may find one)"))
+    obs = observer_polynomial_check(gains)
+    return FeasibleGain(tuple(float(v) for v in gains), obs.roots, float(base.hinf_norm_q0), feasible,
+                        float(q_max), check, float(max_pole), float(bound), float(q_sup), float(necessary_lhs),
+                        bool(ruled_out), reason, order, float(u_m), float(g_bar), q, float(c), evaluations)
 
 
 # ----------------------------------------------------------------------------------- step 3
@@ -459,6 +697,7 @@ class DesignReport:
     guidelines: object  # DataFrame
     step_sizes: object  # DataFrame
     reference: ReferenceFeasibility | None
+    feasible_gain: FeasibleGain | None = None  # a gain for which (76) holds, if any (:func:`feasible_observer_gain`)
 
     @property
     def passed(self) -> bool:
@@ -480,7 +719,8 @@ def control_coefficient_bound(example: str, params: dict) -> float:
 
 
 def run_design_checks(example: str, params: dict, *, dt: float | None = None, q: float = 1.0,
-                      g_bar: float | None = None, t_end: float | None = None) -> DesignReport:
+                      g_bar: float | None = None, t_end: float | None = None,
+                      max_pole: float | None = None) -> DesignReport:
     """All design checks for ``example`` with resolved parameters ``params`` (spec names).
 
     Args:
@@ -490,6 +730,9 @@ def run_design_checks(example: str, params: dict, *, dt: float | None = None, q:
         q: Q = q I in (76).
         g_bar: gbar' of (76) (default: |g'| of the nominal plant).
         t_end: horizon of the reference check (default: the example's).
+        max_pole: the observer-pole bound of the search for a gain satisfying (76) (default: the
+            fastest pole of the example's gains, so the gain found is no faster than theirs; 30 if
+            they are not Hurwitz).
     """
     from .examples import get_example
 
@@ -500,12 +743,17 @@ def run_design_checks(example: str, params: dict, *, dt: float | None = None, q:
     gains = [float(params[f"k_{i}"]) for i in range(1, n + 1)]
     u_m = max(abs(float(params["u_min"])), abs(float(params["u_max"])))
     g_bar = control_coefficient_bound(spec.name, params) if g_bar is None else float(g_bar)
+    observer = observer_polynomial_check(gains)
+    if max_pole is None:
+        fastest = max(abs(r) for r in observer.roots)
+        max_pole = fastest if observer.hurwitz and fastest > 0 else 30.0
     return DesignReport(
         example=spec.name, params=params, dt=dt,
-        observer=observer_polynomial_check(gains),
+        observer=observer,
         lmi=riccati_lmi_check(gains, u_m, g_bar, q),
         networks=network_table(n, params),
         guidelines=guideline_table(n, params),
         step_sizes=step_size_table(n, params, dt),
         reference=reference_feasibility(spec.name, params, t_end),
+        feasible_gain=feasible_observer_gain(n, u_m, g_bar, max_pole=float(max_pole)),
     )

@@ -19,14 +19,18 @@ import torch
 from torch import Tensor, nn
 
 from .closed_loop import ClosedLoop
-from .delay import ConstantDelay
+from .delay import ConstantDelay, as_numeric, check_batch_size, check_float_dtype, per_plant
 from .plants import ChainBenchmarkPlant, CSTRPlant, Example1Plant, StrictFeedbackPlant
 from .references import ConstantReference, CosineReference, SineReference
 from .variants import build_controller, design_of
 
 SCALAR_NAMES = ("lo", "hi", "width", "nodes", "nodes_S", "W0", "u_pre")
+COUNT_NAMES = ("nodes", "nodes_S")  # RBF nodes per axis: whole numbers >= 1
 _COMMON = dict(sigma_s1=None, W0=0.08, W_s1_0=0.1, W_1_0=0.13, W_f_0=0.13, W_S_0=0.0, W_H_0=0.5, zeta0=0.0, u_pre=0.0,
-               nodes=4, nodes_S=4)
+               nodes=4, nodes_S=4,
+               # the delay-robust step 1 (docs/delay_robust_design.md; read only by the delay_robust designs):
+               # output lead rho, reference preview rho_r (fractions of tau), gain offset c_0, outer-gain bound kappa
+               rho=1.0, rho_r=1.0, c_0=0.0, kappa=1.0)
 
 
 @dataclass(frozen=True)
@@ -110,9 +114,17 @@ EXAMPLES: dict[str, ExampleSpec] = {"example1": EXAMPLE1, "example2": EXAMPLE2}
 
 
 def get_example(name: str | ExampleSpec) -> ExampleSpec:
-    """An example by name: ``example1``, ``example2``, ``chain2`` .. ``chain5``."""
+    """An example by name: ``example1``, ``example2``, ``chain2`` .. ``chain5``.
+
+    Raises:
+        TypeError: if ``name`` is neither a string nor an :class:`ExampleSpec`.
+        ValueError: for an unknown name.
+    """
     if isinstance(name, ExampleSpec):
         return name
+    if not isinstance(name, str):
+        raise TypeError(f"example: expected a name such as 'example1' (one of {list(EXAMPLES)} or chain2..chain5) "
+                        f"or an ExampleSpec, got {name!r} ({type(name).__name__})")
     if name in EXAMPLES:
         return EXAMPLES[name]
     if name.startswith("chain") and name[5:].isdigit():
@@ -122,6 +134,8 @@ def get_example(name: str | ExampleSpec) -> ExampleSpec:
 
 def resolve_parameters(example: ExampleSpec, overrides: dict | None = None) -> dict:
     """Defaults of the example updated by ``overrides`` (unknown names raise ValueError)."""
+    if overrides is not None and not isinstance(overrides, dict):
+        raise TypeError(f"overrides: expected a dict of spec name -> value, got {type(overrides).__name__}")
     params = example.defaults()
     for name, value in (overrides or {}).items():
         if name not in params:
@@ -132,14 +146,15 @@ def resolve_parameters(example: ExampleSpec, overrides: dict | None = None) -> d
 
 def _check_signs(params: dict, order: int) -> None:
     """Design constants that must be positive (or non-negative), by spec name, before any work."""
-    positive = ["K", "K_2", "vartheta", "width"] + [f"pi_{i}" for i in range(2, order + 1)]
+    positive = ["K", "K_2", "vartheta", "width"] + [f"pi_{i}" for i in range(2, order + 1)] + [
+        f"C_{i}" for i in range(1, order + 1)]  # C_i > 0: the surface gains of (39)
     nonnegative = ["sigma", "sigma_s1", "beta", "gamma_s1", "gamma_S", "gamma_H"] + [
         f"gamma_{i}" for i in range(1, order + 1)]
     for names, ok, expected in ((positive, lambda v: v > 0, "> 0"), (nonnegative, lambda v: v >= 0, ">= 0")):
         for name in names:
             if params.get(name) is None:
                 continue
-            value = torch.as_tensor(params[name], dtype=torch.float64)
+            value = as_numeric(params[name], torch.float64, name, "a number or a (B,) tensor")
             if not bool(ok(value).all()):
                 raise ValueError(f"{name}: expected {expected}, got {value.flatten()[:4].tolist()}")
 
@@ -153,9 +168,16 @@ def build_example(example: str | ExampleSpec, variant: str = "proposed", batch: 
         variant: a name of spec §8 (see :data:`~torch_adaptive.variants.VARIANTS`).
         batch: B.
         overrides: spec name -> scalar or (B,) tensor.
+        dtype: a floating-point dtype.
+
+    Raises:
+        TypeError: naming the argument: an example that is not a name, a batch that is not an integer (a bool,
+            a float), a parameter that is not numeric (``K="5"``), a dtype that is not floating.
+        ValueError: naming the parameter as the overrides write it: unknown, of the wrong shape, not finite,
+            outside its range (e.g. ``C_1 > 0``, ``tau > 0``, ``nodes`` a whole number >= 1, the plant's own).
     """
-    if not isinstance(batch, int) or batch < 1:
-        raise ValueError(f"batch: expected an integer >= 1, got {batch!r}")
+    batch = check_batch_size(batch)
+    check_float_dtype(dtype)
     spec = get_example(example)
     design = design_of(variant)
     params = resolve_parameters(spec, overrides)
@@ -166,20 +188,23 @@ def build_example(example: str | ExampleSpec, variant: str = "proposed", batch: 
     def param(name: str) -> Tensor:
         if name not in params:
             raise ValueError(f"{name}: missing parameter for {spec.name}")
-        value = torch.as_tensor(params[name], dtype=dtype)
-        if value.ndim > 1 or (value.ndim == 1 and value.shape[0] not in (1, batch)):
-            raise ValueError(f"{name}: expected a scalar or a ({batch},) tensor, got shape {tuple(value.shape)}")
-        if not bool(torch.isfinite(value).all()):
-            raise ValueError(f"{name}: expected finite values, got {value}")
-        return value.expand(batch).clone()
+        return per_plant(params[name], batch, dtype, name)
 
     def scalar(name: str) -> float:
-        value = torch.as_tensor(params[name], dtype=torch.float64)  # float64: W0 = 0.08 is not a float32
+        value = as_numeric(params[name], torch.float64, name)  # float64: W0 = 0.08 is not a float32
         if value.numel() != 1:
             raise ValueError(f"{name}: a grid or reference-weight parameter must be one scalar for all plants")
+        if not bool(torch.isfinite(value).all()):
+            raise ValueError(f"{name}: expected a finite number, got {float(value)}")
         return float(value)
 
     n = spec.order
+    for name in SCALAR_NAMES:
+        scalar(name)  # numeric, one value, finite (u_pre = NaN would fill the delay queue with NaN)
+    for name in COUNT_NAMES:
+        count = scalar(name)
+        if count != int(count) or count < 1:
+            raise ValueError(f"{name}: expected a whole number of RBF nodes per axis >= 1, got {params[name]!r}")
     _check_signs(params, n)
     plant_params = {k: param(k) for k in spec.plant_params}
     x0 = torch.stack([param(f"x0_{i}") for i in range(1, n + 1)], dim=1)

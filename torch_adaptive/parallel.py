@@ -71,12 +71,13 @@ def _worker(system, index, kwargs, conn) -> None:
 
         inductor_config.compile_threads = 1  # no compile-worker pool inherited across the fork
         torch.set_num_threads(1)
+        from .protocols import WarmStartable
         from .simulate import simulate
 
         part = select_plants(system, index)
         result = simulate(part, workers=1, progress=False, **kwargs)
         history = (part.input_history, part.input_count, part.input_dt, part.clock) \
-            if hasattr(part, "input_history") else None
+            if isinstance(part, WarmStartable) else None
         conn.send_bytes(_to_bytes(("ok", result, history)))  # bytes: no shared-memory handles to outlive us
     except BaseException as err:  # report, never hang the parent
         conn.send_bytes(_to_bytes(("error", f"{type(err).__name__}: {err}\n{traceback.format_exc()}", None)))

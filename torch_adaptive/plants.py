@@ -12,12 +12,29 @@ that step; ``t_hold=None`` evaluates it at the stage time (the earlier, straddli
 
 from __future__ import annotations
 
+import numbers
+
 import torch
 from torch import Tensor, nn
 
+# the relations a plant may require of a parameter (``parameter_bounds``), for every plant of the batch
+_RELATIONS = {
+    "> 0": lambda v: v > 0,
+    ">= 0": lambda v: v >= 0,
+    "!= 0": lambda v: v != 0,
+    ">= 1": lambda v: v >= 1,
+}
+
 
 def _param(value, batch: int, dtype: torch.dtype, name: str) -> Tensor:
-    val = torch.as_tensor(value, dtype=dtype)
+    """A parameter as a finite (B,) tensor; a TypeError / ValueError naming it otherwise."""
+    if value is None or isinstance(value, (str, bytes, bool)) or (
+            isinstance(value, Tensor) and value.dtype == torch.bool):
+        raise TypeError(f"{name}: expected a number or a ({batch},) tensor, got {value!r} ({type(value).__name__})")
+    try:
+        val = torch.as_tensor(value, dtype=dtype)
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise TypeError(f"{name}: expected a number or a ({batch},) tensor, got {value!r} ({err})") from None
     if val.ndim > 1 or (val.ndim == 1 and val.shape[0] not in (1, batch)):
         raise ValueError(f"{name}: expected a scalar or a ({batch},) tensor, got shape {tuple(val.shape)}")
     if not bool(torch.isfinite(val).all()):
@@ -28,26 +45,56 @@ def _param(value, batch: int, dtype: torch.dtype, name: str) -> Tensor:
 class StrictFeedbackPlant(nn.Module):
     """Base of the strict-feedback class (1); holds the state x as a (B, n) buffer.
 
-    Subclasses register their parameters as (B,) buffers (names in ``parameter_names``) and
+    Subclasses register their parameters as (B,) buffers (names in ``parameter_names``; every one is
+    required, ``nominal`` holds the paper's values), may require relations of them
+    (``parameter_bounds``: name -> ``"> 0"``, ``">= 0"``, ``"!= 0"`` or ``">= 1"``, with the reason), and
     implement :meth:`rhs` and :meth:`ctrl_coeffs`.
+
+    Raises:
+        TypeError: a missing or unknown parameter, a parameter that is not numeric, a batch that is not an
+            integer, a dtype that is not floating.
+        ValueError: a parameter of the wrong shape, not finite, or outside its ``parameter_bounds``; a bad x0.
     """
 
     order: int
     parameter_names: tuple[str, ...] = ()
+    parameter_bounds: dict[str, tuple[str, str]] = {}
 
     def __init__(self, batch: int, x0, dtype: torch.dtype = torch.float64, **params) -> None:
         super().__init__()
+        if isinstance(batch, bool) or not isinstance(batch, numbers.Integral):
+            raise TypeError(f"batch: expected an integer >= 1, got {batch!r} ({type(batch).__name__})")
+        if batch < 1:
+            raise ValueError(f"batch: expected an integer >= 1, got {batch!r}")
+        if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+            raise TypeError(f"dtype: expected a floating-point torch.dtype (torch.float64 or torch.float32), "
+                            f"got {dtype!r}")
+        batch = int(batch)
         self.batch = batch
+        plant = type(self).__name__
+        missing = [name for name in self.parameter_names if name not in params]
+        if missing:
+            raise TypeError(f"{plant}: missing parameter(s) {missing}; expected {list(self.parameter_names)} "
+                            f"(nominal values: {plant}.nominal)")
+        unknown = sorted(set(params) - set(self.parameter_names))
+        if unknown:
+            raise TypeError(f"{plant}: unknown parameter(s) {unknown}; expected {list(self.parameter_names)}")
         for name in self.parameter_names:
-            self.register_buffer(name, _param(params.pop(name), batch, dtype, name))
-        if params:
-            raise TypeError(f"{type(self).__name__}: unknown parameter(s) {sorted(params)}; "
-                            f"expected {list(self.parameter_names)}")
+            value = _param(params[name], batch, dtype, name)
+            if name in self.parameter_bounds:
+                relation, reason = self.parameter_bounds[name]
+                if not bool(_RELATIONS[relation](value).all()):
+                    raise ValueError(f"{name}: expected {relation} ({reason}), got {value.tolist()[:8]}")
+            self.register_buffer(name, value)
+        if x0 is None or isinstance(x0, (str, bytes, bool)):
+            raise TypeError(f"x0: expected a ({self.order},) or ({batch}, {self.order}) tensor, got {x0!r}")
         x0 = torch.as_tensor(x0, dtype=dtype)
         if x0.ndim == 1:
             x0 = x0.expand(batch, -1)
         if x0.shape != (batch, self.order):
             raise ValueError(f"x0: expected shape ({self.order},) or ({batch}, {self.order}), got {tuple(x0.shape)}")
+        if not bool(torch.isfinite(x0).all()):
+            raise ValueError(f"x0: expected finite initial states, got {x0.tolist()[:4]}")
         self.register_buffer("x0", x0.clone())  # (B, n)
         self.register_buffer("x", x0.clone())  # (B, n), committed state
 
@@ -98,6 +145,11 @@ class Example1Plant(StrictFeedbackPlant):
     order = 2
     parameter_names = ("g1", "b2", "a2", "d1_amp", "d2_amp")
     nominal = dict(g1=0.3, b2=7.0, a2=15.0, d1_amp=0.2, d2_amp=0.1)
+    parameter_bounds = {
+        "g1": ("!= 0", "the control coefficient g_1 of (1)"),
+        "b2": ("!= 0", "G_2 = b2/(a2 + tanh(1 + x1)) must not vanish"),
+        "a2": (">= 1", "a2 + tanh(1 + x1) > 0, so that sign(G_2) = sign(b2)"),
+    }
 
     def rhs(self, t: Tensor, x: Tensor, u_delayed: Tensor, t_hold: Tensor | None = None) -> Tensor:
         x1, x2 = x[:, 0], x[:, 1]  # smooth disturbances: always at the stage time t
@@ -129,6 +181,15 @@ class CSTRPlant(StrictFeedbackPlant):
     parameter_names = ("V1", "V2", "Fi", "F1", "F2", "kr1", "kr2", "d2", "d1_step", "t_step")
     nominal = dict(V1=25.0, V2=25.0, Fi=10.0, F1=10.0, F2=10.0, kr1=0.428, kr2=0.454, d2=6.0,
                    d1_step=5.0, t_step=20.0)
+    parameter_bounds = {
+        "V1": ("> 0", "a reactor volume"),
+        "V2": ("> 0", "a reactor volume"),
+        "Fi": ("> 0", "the feed flow: the input gain Fi/V1"),
+        "F1": ("> 0", "the flow between the reactors: g_1 = F1/V2"),
+        "F2": (">= 0", "an outlet flow"),
+        "kr1": (">= 0", "a rate constant"),
+        "kr2": (">= 0", "a rate constant"),
+    }
 
     def rhs(self, t: Tensor, x: Tensor, u_delayed: Tensor, t_hold: Tensor | None = None) -> Tensor:
         x1, x2 = x[:, 0], x[:, 1]
@@ -163,6 +224,10 @@ class ChainBenchmarkPlant(StrictFeedbackPlant):
 
     parameter_names = ("g", "b", "a", "dist")
     nominal = dict(g=1.0, b=1.0, a=0.5, dist=0.05)
+    parameter_bounds = {
+        "g": ("!= 0", "the coupling g of the chain"),
+        "b": ("!= 0", "G_n = b (1 + 0.3 sin^2 x_1) must not vanish"),
+    }
 
     def __init__(self, order: int, batch: int, x0=None, dtype: torch.dtype = torch.float64, **params) -> None:
         if not isinstance(order, int) or order < 2:

@@ -6,6 +6,7 @@ Shapes: B plants, m inputs, r nodes.
 from __future__ import annotations
 
 import math
+import numbers
 
 import torch
 from torch import Tensor, nn
@@ -128,8 +129,8 @@ class GridRBF(GaussianRegressor):
             raise ValueError(f"width: expected a positive finite RBF width w, got {width!r}")
         if not lo < hi:
             raise ValueError(f"lo, hi: expected lo < hi, got lo={lo!r}, hi={hi!r}")
-        if nodes_per_dim < 1:
-            raise ValueError(f"nodes_per_dim: expected >= 1, got {nodes_per_dim!r}")
+        if isinstance(nodes_per_dim, bool) or not isinstance(nodes_per_dim, numbers.Integral) or nodes_per_dim < 1:
+            raise ValueError(f"nodes_per_dim: expected an integer >= 1, got {nodes_per_dim!r}")
         self.inputs = inputs
         self.width = float(width)
         self.separable = separable

@@ -49,6 +49,7 @@ from torch import Tensor
 from .delay import DelayLine, check_delay_on_grid, read_queue
 from .lowrank import LowRankStage, coefficient_rate, materialise
 from .metrics import METRIC_SIGNALS, MetricWindows, OnlineMetrics, metric_result, metric_state, metric_update
+from .protocols import DelaySystem, HasDiscontinuities, LowRankCapable, WarmStartable
 from .results import SimResult
 
 SOLVERS = ("rk4", "euler", "midpoint")
@@ -92,7 +93,7 @@ def queue_slots(max_delay: float, dt: float) -> int:
 
 def check_discontinuities(system, dt: float, t_start: float, t_end: float) -> None:
     """Spec §7: a known discontinuity inside the run must be a grid point (t_s - t_0 = whole steps of dt)."""
-    jumps = system.discontinuities() if hasattr(system, "discontinuities") else None
+    jumps = system.discontinuities() if isinstance(system, HasDiscontinuities) else None
     if jumps is None:
         return
     for t_s in sorted({float(v) for v in torch.as_tensor(jumps).flatten()}):
@@ -184,7 +185,7 @@ class _LowRankRows:
 
 def _lowrank_rows(system, cfg: StepConfig) -> list[_LowRankRows]:
     """The low-rank states of the system (in state order), [] when off or not supported (feature-major only)."""
-    if not (cfg.lowrank and getattr(system, "supports_feature_major", False) and hasattr(system, "lowrank_states")):
+    if not (cfg.lowrank and isinstance(system, LowRankCapable) and system.supports_feature_major):
         return []
     declared = system.lowrank_states()
     out, start = [], 0
@@ -523,17 +524,21 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
     """
     if method not in SOLVERS:
         raise ValueError(f"method: unknown solver {method!r}; expected one of {SOLVERS}")
+    if not isinstance(system, DelaySystem):
+        raise TypeError(f"system: expected a delay system (batch, delay, history, pack(), commit(), evaluate(), "
+                        f"pushed_signal(): torch_adaptive.protocols.DelaySystem), got {type(system).__name__}")
     if path not in PATHS:
         raise ValueError(f"path: unknown path {path!r}; expected one of {PATHS}")
     if discontinuity not in DISCONTINUITY_RULES:
         raise ValueError(f"discontinuity: expected one of {DISCONTINUITY_RULES}, got {discontinuity!r}")
     if not divergence_bound > 0:
         raise ValueError(f"divergence_bound: expected > 0, got {divergence_bound!r}")
-    if not (isinstance(transient, (int, float)) and transient >= 0 and math.isfinite(transient)):
+    if isinstance(transient, bool) or not (isinstance(transient, (int, float)) and transient >= 0
+                                           and math.isfinite(transient)):
         raise ValueError(f"transient: expected a finite T_tr >= 0, got {transient!r}")
     state0 = system.pack()
     dtype, device = state0.dtype, state0.device
-    t_start = float(system.clock) if hasattr(system, "clock") else 0.0
+    t_start = float(system.clock) if isinstance(system, WarmStartable) else 0.0
     steps, grid = _grid(t_end, dt, dtype, device, t_start)
     if record_every is None:
         stride = steps
@@ -561,7 +566,7 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
                       transient=transient, divergence_bound=divergence_bound, commit=commit,
                       discontinuity=discontinuity, threads=1 if threads is None else threads)
         return simulate_in_processes(system, workers, kwargs)
-    if hasattr(system, "restore_input_history"):
+    if isinstance(system, WarmStartable):
         system.restore_input_history(queue)  # a warm start continues the delay history
     if progress is None:
         progress = steps >= PROGRESS_MIN_STEPS and sys.stderr.isatty()
@@ -580,7 +585,7 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
     state = run["state"]
     if commit:
         system.commit(state)
-        if hasattr(system, "store_input_history"):
+        if isinstance(system, WarmStartable):
             system.store_input_history(queue, t_start + steps * dt)
     return SimResult(
         t=run["t"], series=run["series"], metrics=run["metrics"], bounded=run["active"].clone(),

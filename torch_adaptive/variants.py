@@ -38,6 +38,13 @@ class Design:
         nussbaum: ``"z2cos"``, ``"z2sin"`` (N_z2sin) or ``"expcos"`` (N_expcos).
         cross_term: ``"z1"`` or ``"z1sq_z2"`` (cross_z1sq).
         forced: parameters the variant fixes whatever the user sets (no_sigma: sigma = 0).
+        outer: ``"paper"`` (step 1 as (39)-(40)) or ``"delay_robust"`` (the delay-robust step 1 of
+            :mod:`torch_adaptive.delay_robust`, docs/delay_robust_design.md).
+        freeze: the conditional Nussbaum tuning rule of the delay-robust step 1 (``"none"``, ``"saturated"``,
+            ``"saturated_decreasing"``); only with ``outer="delay_robust"``.
+        extras: defaults of the parameters a new part reads that the example tables do not hold (rho, rho_r,
+            c_0, kappa); a scalar or a (B,) tensor each. A parameter of that name in the example's table
+            (or its overrides) takes precedence.
     """
 
     structure: str = "observer"
@@ -51,6 +58,9 @@ class Design:
     cross_term: str = "z1"
     forced: dict = field(default_factory=dict)
     orders: tuple[int, ...] | None = None  # orders the variant is defined for (None: any n >= 2)
+    outer: str = "paper"
+    freeze: str = "none"
+    extras: dict = field(default_factory=dict)
 
 
 PROPOSED = Design()
@@ -71,19 +81,30 @@ VARIANTS: dict[str, Design] = {
     "CH_hatI": replace(PROPOSED, ch_form="literal"),  # (f6)
 }
 
+# Designs beyond the paper's list (spec §8 stays the normative VARIANTS list): docs/delay_robust_design.md.
+# delay_robust: preview + output lead + outer gain C_1 (c_0 = 0) bounded by kappa/tau + conditional tuning
+DELAY_ROBUST = replace(PROPOSED, outer="delay_robust", freeze="saturated_decreasing", orders=(2,),
+                       extras=dict(rho=1.0, rho_r=1.0, c_0=0.0, kappa=1.0))
+EXTENSIONS: dict[str, Design] = {
+    "delay_robust": DELAY_ROBUST,
+    "delay_robust_hold": replace(DELAY_ROBUST, freeze="saturated"),  # zeta held whenever u != v
+}
+DESIGNS: dict[str, Design] = {**VARIANTS, **EXTENSIONS}  # every registered design, by name
+
 ROW_LABELS = {"proposed": "a", "no_dsc": "b", "multi_nussbaum": "c", "nussbaum_last_step": "c2",
               "no_delay_comp": "d", "no_sat_comp": "e", "no_lambda": "e2", "N_z2sin": "f1", "N_expcos": "f2",
               "no_sigma": "f3", "cross_z1sq": "f4", "exact_hdot": "f5", "CH_hatI": "f6"}
+EXTENSION_LABELS = {"delay_robust": "g", "delay_robust_hold": "g2"}
 
 
 def design_of(variant: str | Design) -> Design:
-    """The design of a variant name (spec §8)."""
+    """The design of a variant name (spec §8) or of a registered extension (:data:`EXTENSIONS`)."""
     if isinstance(variant, Design):
         return variant
     try:
-        return VARIANTS[variant]
+        return DESIGNS[variant]
     except KeyError:
-        raise ValueError(f"variant: unknown variant {variant!r}; expected one of {list(VARIANTS)}") from None
+        raise ValueError(f"variant: unknown variant {variant!r}; expected one of {list(DESIGNS)}") from None
 
 
 def build_controller(design: Design, order: int, batch: int, param: Callable[[str], Tensor],
@@ -143,6 +164,11 @@ def build_controller(design: Design, order: int, batch: int, param: Callable[[st
         sat_aux = NoAuxiliarySystem()
     else:
         sat_aux = AuxiliarySystem(batch, saturation_feedback=design.sat_aux == "lambda", dtype=dtype)
+    common = (n, batch, observer, step1_regressor, dsc_filter, last_step, delay_comp, sat_aux, nussbaum, saturation)
+    if design.outer == "delay_robust":
+        return _delay_robust_controller(design, common, param, vector, scalar("W0"), batch, dtype)
+    if design.outer != "paper":
+        raise ValueError(f"outer: expected 'paper' or 'delay_robust', got {design.outer!r}")
     return ObserverDSCController(
         n, batch, observer, step1_regressor, dsc_filter, last_step, delay_comp, sat_aux, nussbaum, saturation,
         surface_gain=vector("C", 1), nussbaum_rate=param("K"), leak=param("sigma"), adapt_gain=vector("gamma", 1),
@@ -150,3 +176,29 @@ def build_controller(design: Design, order: int, batch: int, param: Callable[[st
         weights_ref=scalar("W0"), zeta0=param("zeta0"), cross_term=design.cross_term,
         leak_step1=param("sigma_s1"),
     )
+
+
+def _controller_kwargs(param: Callable[[str], Tensor], scalar_w0: float, vector, design: Design) -> dict:
+    return dict(surface_gain=vector("C", 1), nussbaum_rate=param("K"), leak=param("sigma"),
+                adapt_gain=vector("gamma", 1), adapt_gain_step1=param("gamma_s1"), adapt_gain_input=param("gamma_H"),
+                w_step1_init=param("W_s1_0"), weights_ref=scalar_w0, zeta0=param("zeta0"),
+                cross_term=design.cross_term, leak_step1=param("sigma_s1"))
+
+
+def _delay_robust_controller(design: Design, common: tuple, param, vector, weights_ref: float, batch: int,
+                             dtype: torch.dtype):
+    """The controller of an ``outer="delay_robust"`` design (docs/delay_robust_design.md)."""
+    from .delay import per_plant
+    from .delay_robust import DelayRobustController
+
+    def extra(name: str) -> Tensor:
+        try:
+            return param(name)  # the example's table, when it holds the name
+        except ValueError:
+            if name not in design.extras:
+                raise ValueError(f"{name}: missing parameter of the delay-robust step 1") from None
+            return per_plant(design.extras[name], batch, dtype, name)
+
+    return DelayRobustController(
+        *common, **_controller_kwargs(param, weights_ref, vector, design), delay=param("tau"), prediction=extra("rho"),
+        preview=extra("rho_r"), gain_offset=extra("c_0"), gain_bound=extra("kappa"), freeze=design.freeze)

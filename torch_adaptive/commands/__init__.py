@@ -7,12 +7,17 @@ This package holds what several commands need: argument types, the common ``--se
 :func:`resolve_run`, which validates them all before any work (every problem is a ``ValueError``
 naming the value; the CLI prints it and exits with status 2). :func:`choose_run_step` then runs the
 accuracy probe of ``--accuracy REL`` (:mod:`torch_adaptive.accuracy`).
+
+Building a parser imports no torch: the help that lists names read from a registry (variants,
+parameters) is completed when it is shown (:func:`complete_help`), and a command imports the rest
+inside its ``run``.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 EXAMPLE_NAMES = ("example1", "example2")
@@ -92,18 +97,57 @@ def add_example_argument(parser: argparse.ArgumentParser) -> None:
                         help="the paper's example (default: the config file's 'example')")
 
 
+def complete_help(action: argparse.Action, text: Callable[[], str]) -> argparse.Action:
+    """Append ``text()`` to the help of ``action`` when the help is shown, not when the parser is built (the
+    registries it reads import torch); the CLI's parser honours it. Returns ``action``."""
+    action.help_names = text
+    return action
+
+
+def required_unless(action: argparse.Action, condition: str) -> argparse.Action:
+    """Show an option as required (no brackets in the usage, listed under "required options") although
+    ``condition`` (e.g. ``"[tune] samples in --config"``) may give its value instead; the command's ``run``
+    checks that one of them did. Returns ``action``."""
+    action.required_unless = condition
+    return action
+
+
+def variant_names() -> str:
+    """The valid ``--variant`` names, from the registry (:data:`~torch_adaptive.variants.DESIGNS`: the variants of
+    spec §8, then the extensions)."""
+    from ..variants import DESIGNS
+
+    return "one of: " + ", ".join(DESIGNS)
+
+
+def parameter_names() -> str:
+    """The valid ``--set`` names of the examples (their parameter tables): the shared ones, then each
+    example's own (plant parameters)."""
+    from ..examples import get_example
+
+    tables = {name: list(get_example(name).defaults()) for name in EXAMPLE_NAMES}
+    shared = [name for name in tables[EXAMPLE_NAMES[0]] if all(name in table for table in tables.values())]
+    parts = ["names: " + " ".join(shared)]
+    for example, table in tables.items():
+        parts.append(f"{example} also: " + " ".join(name for name in table if name not in shared))
+    return "; ".join(parts)
+
+
 def add_parameter_arguments(parser: argparse.ArgumentParser) -> None:
     """``--set NAME=VALUE ...`` and ``--config FILE``."""
-    parser.add_argument("--set", dest="sets", action="extend", nargs="+", default=[], metavar="NAME=VALUE",
-                        help="override a parameter by its spec name, e.g. --set K=5 sigma=0.5 (repeatable)")
+    complete_help(parser.add_argument("--set", dest="sets", action="extend", nargs="+", default=[],
+                                      metavar="NAME=VALUE", help="override a parameter by its spec name, e.g. "
+                                                                 "--set K=5 sigma=0.5 (repeatable)"),
+                  parameter_names)
     parser.add_argument("--config", default=None, metavar="FILE",
                         help="TOML file: example, variant, [run] (T, dt, record_every, plants), [parameters]")
 
 
 def add_run_arguments(parser: argparse.ArgumentParser, *, plants: bool = True) -> None:
     """``--variant``, ``--dt``, ``--T``, ``--record-every``, ``--accuracy`` (and ``--plants``)."""
-    parser.add_argument("--variant", default=None,
-                        help="variant of spec §8 (default: the config's, else 'proposed')")
+    complete_help(parser.add_argument("--variant", default=None,
+                                      help="variant of spec §8 (default: the config's, else 'proposed')"),
+                  variant_names)
     parser.add_argument("--dt", type=positive_float, default=None,
                         help="RK4 step (default: the example's, or the one --accuracy chooses)")
     parser.add_argument("--T", dest="T", type=positive_float, default=None,
@@ -185,7 +229,7 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
             or unknown --set, bad horizon/step/plant count/recording interval/accuracy).
     """
     from ..config import load_config, parse_set, resolve
-    from ..variants import VARIANTS
+    from ..variants import DESIGNS
 
     config = load_config(args.config) if getattr(args, "config", None) else {}
     sets = parse_set(getattr(args, "sets", None) or [])
@@ -199,8 +243,8 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
         raise ValueError(f"example: {args.example!r} on the command line but {config['example']!r} in "
                          f"--config {args.config}")
     variant = getattr(args, "variant", None) or config.get("variant") or "proposed"
-    if variant not in VARIANTS:
-        raise ValueError(f"--variant {variant!r}: unknown variant; expected one of {list(VARIANTS)}")
+    if variant not in DESIGNS:
+        raise ValueError(f"--variant {variant!r}: unknown variant; expected one of {list(DESIGNS)}")
     params = resolve(example, config, sets)
     from ..examples import get_example
 

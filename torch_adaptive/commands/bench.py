@@ -13,13 +13,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from . import check_output_dir
+
 
 def register(subparsers) -> None:
-    """Add the ``bench`` parser."""
+    """Add the ``bench`` parser (its description: the first paragraph and what is measured)."""
+    title, _, measured = __doc__.split("\n\n")[:3]
     parser = subparsers.add_parser("bench", help="run the speed benchmarks (work-precision of both examples, "
                                                  "targets, W2 throughput, memory, complexity) and write "
                                                  "benchmarks.md/.csv and figures",
-                                   description=__doc__.split("\n\n")[0],
+                                   description=f"{title}\n\n{measured}",
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("reports"), metavar="DIR",
                         help="output folder, created if needed (default: reports)")
@@ -29,9 +32,9 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     """Check ``--out`` (a ValueError naming it), run the benchmarks, print the report's path; return 0."""
-    from ..bench import check_out_dir, run_benchmarks
+    check_output_dir(args.out)  # before any work (and before importing torch); creates nothing
+    from ..bench import run_benchmarks
 
-    check_out_dir(args.out)  # before any work
     path = run_benchmarks(args.out, quick=args.quick, progress=True)
     print(f"wrote {path}")
     return 0

@@ -1,9 +1,10 @@
 """``torch-adaptive check``: print the design checks of the paper's design procedure (after eq. (88)).
 
     torch-adaptive check {example1,example2} [--set NAME=VALUE ...] [--config FILE] [--dt DT] [--Q q]
-                         [--g-bar G] [--strict]
+                         [--g-bar G] [--max-pole P] [--strict]
 
-Step 1 (observer polynomial Hurwitz), step 2 (inequality (76) has P > 0), step 3 (the networks),
+Step 1 (observer polynomial Hurwitz), step 2 (inequality (76) has P > 0, and an observer gain for
+which it has one, if any), step 3 (the networks),
 step 4 (the guideline inequalities), the RK4 step against the filters and the observer poles, and
 the input that exact tracking of the reference needs. The logic is in
 :mod:`torch_adaptive.design_checks`; this module only prints. Exit status 0 (with ``--strict``: 1
@@ -13,10 +14,12 @@ if step 1, 2 or 4 fails).
 from __future__ import annotations
 
 import argparse
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from . import add_example_argument, add_parameter_arguments, positive_float, resolve_run
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 def register(subparsers) -> None:
@@ -32,6 +35,9 @@ def register(subparsers) -> None:
                         help="Q = q I in inequality (76) (default 1)")
     parser.add_argument("--g-bar", dest="g_bar", type=positive_float, default=None,
                         help="gbar', the bound on |g'| in (76) (default: |g'| of the nominal plant)")
+    parser.add_argument("--max-pole", dest="max_pole", type=positive_float, default=None, metavar="P",
+                        help="bound |p| <= P on the observer poles in the search for a gain satisfying (76) "
+                             "(default: the fastest pole of the given gains)")
     parser.add_argument("--strict", action="store_true", help="exit 1 if step 1, 2 or 4 fails")
     parser.set_defaults(func=run)
 
@@ -100,6 +106,9 @@ def format_report(report) -> str:
     lines.append(f"  gain-independent lower bound gbar' sqrt(c)/2 = {lmi.gain_free_bound:.4g}"
                  + (" >= 1: no observer gain k can make (76) solvable" if lmi.gain_free_bound >= 1 else
                     " < 1 (other observer gains may help)"))
+    found = getattr(report, "feasible_gain", None)
+    if found is not None:
+        lines.extend(format_feasible_gain(found))
     lines.append(f"  -> {_verdict(lmi.feasible)}")
     lines.append("")
     lines.append("Step 3: RBF networks (8) (spec §2)")
@@ -128,8 +137,46 @@ def format_report(report) -> str:
     return "\n".join(lines)
 
 
+def format_feasible_gain(found) -> list[str]:
+    """The lines for a :class:`~torch_adaptive.design_checks.FeasibleGain` (under step 2)."""
+    if not found.feasible:
+        return [f"  no observer gain satisfies (76): {found.reason}"]
+    k = ", ".join(f"{v:.4g}" for v in found.observer_gain)
+    lines = [f"  a gain for which (76) holds: k = ({k}), norm {found.hinf_norm_q0:.4g}, feasible for Q = qI "
+             f"with q < {found.q_max:.4g}"]
+    poles = ", ".join(_fmt_complex(r) for r in found.poles)
+    note = f"    (poles {poles}; searched |p| <= {found.max_pole:.4g}"
+    if found.order == 2:
+        note += (f"; no gain does better than gbar' sqrt(c)/2 = {found.norm_lower_bound:.4g}, q < "
+                 f"{found.q_sup:.4g}, approached as the poles go to infinity")
+    lines.append(note + ")")
+    check = found.check
+    if check.feasible and check.P is not None:
+        lines.append(f"    with it and Q = {check.q:.4g} I: P = {_matrix(check.P)}, eig(P) = "
+                     + ", ".join(f"{v:.4g}" for v in check.P_eigenvalues)
+                     + f", max eig(A^T P + P A + c P P + gbar'^2/4 I + Q) = {check.residual_max_eig:.2g}")
+    return lines
+
+
 def _indent(text: str, prefix: str = "  ") -> str:
     return "\n".join(prefix + line for line in text.splitlines())
+
+
+def check_limits(params: dict) -> None:
+    """The inputs every design needs, checked as ``simulate`` checks them: the actuator range (2) (u_min <
+    u_max) and the input delay (tau > 0). What the design checks judge (gains, guidelines) is reported, not
+    refused.
+
+    Raises:
+        ValueError: naming the parameter.
+    """
+    import torch
+
+    from ..actuator import as_limits
+    from ..delay import ConstantDelay
+
+    as_limits(params["u_min"], params["u_max"], 1, torch.float64)
+    ConstantDelay(params["tau"], 1, torch.float64)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -137,7 +184,9 @@ def run(args: argparse.Namespace) -> int:
     from ..design_checks import run_design_checks
 
     setup = resolve_run(args)
-    report = run_design_checks(setup.example, setup.params, dt=setup.dt, q=args.q, g_bar=args.g_bar)
+    check_limits(setup.params)
+    report = run_design_checks(setup.example, setup.params, dt=setup.dt, q=args.q, g_bar=args.g_bar,
+                               max_pole=getattr(args, "max_pole", None))
     print(format_report(report))
     if getattr(args, "strict", False) and not report.passed:
         return 1

@@ -6,20 +6,29 @@
 Steps (each with a progress bar; a step that fails is reported and the others still run):
 
 0. the step of each example (``torch_adaptive.accuracy.choose_step``, the probes on the executor): the
-   largest grid-compatible step whose reported metrics (``proposed`` on plant 0 and 3 population
-   plants) change by at most REL = ``--accuracy`` (default 1e-3) between dt and dt/2; where none does,
-   the study's default step (1e-3 s / 1e-2 min), with a warning. The studies and the examples' report
-   use it, and every table's caption says the step and its numerical error;
+   largest grid-compatible step whose error bound (twice the largest relative change of the reported
+   metrics of ``proposed`` on plant 0 and 7 population plants between dt and dt/2) is at most
+   REL = ``--accuracy`` (default 1e-3), tau >= dt for every plant of the studies and maps; where none
+   is, the largest step of a measured error floor (Example 1, chaotic: its metrics stop converging),
+   else the study's default step, with a warning. The studies use it, and every table's caption says
+   the step and its numerical error (the examples' report runs a non-converging example at the spec's
+   step);
 1. the paper's examples (``torch_adaptive.reproduction.write_reproduction_report``: reproduction.md);
 2. the studies, all chunks in one sweep on one executor: the ablations of every variant of spec §8
    on both examples over a random population (``ablation/<example>/``), and the paired design
    searches of ``proposed`` and ``multi_nussbaum`` on both examples with their comparison table
-   (spec §12 "Tuned comparison"; ``tuning/<example>/``);
-3. the benchmarks (``torch_adaptive.bench.run_benchmarks``), skipped with a message if that module
+   (spec §12 "Tuned comparison"; ``tuning/<example>/``), and the margin maps of both examples
+   (``margins/<example>/``: delay scale x actuator limit, ``torch-adaptive margins``); the design
+   searches are repeated with two more seeds (``tuning/<example>/seed_<s>/``), and on Example 1 the
+   delay-robust design is searched too; then the best set of the paper's and of the delay-robust design
+   run on the Example 1 population (``ablation/example1_tuned/``);
+3. the verdicts on the paper's claims, appended to reproduction.md (``torch_adaptive.verdicts``);
+4. the benchmarks (``torch_adaptive.bench.run_benchmarks``), skipped with a message if that module
    is not installed.
 
-Full mode: 64 plants a population, 256 candidates a design, full horizons (T = 20 s / 40 min).
-``--quick`` (CI): 4 plants, 8 candidates, T = 0.5 s / 4 min. Finished chunks are kept under the
+Full mode: 64 plants a population, 256 candidates a design (3 search seeds), 16 plants a margin-map
+cell, full horizons (T = 20 s / 40 min). ``--quick`` (CI): 4 plants, 8 candidates (2 seeds), 2 plants
+a cell of a 2 x 2 map, T = 0.5 s / 4 min. Finished chunks are kept under the
 output folder, so a rerun after an interruption continues where it stopped. Exit status 0 when every
 step succeeded, else 1.
 """
@@ -46,16 +55,26 @@ class ReproduceSettings:
         plants: population size of each ablation. samples: candidates of each design search.
         horizons: example -> T (None: the example's own).
         tune_chunk: candidates a chunk.
+        margin_plants, margin_grids: plants a cell and the grids of the margin maps (``torch-adaptive margins``).
+        search_repeats: the paired design searches are repeated with this many more seeds (same sizes), so
+            that the verdict on the tuned comparison says how much it moves between searches.
     """
 
     plants: int
     samples: int
     horizons: dict = field(default_factory=dict)
     tune_chunk: int = 128
+    margin_plants: int = 16
+    margin_grids: dict = field(default_factory=dict)  # example -> (scales, limits) as LO:HI:N (default: the command's)
+    search_repeats: int = 2  # design searches repeated with seeds seed + 1 .. seed + repeats (the verdicts' spread)
 
 
 FULL = ReproduceSettings(plants=64, samples=256, horizons={"example1": None, "example2": None})
-QUICK = ReproduceSettings(plants=4, samples=8, horizons={"example1": 0.5, "example2": 4.0})
+QUICK = ReproduceSettings(plants=4, samples=8, horizons={"example1": 0.5, "example2": 4.0}, margin_plants=2,
+                          margin_grids={"example1": ("0.125:1:2", "10:100:2"), "example2": ("0.5:2:2", "10:40:2")},
+                          search_repeats=1)
+MARGIN_DESIGNS = ("delay_robust",)  # margin-map designs besides proposed, where registered
+
 
 
 def register(subparsers) -> None:
@@ -108,6 +127,9 @@ def run(args: argparse.Namespace) -> int:
                       for example in EXAMPLES}
     steps = [probe_step, reproduction_step(out, args.quick, accuracy=accuracy, steps=report_choices)]
     steps += studies_step(plans, args.executor, workers, command=getattr(args, "command_line", None))
+    steps.append(tuned_population_step(out, plans, settings, args.executor, workers, seed=args.seed,
+                                       command=getattr(args, "command_line", None)))
+    steps.append(verdicts_step(out))
     steps.append(bench_step(out, args.quick, started))
     study_choices = {example: choices[("study", example)] for example in EXAMPLES}
     index = write_index(out, steps, settings, quick=args.quick, seed=args.seed, wall_s=time.perf_counter() - started,
@@ -157,6 +179,7 @@ def step_requests(settings: ReproduceSettings, *, seed: int, accuracy: float, qu
     from ..examples import get_example
     from ..reproduction import report_horizons
     from ..studies.ablation import population_delays
+    from ..studies.margins import DEFAULT_GRIDS, parse_axis
     from ..studies.sweep import STUDY_DT, study_transient
 
     requests = {}
@@ -166,6 +189,9 @@ def step_requests(settings: ReproduceSettings, *, seed: int, accuracy: float, qu
         t_end = settings.horizons.get(example) or spec.t_end
         transient = study_transient(spec.transient, t_end)
         delays = population_delays(example, settings.plants, seed)
+        scales, _ = settings.margin_grids.get(example) or DEFAULT_GRIDS[example]
+        margin_delays = population_delays(example, settings.margin_plants, seed)
+        delays += [scale * tau for scale in parse_axis(scales, "tau scales") for tau in margin_delays]
         requests[("study", example)] = dict(example=example, variant="proposed", overrides={}, t_end=t_end,
                                             transient=transient, rel=accuracy, delays=delays,
                                             fallback_dt=STUDY_DT[example])
@@ -265,6 +291,23 @@ def _as_paths(result) -> list:
     return []
 
 
+def verdicts_step(out: Path) -> Step:
+    """Step 2b: the verdicts on the paper's claims, appended to reproduction.md (``torch_adaptive.verdicts``)."""
+    step = Step("verdicts on the paper's claims (reproduction.md)")
+    started = time.perf_counter()
+    try:
+        from ..verdicts import write_verdicts
+
+        path = write_verdicts(out)
+        step.entries.append((path, "the verdict on each claim of the paper, with its evidence and caveats "
+                                   "(section \"Verdicts on the paper's claims\")"))
+    except Exception as err:  # noqa: BLE001 - reported in the index
+        step.status, step.note = "failed", " ".join(f"{type(err).__name__}: {err}".split())
+        print(f"reproduce: the verdicts step failed: {step.note}", file=sys.stderr)
+    step.wall_s = time.perf_counter() - started
+    return step
+
+
 def bench_step(out: Path, quick: bool, started: float | None = None) -> Step:
     """Step 3: the benchmarks (``torch_adaptive.bench``); skipped if that module is missing.
 
@@ -304,12 +347,16 @@ class StudyPlans:
 
     ablations: dict = field(default_factory=dict)  # example -> AblationPlan
     tunings: dict = field(default_factory=dict)  # example -> {design: TuningPlan}
+    margins: dict = field(default_factory=dict)  # example -> MarginPlan
+    repeats: dict = field(default_factory=dict)  # (example, seed) -> {design: TuningPlan}, the repeated searches
 
     @property
     def tasks(self) -> list:
         """Every chunk of every study."""
         tasks = [t for plan in self.ablations.values() for t in plan.all_tasks]
         tasks += [t for plans in self.tunings.values() for plan in plans.values() for t in plan.tasks]
+        tasks += [t for plan in self.margins.values() for t in plan.all_tasks]
+        tasks += [t for plans in self.repeats.values() for plan in plans.values() for t in plan.tasks]
         return tasks
 
 
@@ -321,6 +368,7 @@ def plan_studies(out: Path, settings: ReproduceSettings, *, seed: int, workers: 
         steps: (``"study"``, example) -> the StepChoice of its studies (None: the study's default step).
     """
     from ..studies.ablation import plan_ablation
+    from ..studies.margins import DEFAULT_GRIDS, MarginGrid, parse_axis, plan_margins
     from ..studies.sweep import default_run, run_with_step
     from ..studies.tuning import plan_tuning
 
@@ -335,14 +383,71 @@ def plan_studies(out: Path, settings: ReproduceSettings, *, seed: int, workers: 
         plans.tunings[example] = {
             design: plan_tuning(example, design, settings.samples, out / "tuning" / example, seed=seed, run=run,
                                 chunk_size=min(settings.tune_chunk, settings.samples), workers=workers, step=step)
-            for design in TUNED_DESIGNS}
+            for design in TUNED_DESIGNS + robust_designs(example)}
+        for extra in range(1, settings.search_repeats + 1):
+            plans.repeats[(example, seed + extra)] = {
+                design: plan_tuning(example, design, settings.samples,
+                                    out / "tuning" / example / f"seed_{seed + extra}", seed=seed + extra, run=run,
+                                    chunk_size=min(settings.tune_chunk, settings.samples), workers=workers, step=step)
+                for design in TUNED_DESIGNS}
+        scales, limits = settings.margin_grids.get(example) or DEFAULT_GRIDS[example]
+        grid = MarginGrid(parse_axis(scales, "tau scales"), parse_axis(limits, "actuator limits"))
+        plans.margins[example] = plan_margins(example, out / "margins" / example, variants=margin_variants(example),
+                                              grid=grid, n_plants=settings.margin_plants, seed=seed, run=run,
+                                              step=step)
     return plans
+
+
+def robust_designs(example: str) -> tuple[str, ...]:
+    """The delay-robust designs searched beside the paper's on ``example`` (Example 1, where registered)."""
+    from ..variants import DESIGNS
+
+    return tuple(name for name in MARGIN_DESIGNS if name in DESIGNS) if example == "example1" else ()
+
+
+def tuned_population_step(out: Path, plans: StudyPlans, settings: ReproduceSettings, executor_kind: str,
+                          workers: int, *, seed: int, command=None) -> Step:
+    """Step 2c: the tuned sets of the paper's and the delay-robust design on the Example 1 population.
+
+    The best set of each design's search (``tuning/example1/<design>/best.toml``) runs on the ablation's
+    population (same plants, seed and step): ``ablation/example1_tuned/``, one more sweep.
+    """
+    from ..studies.ablation import plan_ablation
+    from ..studies.sweep import open_executor, run_sweep
+    from ..studies.tuning import load_tuned
+    from .ablate import finish_ablation
+
+    step = Step("tuned designs on the example1 population")
+    designs = ["proposed", *robust_designs("example1")]
+    started = time.perf_counter()
+    try:
+        tuned = load_tuned(out / "tuning" / "example1", "example1", designs)
+        base = plans.ablations["example1"]
+        plan = plan_ablation("example1", out / "ablation" / "example1_tuned", variants=list(tuned),
+                             n_plants=settings.plants, seed=seed, run=base.run, chunk_size=settings.plants,
+                             step=base.step, tuned=tuned)
+        with open_executor(executor_kind, workers) as executor:
+            outcome = run_sweep(plan.all_tasks, executor, desc="reproduce: tuned designs on the population")
+        code, written = finish_ablation(plan, outcome, started, command=command, quiet=True)
+        step.status = "ok" if code == 0 else "failed"
+        step.entries = written
+    except Exception as err:  # noqa: BLE001 - reported in the index
+        step.status, step.note = "failed", " ".join(f"{type(err).__name__}: {err}".split())
+        print(f"reproduce: the tuned-population step failed: {step.note}", file=sys.stderr)
+    step.wall_s = time.perf_counter() - started
+    return step
+
+
+def margin_variants(example: str) -> list[str]:
+    """The designs of an example's margin map: the paper's, and on Example 1 each delay-robust design registered."""
+    return ["proposed", *robust_designs(example)]
 
 
 def studies_step(plans: StudyPlans, executor_kind: str, workers: int, *, command=None) -> list[Step]:
     """Step 2: run every chunk in one sweep, then write each study's outputs and the comparisons."""
     from ..studies.sweep import open_executor, read_csv_exact, run_sweep
     from .ablate import finish_ablation
+    from .margins import finish_margins
     from .tune import finish_tuning
 
     started = time.perf_counter()
@@ -369,6 +474,22 @@ def studies_step(plans: StudyPlans, executor_kind: str, workers: int, *, command
         if len(ranked) == len(designs):
             step.entries[:0] = write_comparison(example, ranked, designs, out_dir=plans_root(designs))
         steps.append(step)
+    for (example, search_seed), designs in plans.repeats.items():
+        step = next(s for s in steps if s.name == f"design search, {example}")
+        ranked = {}
+        for design, plan in designs.items():
+            code, written = finish_tuning(plan, outcome, started, command=command, quiet=True)
+            if code != 0:
+                step.status = "failed"
+            if written:
+                ranked[design] = read_csv_exact(plan.out_dir / "ranked.csv")
+        if len(ranked) == len(designs):
+            entries = write_comparison(example, ranked, designs, out_dir=plans_root(designs))
+            step.entries += [(path, text.replace(f"{example}:", f"{example} (search seed {search_seed}):", 1))
+                             for path, text in entries[:1]]
+    for example, plan in plans.margins.items():
+        code, written = finish_margins(plan, outcome, started, command=command, quiet=True)
+        steps.append(Step(f"margin map, {example}", "ok" if code == 0 else "failed", entries=written))
     note = (f"one sweep of {len(plans.tasks)} chunks on {workers} {executor_kind} worker(s): {outcome.computed} "
             f"computed, {outcome.skipped} reused from an earlier run, {len(outcome.failures)} failed")
     steps[0].wall_s, steps[0].note = sweep_wall, note
@@ -389,9 +510,10 @@ def write_comparison(example: str, ranked: dict, plans: dict, out_dir: Path) -> 
 
     numeric, display = tuned_comparison(ranked)
     plan = next(iter(plans.values()))
-    caption = (f"Tuned comparison on {example} (spec §12): {len(plan.candidates)} candidates a design, candidate 0 "
-               f"= the example's set, shared parameters with identical draws; rms_z1 for t >= "
-               f"{plan.run.transient:g} (T = {plan.run.t_end:g}, dt = {plan.run.dt:g})")
+    caption = (f"Tuned comparison on {example} (spec §12): {len(plan.candidates)} candidates a design (search seed "
+               f"{plan.seed}), candidate 0 = the example's set, shared parameters with identical draws; rms_z1 for "
+               f"t >= {plan.run.transient:g} (T = {plan.run.t_end:g}, dt = {plan.run.dt:g}); shares with their "
+               f"Wilson 95 % intervals, statistics among bounded with their n")
     paths = write_tables(numeric, display, out_dir / "comparison", caption, step=plan.step)
     scatter = tuning_scatter(ranked, out_dir / "scatter.png",
                              title=f"{example}: rms z_1 against TV of u, every bounded candidate")

@@ -1,8 +1,8 @@
 """``torch-adaptive simulate``: one run of an example, written as CSV, metrics, manifest and figures.
 
     torch-adaptive simulate {example1,example2} [--variant NAME] [--dt DT] [--T T] [--plants N]
-                            [--record-every DT] [--accuracy REL] [--set NAME=VALUE ...] [--config FILE]
-                            --out DIR
+                            [--record-every DT] [--transient T_TR] [--accuracy REL] [--set NAME=VALUE ...]
+                            [--config FILE] --out DIR
 
 writes ``DIR/<example>.csv`` (plant 0, every ``record_every`` time units, by default the smallest
 multiple of dt >= 0.05: t, y, y_ref, v, u, x1..xn, xhat1..xhatn, X1..Xn, zeta, nussbaum, lambda, z1,
@@ -13,18 +13,25 @@ The step is the example's (spec §7) unless ``--dt`` or ``--accuracy REL`` is gi
 the largest grid-compatible step whose metrics change by at most REL between dt and dt/2
 (``torch_adaptive.accuracy``; with ``--dt`` too, that step's error is estimated); the choice and the
 error go into the manifest and config.toml, so ``simulate --config DIR/config.toml`` repeats the run.
+
+The metrics are taken after T_tr: ``--transient``, else the config's ``[run] transient`` (recorded with
+its T), else the rule of ``ablate`` and ``tune`` (the example's T_tr, or T/4 where that leaves less than
+half of T); the output says which, and config.toml records it with the simulator path, so that
+``simulate --config DIR/config.toml`` reproduces the metrics bit for bit. ``--out`` is checked before any
+work and created only once the simulation has finished.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from . import (
+    RunSetup,
     add_example_argument,
     add_parameter_arguments,
     add_run_arguments,
+    check_output_dir,
     choose_run_step,
     nonnegative_float,
     resolve_run,
@@ -49,32 +56,67 @@ def register(subparsers) -> None:
     add_parameter_arguments(parser)
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     parser.add_argument("--transient", type=nonnegative_float, default=None,
-                        help="T_tr of the metrics (default: the example's, 5 s / 10 min)")
+                        help="T_tr of the metrics, < T (default: the config's [run] transient, else the example's, "
+                             "5 s / 10 min, or T/4 where that leaves less than half of T, as in ablate and tune)")
     parser.add_argument("--no-figures", dest="figures", action="store_false", help="skip the PNG figures")
     parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     parser.set_defaults(func=run)
 
 
+def resolve_simulation(args: argparse.Namespace) -> tuple[RunSetup, str]:
+    """:func:`~torch_adaptive.commands.resolve_run` with the run's T_tr.
+
+    T_tr is :func:`~torch_adaptive.commands.tune.resolve_transient`'s: ``--transient``, else the config's, else the
+    studies' rule.
+
+    Returns:
+        (the setup, one line saying which T_tr and why, e.g. ``"T_tr = 0.05 = T/4 (...)"``).
+
+    Raises:
+        ValueError: as ``resolve_run``, or for a T_tr >= T.
+    """
+    from ..examples import get_example
+    from .tune import resolve_transient
+
+    given = getattr(args, "transient", None)
+    # T_tr = 0 has no window of its own in the step rules: resolve T (and everything else) first
+    setup = resolve_run(_with(args, transient=0.0 if given is None else given))
+    transient, note = resolve_transient(setup.config, setup.T, get_example(setup.example).transient, given,
+                                        source=f"--config {args.config}" if getattr(args, "config", None) else
+                                        "--config")
+    if transient != setup.transient:
+        setup = resolve_run(_with(args, transient=transient))  # the accuracy request checked with this T_tr
+    return setup, note
+
+
+def _with(args: argparse.Namespace, **values) -> argparse.Namespace:
+    return argparse.Namespace(**{**vars(args), **values})
+
+
 def run(args: argparse.Namespace) -> int:
     """Validate everything, simulate, write the outputs; return 0."""
-    setup = resolve_run(args)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out}: exists and is not a folder")
+    setup, transient_note = resolve_simulation(args)
+    out = check_output_dir(args.out, "--out")
+    from ..config import recorded_path
+
+    path = recorded_path(setup.config) or "auto"
 
     from ..examples import build_example
 
     system = build_example(setup.example, setup.variant, batch=setup.plants, overrides=setup.params)
+    if path == "compiled" and not getattr(system, "compilable", True):
+        raise ValueError(f"--config {args.config}: path 'compiled' is not available for {setup.variant} "
+                         "(it cannot be traced by torch.compile); use 'fused' or 'auto'")
     # --- all inputs valid: the work starts here
     from .. import report
     from ..config import write_manifest
     from ..simulate import simulate
 
     setup = choose_run_step(setup)  # the accuracy probe (nothing without --accuracy)
-    out.mkdir(parents=True, exist_ok=True)
     progress = getattr(args, "progress", True) and setup.steps >= PROGRESS_MIN_STEPS
     result = simulate(system, setup.T, setup.dt, record_every=setup.record_every, transient=setup.transient,
-                      record=_record_names(system), progress=progress)
+                      record=_record_names(system), progress=progress, path=path)
+    out.mkdir(parents=True, exist_ok=True)  # only now: an error in the run leaves no empty folder behind
     frame = result.to_frame(plant=0)
     csv_path = out / f"{setup.example}.csv"
     frame.to_csv(csv_path, index=False, float_format="%.10g")
@@ -83,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     metrics.insert(2, "variant", setup.variant)
     metrics_path = out / f"{setup.example}_metrics.csv"
     metrics.to_csv(metrics_path, index=False, float_format="%.10g")
-    write_manifest(out, setup.layout(), command=getattr(args, "command_line", None),
+    write_manifest(out, run_layout(setup, result.info["path"]), command=getattr(args, "command_line", None),
                    accuracy=setup.step.describe() if setup.step is not None else None)
     figures = {}
     if getattr(args, "figures", True):
@@ -91,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
                                                u_max=float(setup.params["u_max"]))
     wall = result.info.get("wall_s", float("nan"))
     print(f"{setup.example} / {setup.variant}: {setup.plants} plant(s), T = {setup.T:g}, dt = {setup.dt:g} "
-          f"({setup.steps} steps) in {wall:.1f} s")
+          f"({setup.steps} steps) in {wall:.1f} s; metrics after {transient_note}")
     shown = [m for m in SUMMARY_METRICS if m in metrics.columns]
     print(metrics[["plant", *shown]].head(8).to_markdown(index=False, tablefmt="simple", floatfmt=".4g"))
     if setup.plants > 8:
@@ -102,6 +144,15 @@ def run(args: argparse.Namespace) -> int:
           + (f", {len(figures)} figures" if figures else ""))
     sys.stdout.flush()
     return 0
+
+
+def run_layout(setup: RunSetup, path: str) -> dict:
+    """The run's configuration for config.toml and the manifest: ``setup.layout()`` with the numbers it leaves
+    out, ``[run] transient`` (T_tr) and ``[run] path`` (the simulator path taken: fused and compiled differ in
+    the last bits), so that ``simulate --config`` reproduces the metrics bit for bit."""
+    layout = setup.layout()
+    layout["run"] = {**layout["run"], "transient": float(setup.transient), "path": str(path)}
+    return layout
 
 
 def _record_names(loop) -> tuple[str, ...]:

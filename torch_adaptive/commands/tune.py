@@ -1,8 +1,9 @@
 """``torch-adaptive tune``: batched random design search for one variant (spec §11.1, §12).
 
     torch-adaptive tune {example1,example2} --samples N [--seed S] [--variant V] [--method {sobol,lhs}]
-                        [--config FILE] [--set NAME=VALUE ...] [--T T] [--dt DT] [--accuracy REL]
-                        [--chunk-size C] [--executor {process,thread,serial,dask}] [--workers W] --out DIR
+                        [--config FILE] [--set NAME=VALUE ...] [--T T] [--dt DT] [--transient T_TR]
+                        [--accuracy REL] [--chunk-size C] [--executor {process,thread,serial,dask}]
+                        [--workers W] --out DIR
 
 Study options may also come from --config: ``[tune]`` samples, seed, method (flags win).
 Candidate 0 is the example's own set; candidates 1..N-1 are drawn log-uniformly (scrambled Sobol
@@ -17,6 +18,10 @@ Step: the largest grid-compatible step whose metrics (candidate 0, the example's
 (``torch_adaptive.accuracy``); ``--dt`` overrides the choice and its error is still estimated. The
 step and the error are in the ranked table's caption and the manifest.
 
+The objective's T_tr is ``--transient``, else the config's, else the example's T_tr or T/4 where that leaves
+less than half of T; config.toml records it with T, dt, the recording interval and the simulator path.
+``--out`` is checked before any work.
+
 Writes DIR/<variant>/ranked.{csv,md}, DIR/<variant>/best.toml (the best set in the config layout,
 accepted by ``simulate --config`` and ``ablate --tuned DIR``), the manifest, and the chunks under
 DIR/<variant>/chunks/ (a rerun with the same arguments reuses them).
@@ -29,15 +34,19 @@ import math
 import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 from . import (
     accuracy_request,
     add_accuracy_argument,
     add_example_argument,
     add_parameter_arguments,
+    check_output_dir,
+    complete_help,
+    nonnegative_float,
     positive_float,
     positive_int,
+    required_unless,
+    variant_names,
 )
 
 EXAMPLES = ("example1", "example2")
@@ -106,8 +115,61 @@ class StudySetup:
         return run_with_step(self.run, step.dt, self.record_every_given)
 
 
+def resolve_transient(config: dict, t_end: float, spec_transient: float, given: float | None = None, *,
+                      source: str = "--config") -> tuple[float, str]:
+    """T_tr of a run of horizon T (flag > configuration > the studies' rule), and how it was chosen.
+
+    1. ``given`` (``--transient``);
+    2. the configuration's recorded T_tr (:func:`~torch_adaptive.config.recorded_transient`) where it was
+       recorded for this horizon (the file's ``[run] T`` is T, or absent): a file records T_tr together with
+       its T, and a horizon changed on the command line takes the rule instead;
+    3. :func:`~torch_adaptive.studies.sweep.study_transient`: the example's T_tr, or T / 4 where that leaves
+       less than half of T (the rule of ``ablate`` and ``tune``).
+
+    Returns:
+        (T_tr, one line for the output, e.g. ``"T_tr = 0.05 = T/4 (the example's 10 leaves less than half of
+        T = 0.2)"``).
+
+    Raises:
+        ValueError: if T_tr >= T (no sample after the transient: every metric after it would be NaN), naming
+            where it came from; or a recorded T_tr that is not a finite number >= 0.
+    """
+    from ..config import recorded_transient
+    from ..studies.sweep import study_transient
+
+    t_end = float(t_end)
+    recorded = recorded_transient(config, source)
+    file_horizon = config.get("run", {}).get("T")
+    for_this_horizon = file_horizon is None or math.isclose(float(file_horizon), t_end, rel_tol=1e-12)
+    if given is not None:
+        transient, origin, how = float(given), "--transient", " (--transient)"
+    elif recorded is not None and for_this_horizon:
+        transient, key = recorded
+        origin = f"{source}: {key}"
+        how = f" ({origin})"
+    else:
+        transient = study_transient(float(spec_transient), t_end)
+        origin = "the example's T_tr"
+        if transient == spec_transient:
+            why, how = ["the example's"], ""
+        else:
+            why, how = [f"the example's {spec_transient:g} leaves less than half of T = {t_end:g}"], " = T/4"
+        if recorded is not None:
+            why.append(f"the {recorded[1]} {recorded[0]:g} of {source} was recorded for T = {float(file_horizon):g}")
+        how += f" ({'; '.join(why)})"
+    if not (math.isfinite(transient) and 0 <= transient < t_end):
+        raise ValueError(f"{origin} {transient:g}: expected a transient T_tr < T = {t_end:g} (no sample after "
+                         "the transient: every metric after it would be NaN)")
+    return transient, f"T_tr = {transient:g}{how}"
+
+
 def resolve_study(args: argparse.Namespace, examples=EXAMPLES) -> StudySetup:
-    """Validate example, --config, --set, --T, --dt, --record-every and --accuracy (flags > config > defaults).
+    """Validate example, --config, --set, --T, --dt, --record-every, --transient and --accuracy (flags > config >
+    defaults).
+
+    T_tr is :func:`resolve_transient`'s (``--transient`` where the command has it, else the
+    config's ``[run] transient`` or study record recorded for this T, else the example's T_tr or T/4); the
+    simulator path is the config's (:func:`~torch_adaptive.config.recorded_path`), else ``"fused"``.
 
     The step of the returned run is provisional (the given one, else the study's default, else the finest
     candidate compatible with the grid); the probe that chooses it runs later (:meth:`StudySetup.choose_step`).
@@ -140,18 +202,20 @@ def resolve_study(args: argparse.Namespace, examples=EXAMPLES) -> StudySetup:
         if value is not None and (isinstance(value, bool) or not float(value) > 0 or not math.isfinite(value)):
             raise ValueError(f"--{name.replace('_', '-')} {value!r}: expected a finite number > 0")
     from ..accuracy import DEFAULT_REL, check_request
-    from ..studies.sweep import STUDY_DT, run_with_step, study_transient
+    from ..config import recorded_path
+    from ..studies.sweep import STUDY_DT, run_with_step
 
     accuracy = accuracy_request(args, config, default=DEFAULT_REL)
     spec = get_example(example)
     horizon = float(spec.t_end if t_end is None else t_end)
+    transient, _ = resolve_transient(config, horizon, spec.transient, getattr(args, "transient", None),
+                                     source=f"--config {args.config}" if getattr(args, "config", None) else "--config")
     provisional = dt
     if dt is None:  # the study's default step if the grid allows it, else the finest compatible candidate
-        rules = check_request(example, overrides, horizon, study_transient(spec.transient, horizon), accuracy,
-                              record_every=record_every)
+        rules = check_request(example, overrides, horizon, transient, accuracy, record_every=record_every)
         default = STUDY_DT.get(example, spec.dt)
         provisional = default if rules.violation(default) is None else rules.compatible()[-1]
-    run = default_run(example, t_end=t_end, dt=provisional)
+    run = default_run(example, t_end=t_end, dt=provisional, transient=transient, path=recorded_path(config) or "fused")
     if record_every is not None:
         run = run_with_step(run, run.dt, float(record_every))
     return StudySetup(example, config, sets, overrides, run, accuracy=accuracy,
@@ -164,7 +228,8 @@ STUDY_KEYS = {"ablation": {"variants": list, "seed": int}, "tune": {"samples": i
 
 def study_table(config: dict, name: str, path) -> dict:
     """The study options of a configuration file: ``[ablation]`` (variants, seed) or ``[tune]``
-    (samples, seed, method); other keys of the table (written by the manifests) are ignored.
+    (samples, seed, method); the other keys of the table are the record the commands write
+    (:data:`~torch_adaptive.config.TABLE_KEYS`; :func:`~torch_adaptive.config.load_config` refuses unknown ones).
 
     Raises:
         ValueError: naming the file, if the table or a known key has the wrong type.
@@ -187,19 +252,24 @@ def _check_int(value, name: str, minimum: int | None = None) -> None:
 def register(subparsers) -> None:
     """Add the ``tune`` parser."""
     parser = subparsers.add_parser("tune", help="batched random design search for one variant",
-                                   description=__doc__.split("\n\n")[0] + "\n\n" + __doc__.split("\n\n")[1],
+                                   description=__doc__.split("\n\n")[0] + "\n\n" + __doc__.split("\n\n")[2],
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
     add_example_argument(parser)
-    parser.add_argument("--samples", type=positive_int, default=None, metavar="N",
-                        help="candidate sets, candidate 0 = the example's own (or [tune] samples in --config)")
+    required_unless(parser.add_argument("--samples", type=positive_int, default=None, metavar="N",
+                                        help="candidate sets, candidate 0 = the example's own"),
+                    "[tune] samples in --config")
     parser.add_argument("--seed", type=int, default=None, help="seed of the sample (default: [tune] seed, else 0)")
-    parser.add_argument("--variant", default=None, help="variant of spec §8 (default: the config's, else proposed)")
+    complete_help(parser.add_argument("--variant", default=None,
+                                      help="variant of spec §8 (default: the config's, else proposed)"), variant_names)
     parser.add_argument("--method", choices=("sobol", "lhs"), default=None,
                         help="scrambled Sobol sequence (default) or Latin hypercube")
     add_parameter_arguments(parser)
     parser.add_argument("--T", dest="T", type=positive_float, default=None, help="horizon (default: the example's)")
     parser.add_argument("--dt", type=positive_float, default=None,
                         help="RK4 step (default: the one --accuracy chooses); its error is still estimated")
+    parser.add_argument("--transient", type=nonnegative_float, default=None,
+                        help="T_tr of the objective, < T (default: the config's [run] transient, else the "
+                             "example's, or T/4 where that leaves less than half of T)")
     add_accuracy_argument(parser, default=1e-3)
     add_sweep_arguments(parser, default_chunk=None)
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder; results in DIR/<variant>/")
@@ -210,12 +280,13 @@ def run(args: argparse.Namespace) -> int:
     """Validate, search, write the ranked table and best.toml; 0, or 1 if a chunk failed."""
     from ..studies.sweep import default_workers
     from ..studies.tuning import plan_tuning
-    from ..variants import VARIANTS
+    from ..variants import DESIGNS
 
     setup = resolve_study(args)
+    out = check_output_dir(args.out, "--out")
     variant = args.variant or setup.config.get("variant") or "proposed"
-    if variant not in VARIANTS:
-        raise ValueError(f"--variant {variant!r}: unknown variant; expected one of {list(VARIANTS)}")
+    if variant not in DESIGNS:
+        raise ValueError(f"--variant {variant!r}: unknown variant; expected one of {list(DESIGNS)}")
     table = study_table(setup.config, "tune", args.config)
     samples = args.samples or table.get("samples")
     if samples is None:
@@ -226,9 +297,6 @@ def run(args: argparse.Namespace) -> int:
     method = args.method or table.get("method", "sobol")
     if method not in ("sobol", "lhs"):
         raise ValueError(f"--method {method!r}: expected 'sobol' or 'lhs'")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out}: exists and is not a folder")
     workers = args.workers or default_workers()
     plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method, base=setup.overrides,
                 run=setup.run, chunk_size=args.chunk_size, workers=workers)  # validates
@@ -263,7 +331,8 @@ def finish_tuning(plan, outcome, started: float, *, command=None, quiet: bool = 
     ranked = collect_tuning(plan, outcome)
     written = write_tuning(plan, ranked)
     layout = {"example": plan.example, "variant": plan.variant,
-              "run": {"T": plan.run.t_end, "dt": plan.run.dt},
+              "run": {"T": plan.run.t_end, "dt": plan.run.dt, "record_every": plan.run.record_every,
+                      "transient": plan.run.transient, "path": plan.run.path},
               "parameters": dict(plan.base),
               "tune": {"samples": len(plan.candidates), "method": plan.method, "seed": plan.seed,
                        "parameters": list(plan.parameters), "transient": plan.run.transient}}

@@ -7,12 +7,16 @@ splits it, for each variant, into chunks for :func:`~torch_adaptive.studies.swee
 
 * ``per_plant.csv``: one row a (variant, plant): the sampled parameters and every metric of spec §9;
 * ``summary.{md,csv,tex}``: a row a variant: failure rate, mean ± std over the bounded plants of the
-  main metrics, CVaR of rms_z1 over the worst 10 % (:mod:`~torch_adaptive.studies.summary`);
+  main metrics (among bounded, with their n), failure rates with Wilson 95 % intervals, CVaR of rms_z1
+  over the worst 10 % of all plants, a diverged plant counted as +inf (:mod:`~torch_adaptive.studies.summary`);
 * ``figures/box_<metric>.png`` (a box plot a main metric across variants, bounded plants) and
   ``figures/nominal_trajectories.png`` (the nominal plant under every variant).
 
 With ``tuned`` (variant -> design parameters, e.g. from ``tune``'s ``best.toml``) each variant runs
 with its own tuned set; the population (plant parameters, initial states, delays) is the same.
+
+The step must not exceed any plant's delay (spec §7: tau >= dt): :func:`plan_ablation` refuses such a
+step before any work (:func:`check_delays`), so every plant runs with its delay as drawn.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .population import population_spec, sample_population
-from .summary import MAIN_METRICS, format_summary, summarize_population, write_tables
+from .summary import MAIN_METRICS, format_summary, population_caption, summarize_population, write_tables
 from .sweep import ChunkTask, StudyRun, default_run, read_trajectory, split_rows, stable_hash
 
 DEFAULT_PLANTS = 64
@@ -87,15 +91,16 @@ def plan_ablation(example: str, out_dir, *, variants=None, n_plants: int = DEFAU
         step: the StepChoice that gave ``run.dt`` (its accuracy line goes into the captions and manifest).
 
     Raises:
-        ValueError: for an unknown variant, N < 1, chunk size < 1, or a parameter the example rejects.
+        ValueError: for an unknown variant, N < 1, chunk size < 1, a parameter the example rejects, or a
+            step ``run.dt`` longer than the delay of a plant (:func:`check_delays`).
     """
     from ..examples import build_example, get_example, resolve_parameters
-    from ..variants import VARIANTS
+    from ..variants import DESIGNS, VARIANTS
 
-    variants = list(VARIANTS) if variants is None else list(variants)
-    unknown = [v for v in variants if v not in VARIANTS]
+    variants = list(VARIANTS) if variants is None else list(variants)  # default: spec §8's; any registered design
+    unknown = [v for v in variants if v not in DESIGNS]
     if unknown:
-        raise ValueError(f"--variants: unknown variant(s) {unknown}; expected some of {list(VARIANTS)}")
+        raise ValueError(f"--variants: unknown variant(s) {unknown}; expected some of {list(DESIGNS)}")
     if not variants:
         raise ValueError("--variants: expected at least one variant")
     if not isinstance(chunk_size, int) or chunk_size < 1:
@@ -104,7 +109,8 @@ def plan_ablation(example: str, out_dir, *, variants=None, n_plants: int = DEFAU
     base = dict(base or {})
     tuned = dict(tuned or {})
     nominal = resolve_parameters(get_example(example), base)
-    population = sample_population(example, n_plants, seed, nominal, run.dt)
+    population = sample_population(example, n_plants, seed, nominal, dt=0.0)  # the delays as drawn, no floor
+    check_delays(population["tau"].tolist(), run.dt)
     sampled_names = [c for c in population.columns if c != "plant"]
     per_variant = {}
     for variant in variants:
@@ -125,6 +131,29 @@ def plan_ablation(example: str, out_dir, *, variants=None, n_plants: int = DEFAU
                       keep_trajectory=True)
             for start, stop in ranges]
     return plan
+
+
+def check_delays(delays, dt: float) -> None:
+    """Refuse a step longer than a plant's delay, before any work (spec §7: the simulator needs tau >= dt).
+
+    Args:
+        delays: tau of every plant, plant 0 (nominal) first (:func:`population_delays`).
+        dt: the study's step.
+
+    Raises:
+        ValueError: naming dt, how many plants are too short, the shortest one and the largest usable step.
+    """
+    from ..accuracy import GRID_TOLERANCE
+
+    delays = [float(t) for t in delays]
+    short = [(i, tau) for i, tau in enumerate(delays) if tau < dt * (1 - GRID_TOLERANCE)]
+    if not short:
+        return
+    index, tau = min(short, key=lambda item: item[1])
+    which = "plant 0, the nominal plant" if index == 0 else f"plant {index}"
+    raise ValueError(f"--dt {dt:g}: longer than the delay of {len(short)} of the {len(delays)} plants (shortest: "
+                     f"{which}, tau = {tau:.6g}); the simulator needs tau >= dt (spec §7): use a step dt <= "
+                     f"{min(delays):.6g}")
 
 
 def probe_variant(variants) -> str:
@@ -183,9 +212,8 @@ def write_ablation(plan: AblationPlan, frame, *, figures: bool = True) -> list[t
     if len(frame):
         summary = summarize_population(frame)
         display = format_summary(summary, labels=ROW_LABELS)
-        caption = (f"Ablation on {what}, transient {plan.run.transient:g}: failure rate, mean ± std over the "
-                   f"bounded plants, CVaR of rms_z1 over the worst 10 % of the bounded plants"
-                   + (" (tuned sets)" if plan.tuned else ""))
+        caption = population_caption(plan.example, n, plan.seed, t_end=plan.run.t_end, dt=plan.run.dt,
+                                     transient=plan.run.transient, tuned=bool(plan.tuned))
         paths = write_tables(summary, display, out / "summary", caption, step=plan.step)
         written.append((paths["md"], f"{what}: summary a variant (mean ± std, failure rate, CVaR); "
                                      ".csv / .tex beside it"))

@@ -36,25 +36,36 @@ def _save(fig, path: Path) -> Path:
 
 def population_boxplots(frame, metrics: Sequence[str], out_dir, variants: Sequence[str] | None = None,
                         title: str = "") -> dict[str, Path]:
-    """One box plot a metric (``box_<metric>.png``): its values over the bounded plants, a box a variant.
+    """One box plot a metric (``box_<metric>.png``): its values among the bounded plants, a box a variant.
 
-    A variant with no bounded plant is marked "all diverged"; a metric whose values span more than
-    two decades is drawn on a log axis.
+    Each tick names its variant and the count n the box rests on (a survivor statistic, spec §9). A
+    variant with no bounded plant is marked "all diverged", one whose design has no signal for the metric
+    (:func:`~torch_adaptive.studies.summary.not_applicable`) "n/a", one whose bounded plants have no
+    finite value "no value"; a metric whose values span more than two decades is drawn on a log axis.
 
     Returns:
         metric -> path.
     """
+    from .summary import NOT_APPLICABLE, mark_not_applicable, not_applicable
+
     out_dir = Path(out_dir)
     variants = list(dict.fromkeys(frame["variant"])) if variants is None else list(variants)
+    frame = mark_not_applicable(frame)
     ok = frame["bounded"].astype(bool)
     paths = {}
     for metric in metrics:
         if metric not in frame.columns:
             continue
-        data = []
+        data, notes = [], []
         for variant in variants:
             x = frame.loc[ok & (frame["variant"] == variant), metric].to_numpy(dtype=float)
             data.append(x[np.isfinite(x)])
+            if metric in not_applicable(variant):
+                notes.append(NOT_APPLICABLE)
+            elif not (ok & (frame["variant"] == variant)).any():
+                notes.append("all diverged")
+            else:
+                notes.append("no value")
         fig, axes = _figure(width=max(6.0, 0.6 * len(variants) + 2))
         ax = axes[0, 0]
         positions = [i + 1 for i, x in enumerate(data) if x.size]
@@ -64,14 +75,16 @@ def population_boxplots(frame, metrics: Sequence[str], out_dir, variants: Sequen
         positive = values[values > 0]
         if positive.size and positive.size == values.size and positive.max() > 100 * positive.min():
             ax.set_yscale("log")
-        for i, x in enumerate(data, start=1):
+        for i, (x, note) in enumerate(zip(data, notes), start=1):
             if not x.size:
-                ax.text(i, 0.5, "all diverged", rotation=90, ha="center", va="center",
+                ax.text(i, 0.5, note, rotation=90, ha="center", va="center",
                         transform=ax.get_xaxis_transform(), fontsize=8, color="0.4")
-        ax.set_xticks(range(1, len(variants) + 1), variants, rotation=45, ha="right")
+        ticks = [f"{v} (n = {x.size})" for v, x in zip(variants, data)]
+        ax.set_xticks(range(1, len(variants) + 1), ticks, rotation=45, ha="right")
         ax.set_xlim(0.5, len(variants) + 0.5)
         ax.set_ylabel(METRIC_LABELS.get(metric, metric))
-        ax.set_title(f"{title}: {metric} over the bounded plants" if title else metric)
+        what = f"{metric} among the bounded plants (n a box)"
+        ax.set_title(f"{title}: {what}" if title else what)
         paths[metric] = _save(fig, out_dir / f"box_{metric}.png")
     return paths
 

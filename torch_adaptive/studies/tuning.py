@@ -18,8 +18,8 @@ lower candidate index.
 
 Outputs of :func:`write_tuning` in ``OUT/<variant>/``: ``ranked.csv`` (every candidate, full
 precision), ``ranked.md`` (the best 20), ``best.toml`` (the best set in the configuration layout:
-``example``, ``variant``, ``[run]`` T and dt, ``[parameters]``; accepted by ``simulate --config``
-and ``ablate --tuned OUT``), the manifest, and the chunk files under ``chunks/``.
+``example``, ``variant``, ``[run]`` T, dt, record_every, transient and path, ``[parameters]``; accepted by
+``simulate --config`` and ``ablate --tuned OUT``), the manifest, and the chunk files under ``chunks/``.
 """
 
 from __future__ import annotations
@@ -37,6 +37,9 @@ SEARCH_SPACE: dict[str, tuple[float, float]] = {
     "sigma": (0.01, 10.0), "gamma_s1": (0.002, 2.0), "gamma_1": (0.002, 2.0), "gamma_2": (0.002, 2.0),
     "gamma_S": (0.002, 2.0), "gamma_H": (0.002, 2.0), "beta": (0.2, 10.0), "vartheta": (0.1, 5.0),
 }
+# the delay-robust step 1's parameters (designs with outer = "delay_robust"), drawn from a Sobol stream of their
+# own (seed + 1) so that the draws of SEARCH_SPACE stay those of every other design: name -> (scale, lo, hi)
+EXTRA_SPACE: dict[str, tuple[str, float, float]] = {"kappa": ("log", 0.1, 10.0), "rho": ("lin", 0.0, 1.0)}
 METHODS = ("sobol", "lhs")
 RANKED_METRICS = ("bounded", "t_div", "rms_z1", "rms_z1_late", "z1_final", "tv_u", "int_u2", "frac_sat",
                   "n_sign_N", "peak_zeta", "n_sign_N2", "peak_zeta2", "peak_obs_err", "peak_lam")
@@ -70,11 +73,12 @@ def design_parameters(variant: str) -> tuple[str, ...]:
         if design.sat_aux != "none":
             used.add("beta")
     used -= set(design.forced)
-    return tuple(name for name in SEARCH_SPACE if name in used)
+    extra = tuple(EXTRA_SPACE) if getattr(design, "outer", None) == "delay_robust" else ()
+    return tuple(name for name in SEARCH_SPACE if name in used) + extra
 
 
-def unit_samples(n: int, seed: int, method: str = "sobol") -> np.ndarray:
-    """(n, D) points in [0, 1)^D over every parameter of :data:`SEARCH_SPACE` (D = 13).
+def unit_samples(n: int, seed: int, method: str = "sobol", dim: int | None = None) -> np.ndarray:
+    """(n, D) points in [0, 1)^D over every parameter of :data:`SEARCH_SPACE` (D = 13; ``dim``: another D).
 
     ``"sobol"``: scrambled Sobol points (``SobolEngine(D, scramble=True, seed=seed)``).
     ``"lhs"``: a Latin hypercube: in each column, one point in each of the n strata, randomly
@@ -82,7 +86,7 @@ def unit_samples(n: int, seed: int, method: str = "sobol") -> np.ndarray:
     """
     if method not in METHODS:
         raise ValueError(f"--method {method!r}: expected one of {list(METHODS)}")
-    dim = len(SEARCH_SPACE)
+    dim = len(SEARCH_SPACE) if dim is None else int(dim)
     if n <= 0:
         return np.zeros((0, dim))
     if method == "sobol":
@@ -116,9 +120,19 @@ def draw_candidates(variant: str, n_samples: int, seed: int, nominal: dict, meth
     columns = {"candidate": np.arange(n_samples)}
     order = list(SEARCH_SPACE)
     for name in names:
+        if name in EXTRA_SPACE:
+            continue
         lo, hi = SEARCH_SPACE[name]
         drawn = log_uniform(unit[:, order.index(name)], lo, hi)
         columns[name] = np.concatenate([[float(nominal[name])], drawn])
+    extra = [name for name in names if name in EXTRA_SPACE]
+    if extra:  # a stream of their own (seed + 1): the shared draws above are those of every other design
+        unit = unit_samples(n_samples - 1, seed + 1, method, dim=len(EXTRA_SPACE))
+        for name in extra:
+            scale, lo, hi = EXTRA_SPACE[name]
+            u = unit[:, list(EXTRA_SPACE).index(name)]
+            drawn = log_uniform(u, lo, hi) if scale == "log" else lo + (hi - lo) * u
+            columns[name] = np.concatenate([[float(nominal[name])], drawn])
     return pd.DataFrame(columns)
 
 
@@ -207,10 +221,15 @@ def plan_tuning(example: str, variant: str, n_samples: int, out_dir, *, seed: in
 
 
 def collect_tuning(plan: TuningPlan, outcome):
-    """The ranked table of a finished search (failed chunks' candidates are missing from it)."""
+    """The ranked table of a finished search (failed chunks' candidates are missing from it).
+
+    A metric the variant has no signal for is NaN (:func:`~torch_adaptive.studies.summary.not_applicable`).
+    """
+    from .summary import mark_not_applicable
+
     frame = outcome.frame_of(plan.tasks)
     keep = ["candidate", *plan.parameters, *[m for m in RANKED_METRICS if m in frame.columns]]
-    return rank_candidates(frame[keep])
+    return rank_candidates(mark_not_applicable(frame[keep], variant=plan.variant))
 
 
 def best_config(plan: TuningPlan, ranked) -> dict:
@@ -223,7 +242,8 @@ def best_config(plan: TuningPlan, ranked) -> dict:
     params = {k: float(v) for k, v in plan.base.items() if k not in plan.parameters and v is not None}
     params.update({name: float(best[name]) for name in plan.parameters})
     return {"example": plan.example, "variant": plan.variant,
-            "run": {"T": plan.run.t_end, "dt": plan.run.dt},
+            "run": {"T": plan.run.t_end, "dt": plan.run.dt, "record_every": plan.run.record_every,
+                    "transient": plan.run.transient, "path": plan.run.path},
             "parameters": params,
             "tune": {"candidate": int(best["candidate"]), "score_rms_z1": float(best["score"]),
                      "samples": len(plan.candidates), "method": plan.method, "seed": plan.seed,
@@ -237,11 +257,17 @@ def write_tuning(plan: TuningPlan, ranked, *, top: int = 20) -> list[tuple[Path,
     plan.out_dir.mkdir(parents=True, exist_ok=True)
     csv_path, md_path, best_path = plan.out_dir / "ranked.csv", plan.out_dir / "ranked.md", plan.out_dir / BEST_FILE
     ranked.to_csv(csv_path, index=False, float_format="%.17g")
+    from .summary import NOT_APPLICABLE, not_applicable, share_text
+
     shown = ranked.head(top)
+    missing = [m for m in shown.columns if m in not_applicable(plan.variant)]
+    shown = shown.assign(**{m: NOT_APPLICABLE for m in missing})
     n_ok = int((np.isfinite(ranked["score"].to_numpy(dtype=float))).sum())
     caption = (f"Design search, {plan.example} / {plan.variant}: {len(ranked)} candidates ({plan.method}, seed "
-               f"{plan.seed}; candidate 0 = the example's set), {n_ok} bounded; ranked by rms_z1 for t >= "
-               f"{plan.run.transient:g} (T = {plan.run.t_end:g}, dt = {plan.run.dt:g}). Best {len(shown)} shown.")
+               f"{plan.seed}; candidate 0 = the example's set), bounded {share_text(n_ok, len(ranked))} "
+               f"(Wilson 95 % interval); ranked by rms_z1 for t >= {plan.run.transient:g} (T = {plan.run.t_end:g}, "
+               f"dt = {plan.run.dt:g}). Best {len(shown)} shown"
+               + (f"; n/a: {plan.variant} has no signal for {', '.join(missing)}." if missing else "."))
     if plan.step is not None:
         caption += f" Step: {plan.step.caption()} (candidate 0)."
     md_path.write_text(caption + "\n\n" + shown.to_markdown(index=False, floatfmt=".4g") + "\n")
@@ -264,7 +290,8 @@ def _toml_safe(value):
 def load_tuned(tuned_dir, example: str, variants) -> dict[str, dict]:
     """The tuned design parameters of each variant found in ``tuned_dir/<variant>/best.toml``.
 
-    Only the searched parameters of :data:`SEARCH_SPACE` are taken (the ablation draws the plant's).
+    Only the searched parameters of :data:`SEARCH_SPACE` and :data:`EXTRA_SPACE` are taken (the ablation draws
+    the plant's).
 
     Returns:
         variant -> {name: value}; variants without a best.toml are absent.
@@ -289,7 +316,7 @@ def load_tuned(tuned_dir, example: str, variants) -> dict[str, dict]:
         if config.get("variant", variant) != variant:
             raise ValueError(f"--tuned {path}: tuned for variant {config.get('variant')!r}, not {variant!r}")
         params = config.get("parameters", {})
-        found[variant] = {k: float(v) for k, v in params.items() if k in SEARCH_SPACE}
+        found[variant] = {k: float(v) for k, v in params.items() if k in SEARCH_SPACE or k in EXTRA_SPACE}
     if not found:
         raise ValueError(f"--tuned {root}: no <variant>/{BEST_FILE} for any of {list(variants)}")
     return found
