@@ -134,7 +134,7 @@ def full_setups() -> dict[str, SweepSetup]:
     return {
         # T = 20 s, T_tr = 5: every dt divides 5 and 15; record every 0.1 (a multiple of each)
         "example1": SweepSetup("example1", 20.0, 5.0, (2e-3, 1e-2, 2e-2, 5e-2, 0.1), 0.1,
-                               rtols=(1e-3, 1e-5, 1e-7), budget_s=40.0),
+                               rtols=(1e-3, 1e-5), budget_s=40.0),  # chaotic: finer rtols only cost time
         # T = 40 min, T_tr = 10, load step at 20: every dt divides 10, 20, 30, 40; record every 0.08
         "example2": SweepSetup("example2", 40.0, 10.0, (2e-3, 4e-3, 1e-2, 2e-2, 4e-2, 8e-2), 0.08,
                                rtols=(1e-3, 1e-4, 1e-5, 1e-7, 1e-9), budget_s=40.0),
