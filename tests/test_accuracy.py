@@ -137,12 +137,14 @@ def test_chosen_step_meets_rel_against_a_finer_run():
 def test_impossible_rel_falls_back_with_a_warning():
     """Example 1, T = 0.5 s: the metrics converge (first order), but 1e-9 is out of the ladder's reach."""
     with pytest.warns(AccuracyWarning, match="no step meets"):
-        choice = choose_step("example1", "proposed", {}, 0.5, 0.125, 1e-9, candidates=(0.025, 0.005),
+        choice = choose_step("example1", "proposed", {}, 0.5, 0.125, 1e-9, candidates=(0.025, 0.005, 0.0025),
                              fallback_dt=1e-3)
     assert choice.source == "fallback" and not choice.meets and choice.dt == 1e-3
-    assert "out of reach" in choice.note  # 1e-9 needs dt ~ 0.025 (1e-9 / e)^(1/2), far below 0.005
-    assert [dt for dt, _ in choice.probed] == [0.025]  # so 0.005 is not probed
-    assert choice.error_dt == 0.025 and choice.error > 1e-9  # the spread at the finest probed step
+    # two probes show the order (~1, 0.21 -> 0.041 over a 5x step); 1e-9 then needs dt ~ 0.005 (1e-9 / e)^(1/2),
+    # far below the ladder's 0.0025, so that step is not probed
+    assert "out of reach" in choice.note
+    assert [dt for dt, _ in choice.probed] == [0.025, 0.005]
+    assert choice.error_dt == 0.005 and choice.error > 1e-9  # the spread at the finest probed step
     assert choice.error == max(choice.per_metric.values())
     with pytest.warns(AccuracyWarning):  # a REL within reach of the extrapolation, not met: both probed
         reachable = choose_step("example1", "proposed", {}, 0.5, 0.125, 1e-2, candidates=(0.025, 0.005))
@@ -150,7 +152,29 @@ def test_impossible_rel_falls_back_with_a_warning():
     assert reachable.dt == 0.005 and reachable.error_dt == 0.005  # no fallback_dt: the finest candidate
     assert "numerical error > 1e-09 at every probed step" in choice.caption() and "dt = 0.001" in choice.caption()
     record = choice.describe()
-    assert record["meets"] is False and record["source"] == "fallback" and record["probed"] == [[0.025, choice.error]]
+    assert record["meets"] is False and record["source"] == "fallback" and record["probed"][-1] == [0.005, choice.error]
+
+
+def test_one_probe_says_nothing_of_the_order(monkeypatch):
+    """A large first error (Example 1's 1.4 at dt = 0.02 over 8 plants) does not end the search as "out of
+    reach": only two probes falling at least like dt do (module docstring). Example 1's errors do fall like that
+    from 0.02 to 0.01 and only then flatten into a floor: the studies' setting (``out_of_reach_stops=False``)
+    goes on down the ladder and runs at the floor, a single run's probe stops early."""
+    errors = {0.1: math.inf, 0.05: math.inf, 0.04: math.inf, 0.025: math.inf, 0.02: 1.4, 0.01: 0.3, 0.005: 0.08,
+              0.004: 0.1, 0.0025: 0.06, 0.002: 0.07, 0.001: 0.05}
+    _scripted(monkeypatch, errors)
+    with pytest.warns(AccuracyWarning):
+        early = choose_step("example1", "proposed", {}, 20.0, 5.0, 1e-3, fallback_dt=1e-3)
+    assert "out of reach" in early.note and early.dt == 1e-3 and [dt for dt, _ in early.probed][-1] == 0.01
+    with pytest.warns(AccuracyWarning):
+        choice = choose_step("example1", "proposed", {}, 20.0, 5.0, 1e-3, fallback_dt=1e-3, out_of_reach_stops=False)
+    assert "out of reach" not in choice.note and "error floor" in choice.note
+    assert choice.dt == 0.005 and choice.floor[0] == (0.005, 0.08)
+    assert not accuracy._converging([accuracy.StepError(0.02, 1.4, {}, 0)])  # one finite probe
+    two = [accuracy.StepError(0.02, 1.4, {}, 0), accuracy.StepError(0.01, 0.9, {}, 0)]  # falls like dt^0.64
+    assert not accuracy._converging(two)
+    two[1] = accuracy.StepError(0.01, 0.7, {}, 0)  # exactly like dt: converging (order 1)
+    assert accuracy._converging(two)
 
 
 def _scripted(monkeypatch, errors: dict):

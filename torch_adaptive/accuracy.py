@@ -42,7 +42,8 @@ is reused when dt/2 is the next candidate. The search stops early
   the truncation error); finer steps do not bring them closer, so the run uses the **largest step on
   the floor**, and says so. Example 1 is chaotic after a few seconds (spec §12): its per-plant
   metrics change by 5-9 % between dt and dt/2 for every dt from 5e-3 down to 2e-3;
-* when REL is out of reach: after a converging probe, extrapolating its error as C dt^p (p the order
+* when REL is out of reach (unless ``out_of_reach_stops=False``, the studies' setting): after two probes
+  whose errors fall at least like dt (:func:`_converging`), extrapolating the error as C dt^p (p the order
   measured between the last two probes, at least :data:`OPTIMISTIC_ORDER` = 2, the order of the
   delayed input's linear interpolation, spec §7) needs a step below the finest candidate.
 
@@ -74,6 +75,7 @@ PLATEAU_FACTOR = 2.0  # an error floor: the last probes' errors within this fact
 PLATEAU_PROBES = 3  # ... over at least this many probes ...
 PLATEAU_SPAN = 2.0  # ... spanning at least this ratio of steps ...
 PLATEAU_ORDER = 0.75  # ... with a least-squares order below this (a converging scheme shows >= 1)
+CONVERGING_ORDER = 0.9  # REL is declared out of reach only after two probes that fall about like dt or faster
 OPTIMISTIC_ORDER = 2.0  # the extrapolation's order (at least): linear interpolation of the delayed input
 LATE_FRACTION = 0.75  # rms_z1_late's window [0.75 T, T] (metrics.OnlineMetrics)
 RECORD_AT_LEAST = 0.05  # the default recording interval: the smallest multiple of dt >= this
@@ -423,6 +425,18 @@ def error_floor(probed: Sequence, factor: float = PLATEAU_FACTOR, at_least: int 
     return tuple(reversed(run)) if slope < max_order else None
 
 
+def _converging(probed: Sequence, min_order: float = CONVERGING_ORDER) -> bool:
+    """Whether the last two probes show convergence: both finite and > 0, the error falling at least like
+    dt^min_order between them. Only then is REL declared out of reach by extrapolation; otherwise the search
+    goes on (one finite probe says nothing of the order, and a chaotic example's errors do not fall: its
+    fallback is an error floor, which takes more probes to see)."""
+    finite = [p for p in probed if math.isfinite(p.error) and p.error > 0]
+    if len(finite) < 2 or finite[-1] is not probed[-1]:
+        return False
+    a, b = finite[-2], finite[-1]
+    return b.error < a.error and math.log(a.error / b.error) >= min_order * math.log(a.dt / b.dt) * (1 - 1e-9)
+
+
 def _step_needed(probed: Sequence[StepError], rel: float) -> float:
     """The step at which the last probe's error would reach ``rel``, extrapolated optimistically.
 
@@ -470,7 +484,8 @@ def choose_step(example: str, variant: str, overrides: dict | None, t_end: float
                 rel: float = DEFAULT_REL, *, probe_plants: int = PROBE_PLANTS,
                 candidates: Sequence[float] | None = None, seed: int = 0, dt: float | None = None,
                 record_every: float | None = None, delays: Sequence[float] = (), fallback_dt: float | None = None,
-                stall: int = STALL_PROBES, path: str = "auto", log: Callable[[str], None] | None = None) -> StepChoice:
+                stall: int = STALL_PROBES, path: str = "auto", log: Callable[[str], None] | None = None,
+                out_of_reach_stops: bool = True) -> StepChoice:
     """The largest grid-compatible step whose metrics change by at most ``rel`` (module docstring).
 
     Args:
@@ -488,6 +503,10 @@ def choose_step(example: str, variant: str, overrides: dict | None, t_end: float
             :data:`STALL_FACTOR` x the best before them.
         path: the simulator path of the probe runs.
         log: called with one line a probe (e.g. ``print``).
+        out_of_reach_stops: stop once REL is out of reach by extrapolation (a single run's probe: cheap); False
+            (the studies: their probes cost far less than the study) goes on down the ladder, so that an
+            error floor (a chaotic example) is found and run at instead of the finest step. Example 1's
+            errors fall like dt^1.7 from 0.02 to 0.01 (1.4 -> 0.43 over 8 plants) and then stay at 5-9 %.
 
     Returns:
         A :class:`StepChoice`; where no step meets REL, an :class:`AccuracyWarning` is issued too.
@@ -524,7 +543,7 @@ def choose_step(example: str, variant: str, overrides: dict | None, t_end: float
         if math.isinf(best) or estimate.error < STALL_FACTOR * best:  # converging (inf: too coarse to count)
             best, since_best = estimate.error, 0
             needed = _step_needed(probed, rel)
-            if needed < ladder[-1] * (1 - GRID_TOLERANCE):
+            if needed < ladder[-1] * (1 - GRID_TOLERANCE) and out_of_reach_stops and _converging(probed):
                 note = (f"out of reach: the error {estimate.error:.2g} at dt = {step:g} would need dt ~ "
                         f"{needed:.2g} (order >= {OPTIMISTIC_ORDER:g}), below the finest candidate {ladder[-1]:g}")
                 break

@@ -194,7 +194,7 @@ def step_requests(settings: ReproduceSettings, *, seed: int, accuracy: float, qu
         delays += [scale * tau for scale in parse_axis(scales, "tau scales") for tau in margin_delays]
         requests[("study", example)] = dict(example=example, variant="proposed", overrides={}, t_end=t_end,
                                             transient=transient, rel=accuracy, delays=delays,
-                                            fallback_dt=STUDY_DT[example])
+                                            fallback_dt=STUDY_DT[example], out_of_reach_stops=False)
         if report[example] != (t_end, transient):
             requests[("report", example)] = dict(example=example, variant="proposed", overrides={},
                                                  t_end=report[example][0], transient=report[example][1],

@@ -100,13 +100,15 @@ class StudySetup:
 
     def choose_step(self, variant: str, overrides: dict, delays=(), *, log=print):
         """The probe (:func:`~torch_adaptive.accuracy.choose_step`): the study's StepChoice, falling back to
-        the study's default step (:data:`~torch_adaptive.studies.sweep.STUDY_DT`) where none meets REL."""
+        an error floor's largest step, else the study's default step (:data:`~torch_adaptive.studies.sweep.STUDY_DT`),
+        where none meets REL."""
         from ..accuracy import choose_step
         from ..studies.sweep import STUDY_DT
 
         return choose_step(self.example, variant, overrides, self.run.t_end, self.run.transient, self.accuracy,
                            dt=self.dt_given, record_every=self.record_every_given, delays=delays,
-                           fallback_dt=STUDY_DT.get(self.example), log=log)
+                           fallback_dt=STUDY_DT.get(self.example), log=log,
+                           out_of_reach_stops=False)  # a study's probe costs far less than the study: find a floor
 
     def run_at(self, step):
         """The study's :class:`~torch_adaptive.studies.sweep.StudyRun` at a StepChoice's dt."""
