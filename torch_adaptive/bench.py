@@ -289,7 +289,7 @@ def run_benchmarks(out_dir: Path | str, *, quick: bool = False, progress: bool =
     cores = os.cpu_count() or 1
     started_all = time.perf_counter()
     rows: list[dict] = []
-    info: dict = dict(quick=quick, cores=cores)
+    info: dict = dict(quick=quick, cores=cores, load_start=os.getloadavg()[0])
     studies: dict[str, wp.WorkPrecision] = {}
     with tempfile.TemporaryDirectory(prefix="torch_adaptive_bench_") as tmp:
         work = Path(tmp)
@@ -378,6 +378,7 @@ def run_benchmarks(out_dir: Path | str, *, quick: bool = False, progress: bool =
         bar.update()
         bar.close()
     info["bench_wall_s"] = time.perf_counter() - started_all
+    info["load_end"] = os.getloadavg()[0]
     if reproduce_started is not None:
         info["reproduce"] = dict(wall_s=time.perf_counter() - reproduce_started, quick=quick, source="this run",
                                  bench_s=info["bench_wall_s"])
@@ -722,8 +723,10 @@ def _markdown(studies, frame, cx, targets, info, settings: BenchSettings, figure
     if settings.quick:
         lines += ["**QUICK MODE** (CI: short horizons, B = 8, 4 reference plants, 3 dts): the same code path as the "
                   "full benchmark, not the figures of record.", ""]
-    lines += [f"Machine: {platform.processor() or platform.machine()}, {info['cores']} cores (shared with other "
-              f"work while measured), Python {platform.python_version()}, torch {torch.__version__}, torchdiffeq "
+    load = (f"1-min load average {info['load_start']:.1f} when the benchmarks started, {info['load_end']:.1f} when "
+            f"they ended, their own processes included" if "load_start" in info else "load not recorded")
+    lines += [f"Machine: {platform.processor() or platform.machine()}, {info['cores']} cores ({load}), Python "
+              f"{platform.python_version()}, torch {torch.__version__}, torchdiffeq "
               f"{torchdiffeq.__version__}, numpy {__import__('numpy').__version__}. dtype float64 unless stated. "
               "Every timed call is a fresh process with one intra-op thread (`torch.set_num_threads(1)`, "
               "`OMP_NUM_THREADS=1`) unless its row says otherwise. This run took "

@@ -308,10 +308,10 @@ def verdicts_step(out: Path) -> Step:
     return step
 
 
-def bench_step(out: Path, quick: bool, started: float | None = None) -> Step:
+def bench_step(out: Path, quick: bool, run_started: float | None = None) -> Step:
     """Step 3: the benchmarks (``torch_adaptive.bench``); skipped if that module is missing.
 
-    ``started``: the run's ``time.perf_counter()`` at its start, so that the benchmarks' "full reproduce"
+    ``run_started``: the run's ``time.perf_counter()`` at its start, so that the benchmarks' "full reproduce"
     row reports this run (up to the benchmark report, which is written last but for the index).
     """
     step = Step("benchmarks")
@@ -327,7 +327,7 @@ def bench_step(out: Path, quick: bool, started: float | None = None) -> Step:
         return step
     bench_dir = out  # reports/benchmarks.md (the Speed issue and the README point there)
     try:
-        result = run_benchmarks(bench_dir, quick=quick, reproduce_started=started)
+        result = run_benchmarks(bench_dir, quick=quick, reproduce_started=run_started)
     except Exception as err:  # noqa: BLE001 - reported in the index
         step.status, step.note = "failed", " ".join(f"{type(err).__name__}: {err}".split())
         print(f"reproduce: the benchmarks step failed: {step.note}", file=sys.stderr)
