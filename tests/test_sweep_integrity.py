@@ -286,6 +286,7 @@ def test_ctrl_c_on_a_process_pool_terminates_the_running_chunks(tmp_path):
     tasks = _tasks(tmp_path, n_rows=4)
     marker = tmp_path / "stuck.pid"
     interrupted_at: list[float] = []
+    done = threading.Event()
 
     def press_ctrl_c():
         deadline = time.monotonic() + 90
@@ -294,20 +295,31 @@ def test_ctrl_c_on_a_process_pool_terminates_the_running_chunks(tmp_path):
         if marker.exists():
             time.sleep(0.2)
             interrupted_at.append(time.monotonic())
-            signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+            for _ in range(5):  # a second press if the first lands where the interpreter cannot act on it yet
+                signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+                if done.wait(1.0):
+                    break
 
+    # Ctrl-C's own handler, whatever an earlier test or plugin of this process left installed
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     presser = threading.Thread(target=press_ctrl_c, daemon=True)
     pid = None
     try:
         with pytest.raises(KeyboardInterrupt):
             with open_executor("process", 1) as pool:
                 presser.start()
-                run_sweep(tasks, pool, progress=False, compute=fast_then_stuck)
+                try:
+                    run_sweep(tasks, pool, progress=False, compute=fast_then_stuck)
+                finally:
+                    done.set()  # no second press once the sweep has left (the pool's shutdown follows)
         stopped = time.monotonic()
+        done.set()
         pid = int(marker.read_text())
         assert interrupted_at and stopped - interrupted_at[0] < 5.0
         assert not _alive(pid), "the worker still runs its chunk after Ctrl-C"
     finally:
+        done.set()
+        signal.signal(signal.SIGINT, previous)
         presser.join(timeout=5)
         if pid is not None and _alive(pid):
             os.kill(pid, signal.SIGKILL)
