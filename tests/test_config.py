@@ -6,8 +6,9 @@ import json
 
 import pytest
 
-from torch_adaptive.config import as_layout, load_config, parse_set, resolve, write_manifest
+from torch_adaptive.config import as_layout, load_config, parse_set, write_manifest
 from torch_adaptive.examples import get_example
+from torch_adaptive.examples import resolve_config as resolve
 
 
 def test_parse_set_floats_and_strings():

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from torch_adaptive.config import resolve
 from torch_adaptive.design_checks import (
     RK4_REAL_AXIS_LIMIT,
     exact_tracking_input_example1,
@@ -19,6 +18,7 @@ from torch_adaptive.design_checks import (
     run_design_checks,
     step_size_table,
 )
+from torch_adaptive.examples import resolve_config as resolve
 
 
 @pytest.fixture(scope="module")

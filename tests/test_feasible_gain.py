@@ -14,7 +14,6 @@ import re
 import numpy as np
 import pytest
 
-from torch_adaptive.config import resolve
 from torch_adaptive.design_checks import (
     _hinf_norm,
     _resolvent_peak,
@@ -23,6 +22,7 @@ from torch_adaptive.design_checks import (
     riccati_lmi_check,
     run_design_checks,
 )
+from torch_adaptive.examples import resolve_config as resolve
 
 EX1 = dict(u_m=10.0, g_bar=0.3)  # c = 34, gbar' sqrt(c)/2 = 0.8746
 EX2 = dict(u_m=20.0, g_bar=0.4)  # c = 64, gbar' sqrt(c)/2 = 1.6

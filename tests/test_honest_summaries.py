@@ -76,8 +76,10 @@ METRICS = ("rms_z1", "peak_obs_err", "peak_lam", "n_sign_N2", "peak_zeta2")
 def test_not_applicable_follows_the_designs():
     assert summary.not_applicable("multi_nussbaum") == {"peak_obs_err", "rms_obs_err_tr", "peak_lam"}
     assert summary.not_applicable("nussbaum_last_step") == frozenset()
-    for variant in ("proposed", "no_dsc", "no_lambda", "N_expcos", "CH_hatI"):
+    for variant in ("proposed", "no_dsc", "N_expcos", "CH_hatI"):
         assert summary.not_applicable(variant) == {"n_sign_N2", "peak_zeta2"}, variant
+    # no_lambda has no lambda system (§8(e2)): peak_lam is not applicable (spec §9), not a 0 that flatters
+    assert summary.not_applicable("no_lambda") == {"n_sign_N2", "peak_zeta2", "peak_lam"}
     assert summary.not_applicable("someone_elses_design") == frozenset()
 
 

@@ -17,7 +17,8 @@ import pytest
 
 from torch_adaptive.cli import main
 from torch_adaptive.commands.tune import resolve_transient
-from torch_adaptive.config import TABLE_KEYS, check_layout, load_config, recorded_path, resolve
+from torch_adaptive.config import TABLE_KEYS, check_layout, load_config, recorded_path
+from torch_adaptive.examples import resolve_config as resolve
 from torch_adaptive.studies.ablation import check_delays, plan_ablation, population_delays
 from torch_adaptive.studies.sweep import default_run, read_csv_exact, study_transient
 

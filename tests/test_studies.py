@@ -12,8 +12,9 @@ import pandas as pd
 import pytest
 
 from torch_adaptive.cli import main
-from torch_adaptive.config import load_config, resolve
+from torch_adaptive.config import load_config
 from torch_adaptive.examples import build_example, get_example
+from torch_adaptive.examples import resolve_config as resolve
 from torch_adaptive.simulate import simulate
 from torch_adaptive.studies.ablation import collect_ablation, plan_ablation
 from torch_adaptive.studies.population import POPULATIONS, sample_population

@@ -48,7 +48,8 @@ def test_no_sigma_forces_sigma_zero():
     """(f3): sigma = 0 in every law whatever the user sets."""
     loop = build_example("example2", "no_sigma", overrides={"sigma": 5.0})
     assert loop.controller.leak.tolist() == [0.0]
-    assert loop.controller.delay_comp.leak.tolist() == [0.0]
+    assert loop.controller.delay_comp.residual.leak.tolist() == [0.0]  # the W_S law (74)
+    assert loop.controller.leak_step1.tolist() == [0.0]  # the W_s1 law (42)
     assert build_example("example2", overrides={"sigma": 5.0}).controller.leak.tolist() == [5.0]
 
 

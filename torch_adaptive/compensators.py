@@ -13,67 +13,36 @@ from .observer import ObserverApproximations
 from .rbf import GridRBF, RBFApproximator, sigma_modification
 
 
-class IntegralDelayCompensator(StatefulModule):
-    r"""Integral compensation of the input delay: I(t) = int_{t-tau}^t u(s) ds (spec §2, §5).
-
-    Enters z_n as + Hhat I (26), C_H as (Wdot_H^T S_H) I (64), and M through the W_S network
-    approximating the rest of d(Hhat I)/dt (66), (74). States: ``delay_integral`` (I) and, with
-    ``residual="network"``, ``w_delay_comp`` (W_S on psi = [y, Xhat_2..Xhat_n, Hhat, I]).
+class NetworkResidual(StatefulModule):
+    r"""The part of d(Hhat I)/dt not in C_H, approximated by the network W_S on
+    psi = [y, Xhat_2..Xhat_n, Hhat, I] (66), with the sigma-modified law (74). State ``w_delay_comp``.
 
     Args:
         order: n. batch: B.
-        lo, hi, width, nodes_per_dim: the grid of the W_S network (4^(n+2) nodes by default).
+        lo, hi, width, nodes_per_dim: the grid of S_S (4^(n+2) nodes by default).
         adapt_gain: gamma_S, (B,). leak: sigma, (B,). weights_ref: W^0. weights_init: W_S(0).
-        residual: ``"network"`` (W_S, the paper) or ``"exact"`` (variant ``exact_hdot``, §8(f5)).
-        ch_form: ``"adapted"`` ((Wdot_H^T S_H) I, (64)) or ``"literal"`` (Hhat I, (91); ``CH_hatI``).
     """
 
     def __init__(self, order: int, batch: int, lo: float, hi: float, width: float, nodes_per_dim: int,
                  adapt_gain: Tensor, leak: Tensor, weights_ref: float, weights_init=0.0,
-                 residual: str = "network", ch_form: str = "adapted", dtype: torch.dtype = torch.float64) -> None:
+                 dtype: torch.dtype = torch.float64) -> None:
         super().__init__()
-        if residual not in ("network", "exact"):
-            raise ValueError(f"residual: expected 'network' or 'exact', got {residual!r}")
-        if ch_form not in ("adapted", "literal"):
-            raise ValueError(f"ch_form: expected 'adapted' or 'literal', got {ch_form!r}")
-        self.order, self.residual, self.ch_form = order, residual, ch_form
-        self.declare_state("delay_integral", full(batch, 1, 0.0, dtype))  # I(0) = tau(0) u_pre
-        if residual == "network":
-            regressor = GridRBF(order + 2, lo, hi, width, nodes_per_dim, dtype=dtype)
-            self.net = RBFApproximator(regressor, "w_delay_comp", batch, weights_init, weights_ref)
-            self.register_buffer("adapt_gain", adapt_gain.clone())  # gamma_S
-            self.register_buffer("leak", leak.clone())  # sigma
+        self.order = order
+        regressor = GridRBF(order + 2, lo, hi, width, nodes_per_dim, dtype=dtype)
+        self.net = RBFApproximator(regressor, "w_delay_comp", batch, weights_init, weights_ref)
+        self.register_buffer("adapt_gain", adapt_gain.clone())  # gamma_S
+        self.register_buffer("leak", leak.clone())  # sigma
 
     def lowrank_states(self) -> dict[str, tuple]:
         """W_S (74) is a sigma-modified network on a separable grid: the integrator may carry it in low rank."""
-        if self.residual != "network" or not self.net.regressor.separable:
+        if not self.net.regressor.separable:
             return {}
         return {"w_delay_comp": (self.net.regressor, self.leak, self.net.weights_ref)}
 
-    def integral(self, s: State) -> Tensor:
-        return s["delay_integral"][:, 0]
-
-    def surface_term(self, h_hat: Tensor, integral: Tensor) -> Tensor:
-        return h_hat * integral  # + Hhat I in z_n (26)
-
-    def ch_term(self, dw_input_gain: Tensor, basis_input_gain: Tensor, h_hat: Tensor, integral: Tensor) -> Tensor:
-        if self.ch_form == "literal":
-            return h_hat * integral  # (91), variant CH_hatI
-        return (dw_input_gain * basis_input_gain).sum(-1) * integral  # (Wdot_H^T S_H) I, (64)
-
-    def predictor_rate(self, taudot: Tensor, u_delayed: Tensor) -> Tensor:
-        return taudot * u_delayed  # the taudot u(t - tau) term of (71)
-
-    def residual_term(self, y: Tensor, obs: ObserverApproximations, w_input_gain: Tensor, x_hat_dot: Tensor,
-                      h_hat: Tensor, integral: Tensor, s: State) -> tuple[Tensor, Tensor | None]:
-        """The M term for d(Hhat)/dt I not in C_H: W_S^T S_S(psi) (66), or exactly (§8(f5)); and S_S."""
+    def term(self, y: Tensor, obs: ObserverApproximations, w_input_gain: Tensor, x_hat_dot: Tensor,
+             h_hat: Tensor, integral: Tensor, s: State) -> tuple[Tensor, Tensor]:
+        """W_S^T S_S(psi) (66) and S_S (or its factors, on the integrator's low-rank stage)."""
         n = self.order
-        if self.residual == "exact":
-            z = obs.inputs[n]  # Z = [y, Xhat_2..Xhat_n]
-            z_dot = x_hat_dot  # Zdot = [Xhatdot_1 (for ydot, f5), Xhatdot_2..Xhatdot_n]
-            grad = obs.regressors[n].basis_grad(z, obs.bases[n])  # dS_H/dZ, (B, r, n)
-            s_dot = (grad * z_dot[:, None, :]).sum(-1)  # dS_H/dt, (B, r)
-            return (w_input_gain * s_dot).sum(-1) * integral, None  # W_H^T Sdot_H I
         psi = torch.cat([y[:, None], s["x_hat"][:, 1:n], h_hat[:, None], integral[:, None]], dim=1)  # (R3)
         weights = s["w_delay_comp"]
         if isinstance(weights, LowRankStage):  # the integrator's low-rank stage value (lowrank.py)
@@ -82,14 +51,88 @@ class IntegralDelayCompensator(StatefulModule):
         basis = self.net.regressor.basis(psi)  # S_S(psi), (B, 4^(n+2))
         return self.net(weights, basis), basis  # W_S^T S_S (66)
 
+    def derivatives(self, z_n: Tensor, basis: Tensor, s: State) -> State:
+        if isinstance(s["w_delay_comp"], LowRankStage):
+            return {"w_delay_comp": LowRankRate(self.adapt_gain * z_n, basis)}  # (74); -sigma (W_S - W^0) implied
+        return {"w_delay_comp": sigma_modification(s["w_delay_comp"], basis, z_n, self.adapt_gain, self.leak,
+                                                   self.net.weights_ref)}  # (74)
+
+
+class ExactResidual(nn.Module):
+    """Variant ``exact_hdot`` (§8(f5)): the residual of (66) computed exactly, W_H^T Sdot_H I, with Zdot
+    from the observer (no W_S network, no state)."""
+
+    def __init__(self, order: int) -> None:
+        super().__init__()
+        self.order = order
+
+    def term(self, y: Tensor, obs: ObserverApproximations, w_input_gain: Tensor, x_hat_dot: Tensor,
+             h_hat: Tensor, integral: Tensor, s: State) -> tuple[Tensor, None]:
+        n = self.order
+        z = obs.inputs[n]  # Z = [y, Xhat_2..Xhat_n]
+        z_dot = x_hat_dot  # Zdot = [Xhatdot_1 (for ydot, f5), Xhatdot_2..Xhatdot_n]
+        grad = obs.regressors[n].basis_grad(z, obs.bases[n])  # dS_H/dZ, (B, r, n)
+        s_dot = (grad * z_dot[:, None, :]).sum(-1)  # dS_H/dt, (B, r)
+        return (w_input_gain * s_dot).sum(-1) * integral, None  # W_H^T Sdot_H I
+
+    def derivatives(self, z_n: Tensor, basis: None, s: State) -> State:
+        return {}
+
+
+class AdaptedInputGainTerm(nn.Module):
+    """The delay term of C_H as the paper adapts it: (Wdot_H^T S_H) I, eq. (64)."""
+
+    def forward(self, dw_input_gain: Tensor, basis_input_gain: Tensor, h_hat: Tensor, integral: Tensor) -> Tensor:
+        return (dw_input_gain * basis_input_gain).sum(-1) * integral  # (64)
+
+
+class LiteralInputGainTerm(nn.Module):
+    """Variant ``CH_hatI`` (§8(f6)): the delay term of C_H read literally from (91), Hhat I."""
+
+    def forward(self, dw_input_gain: Tensor, basis_input_gain: Tensor, h_hat: Tensor, integral: Tensor) -> Tensor:
+        return h_hat * integral  # (91)
+
+
+class IntegralDelayCompensator(StatefulModule):
+    r"""Integral compensation of the input delay: I(t) = int_{t-tau}^t u(s) ds (spec §2, §5).
+
+    Enters z_n as + Hhat I (26), C_H through its ``ch_term`` part and M through its ``residual`` part,
+    the rest of d(Hhat I)/dt (66), (74). State ``delay_integral`` (I), plus those of the residual part.
+
+    Args:
+        order: n. batch: B.
+        residual: :class:`NetworkResidual` (W_S, the paper) or :class:`ExactResidual` (``exact_hdot``, §8(f5)).
+        ch_term: :class:`AdaptedInputGainTerm` ((64)) or :class:`LiteralInputGainTerm` ((91); ``CH_hatI``).
+    """
+
+    def __init__(self, order: int, batch: int, residual: nn.Module, ch_term: nn.Module,
+                 dtype: torch.dtype = torch.float64) -> None:
+        super().__init__()
+        self.order = order
+        self.declare_state("delay_integral", full(batch, 1, 0.0, dtype))  # I(0) = tau(0) u_pre
+        self.residual, self.ch_form = residual, ch_term
+
+    def integral(self, s: State) -> Tensor:
+        return s["delay_integral"][:, 0]
+
+    def surface_term(self, h_hat: Tensor, integral: Tensor) -> Tensor:
+        return h_hat * integral  # + Hhat I in z_n (26)
+
+    def ch_term(self, dw_input_gain: Tensor, basis_input_gain: Tensor, h_hat: Tensor, integral: Tensor) -> Tensor:
+        return self.ch_form(dw_input_gain, basis_input_gain, h_hat, integral)  # (64) / (91)
+
+    def predictor_rate(self, taudot: Tensor, u_delayed: Tensor) -> Tensor:
+        return taudot * u_delayed  # the taudot u(t - tau) term of (71)
+
+    def residual_term(self, y: Tensor, obs: ObserverApproximations, w_input_gain: Tensor, x_hat_dot: Tensor,
+                      h_hat: Tensor, integral: Tensor, s: State) -> tuple[Tensor, Tensor | None]:
+        """The M term for d(Hhat)/dt I not in C_H (66), and the basis its law needs."""
+        return self.residual.term(y, obs, w_input_gain, x_hat_dot, h_hat, integral, s)
+
     def derivatives(self, z_n: Tensor, basis: Tensor | None, u: Tensor, u_delayed: Tensor, taudot: Tensor,
                     s: State) -> State:
         derivs = {"delay_integral": (u - (1 - taudot) * u_delayed)[:, None]}  # Idot
-        if self.residual == "network" and isinstance(s["w_delay_comp"], LowRankStage):
-            derivs["w_delay_comp"] = LowRankRate(self.adapt_gain * z_n, basis)  # (74); -sigma (W_S - W^0) implied
-        elif self.residual == "network":
-            derivs["w_delay_comp"] = sigma_modification(s["w_delay_comp"], basis, z_n, self.adapt_gain, self.leak,
-                                                        self.net.weights_ref)  # (74)
+        derivs.update(self.residual.derivatives(z_n, basis, s))  # (74)
         return derivs
 
 
@@ -123,23 +166,33 @@ class NoDelayCompensation(StatefulModule):
 
 
 class AuxiliarySystem(StatefulModule):
-    """The auxiliary lambda system, eq. (63): lambdadot = residual + Hhat (u - v).
+    """The auxiliary lambda system, eq. (63): lambdadot = residual + Hhat (u - v). State ``sat_aux`` (lambda;
+    ``lambda`` is reserved in Python)."""
 
-    ``saturation_feedback=False`` drops Hhat (u - v) (variant ``no_sat_comp``, §8(e)).
-    State ``sat_aux`` (lambda; ``lambda`` is reserved in Python).
-    """
-
-    def __init__(self, batch: int, saturation_feedback: bool = True, dtype: torch.dtype = torch.float64) -> None:
+    def __init__(self, batch: int, dtype: torch.dtype = torch.float64) -> None:
         super().__init__()
-        self.saturation_feedback = saturation_feedback
         self.declare_state("sat_aux", full(batch, 1, 0.0, dtype))
 
     def value(self, s: State) -> Tensor:
         return s["sat_aux"][:, 0]
 
     def derivatives(self, residual: Tensor, h_hat: Tensor, u: Tensor, v: Tensor) -> State:
-        lam_dot = residual + h_hat * (u - v) if self.saturation_feedback else residual  # (63)
-        return {"sat_aux": lam_dot[:, None]}
+        return {"sat_aux": (residual + h_hat * (u - v))[:, None]}  # (63)
+
+
+class OpenLoopAuxiliarySystem(StatefulModule):
+    """Variant ``no_sat_comp`` (§8(e)): the lambda system without the saturation feedback Hhat (u - v),
+    lambdadot = residual. State ``sat_aux``."""
+
+    def __init__(self, batch: int, dtype: torch.dtype = torch.float64) -> None:
+        super().__init__()
+        self.declare_state("sat_aux", full(batch, 1, 0.0, dtype))
+
+    def value(self, s: State) -> Tensor:
+        return s["sat_aux"][:, 0]
+
+    def derivatives(self, residual: Tensor, h_hat: Tensor, u: Tensor, v: Tensor) -> State:
+        return {"sat_aux": residual[:, None]}  # (63) without Hhat (u - v)
 
 
 class NoAuxiliarySystem(nn.Module):

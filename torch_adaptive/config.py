@@ -13,7 +13,7 @@ A configuration file has the layout (every part optional)::
     transient = 10.0    # T_tr of the metrics (default: the example's, or T/4 where that leaves < T/2)
     path = "compiled"   # simulator path ("auto", "fused", "compiled", "torchdiffeq"; default "auto")
 
-    [parameters]        # spec names (CONTROLLER.md §11), see ``get_example(name).defaults()``
+    [parameters]        # spec names (CONTROLLER.md §11; torch_adaptive.parameters.PARAMETERS)
     K = 45.0
     sigma = 6.8
 
@@ -28,8 +28,10 @@ A configuration file has the layout (every part optional)::
 Every key and table is checked (:data:`TABLE_KEYS`): an unknown one is an error naming it, with the
 closest known name ("unknown table [paramters] (did you mean [parameters]?)"), so that a typo never
 runs the defaults. Parameters are resolved as: the example's defaults, then the file's
-``[parameters]`` table, then the ``--set`` items (:func:`resolve`; an unknown name is an error with a
-did-you-mean too). :func:`write_manifest` records a run (resolved config, seed, versions, git
+``[parameters]`` table, then the ``--set`` items
+(:func:`torch_adaptive.examples.resolve_config`, which knows the example; an unknown name is an error with
+a did-you-mean too). This module reads and writes files only: it imports neither torch nor the registry.
+:func:`write_manifest` records a run (resolved config, seed, versions, git
 revision, command line, date) so that it can be repeated with
 ``torch-adaptive simulate --config OUT/config.toml``.
 """
@@ -55,8 +57,8 @@ LAYOUT_KEYS = ("example", "variant", "run", "parameters", "accuracy")
 RUN_KEYS = ("T", "dt", "record_every", "plants", "transient", "path")
 RUN_FLAGS = ("T", "dt", "record_every", "plants", "transient")  # the [run] keys that simulate has a flag for
 RUN_PATHS = ("auto", "fused", "compiled", "torchdiffeq")  # torch_adaptive.simulate.PATHS (not imported: torch)
-# The keys of each table (``[parameters]`` is checked by :func:`resolve`, which knows the example). The study
-# tables hold the command's settings (tune: samples, seed, method; ablation: variants, seed; margins: its grid)
+# The keys of each table (``[parameters]`` is checked by examples.resolve_config, which knows the example). The
+# study tables hold the command's settings (tune: samples, seed, method; ablation: variants, seed; margins: its grid)
 # and the record the commands write (the searched parameters, T_tr, best candidate; the population, path, tuned
 # sets). A command that writes a new key or table must add it here, or its own config.toml is refused.
 TABLE_KEYS = {
@@ -133,7 +135,8 @@ def did_you_mean(name: str, choices, *, table: bool = False) -> str:
 def check_layout(config: dict, source: str = "--config") -> None:
     """Check that a parsed configuration has only known tables and keys (:data:`TOP_KEYS`, :data:`TABLE_KEYS`).
 
-    ``[parameters]`` is checked by :func:`resolve` (its names depend on the example); the nested tables of a
+    ``[parameters]`` is checked by :func:`torch_adaptive.examples.resolve_config` (its names depend on the
+    example); the nested tables of a
     study record (``[ablation] population``, ``tuned``) are not looked into.
 
     Raises:
@@ -220,59 +223,6 @@ def parse_set(items: list[str] | None) -> dict:
             raise ValueError(f"--set {item!r}: expected NAME=VALUE, e.g. --set K=5")
         out[name] = parse_value(value)
     return out
-
-
-def _coerce_parameter(example: str, name: str, value, default, source: str):
-    """A parameter value as a float (or None where the default is None, e.g. ``sigma_s1``)."""
-    if isinstance(value, str):
-        if default is None and value.lower() in ("none", "default"):
-            return None
-        raise ValueError(f"{source} {name}={value}: expected a number for {example}")
-    if value is None:
-        if default is None:
-            return None
-        raise ValueError(f"{source} {name}: expected a number for {example}, got None")
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{source} {name}={value!r}: expected a number for {example}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{source} {name}={value}: expected a finite number for {example}")
-    return value
-
-
-def resolve(example: str, config: dict | None, sets: dict) -> dict:
-    """The example's parameters: defaults, then the config's ``[parameters]``, then ``--set``.
-
-    Args:
-        example: ``"example1"`` or ``"example2"`` (any name that
-            :func:`~torch_adaptive.examples.get_example` knows).
-        config: a loaded configuration (:func:`load_config`) or None.
-        sets: parsed ``--set`` items (:func:`parse_set`).
-
-    Returns:
-        Spec name -> float (None where the default is None and nothing was set: ``sigma_s1`` = sigma).
-
-    Raises:
-        ValueError: for an unknown example, an unknown parameter name, or a non-numeric value.
-    """
-    from .examples import get_example
-
-    spec = get_example(example)
-    defaults = spec.defaults()
-    params = dict(defaults)
-    layers = [("[parameters]", (config or {}).get("parameters", {})), ("--set", sets or {})]
-    for source, table in layers:
-        for name, value in table.items():
-            if name not in defaults:
-                if name in RUN_KEYS:
-                    flag = f"--{name.replace('_', '-')} or " if name in RUN_FLAGS else ""
-                    hint = f" ({name} is a run setting, not a parameter: {flag}[run] {name} in --config)"
-                else:
-                    hint = did_you_mean(name, defaults)
-                raise ValueError(f"{source} {name}: unknown parameter for {spec.name}{hint}; "
-                                 f"expected one of {sorted(defaults)}")
-            params[name] = _coerce_parameter(spec.name, name, value, defaults[name], source)
-    return params
 
 
 def _plain(value):

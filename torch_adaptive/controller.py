@@ -10,7 +10,9 @@ The controller is assembled from parts, each one small interface (spec §8):
   :class:`~torch_adaptive.compensators.NoDelayCompensation`;
 * ``sat_aux``: :class:`~torch_adaptive.compensators.AuxiliarySystem` (63) or
   :class:`~torch_adaptive.compensators.NoAuxiliarySystem`;
-* ``nussbaum``: a :class:`~torch_adaptive.nussbaum.NussbaumFunction`.
+* ``nussbaum``: a :class:`~torch_adaptive.nussbaum.NussbaumFunction`;
+* ``cross_term``: :class:`SurfaceCrossTerm` (91) or :class:`SquaredSurfaceCrossTerm` (``cross_z1sq``), the
+  coupling term of the last step for n = 2.
 
 :meth:`evaluate` is pure: it reads a state dictionary and returns derivatives and signals.
 """
@@ -56,6 +58,24 @@ class StepsContext:
     weight_derivs: State = field(default_factory=dict)
 
 
+class SurfaceCrossTerm(nn.Module):
+    """The coupling term of the last step (71) for n = 2 as the paper writes it: c_prev = z_1 (91)."""
+
+    orders = None  # every n (for n >= 3 the last step couples to z_(n-1), (71), whatever the part)
+
+    def forward(self, z1: Tensor, z_n: Tensor) -> Tensor:
+        return z1  # (91)
+
+
+class SquaredSurfaceCrossTerm(nn.Module):
+    """Variant ``cross_z1sq`` (§8(f4), R9): c_prev = z_1^2 z_2, the cross term of (51) carried into (71); n = 2."""
+
+    orders = (2,)
+
+    def forward(self, z1: Tensor, z_n: Tensor) -> Tensor:
+        return z1**2 * z_n  # R9
+
+
 class ObserverDSCController(StatefulModule):
     """Observer-based adaptive NN DSC controller with one Nussbaum gain (the ``proposed`` scheme).
 
@@ -70,7 +90,8 @@ class ObserverDSCController(StatefulModule):
         surface_gain: C_1..C_n, (B, n). nussbaum_rate: K, (B,). leak: sigma, (B,).
         adapt_gain: gamma_1..gamma_n, (B, n). adapt_gain_step1: gamma_s1, (B,). adapt_gain_input: gamma_H, (B,).
         w_step1_init: W_s1(0). weights_ref: W^0. zeta0: zeta(0).
-        cross_term: ``"z1"`` (c_prev = z_1 for n = 2, (91)) or ``"z1sq_z2"`` (variant ``cross_z1sq``).
+        cross_term: the coupling part of the last step for n = 2: :class:`SurfaceCrossTerm` (91, the default)
+            or :class:`SquaredSurfaceCrossTerm` (variant ``cross_z1sq``, n = 2 only).
         leak_step1: sigma of the W_s1 law (42) alone (default: ``leak``); spec §12 studies sigma_s1 = 0.
     """
 
@@ -78,13 +99,17 @@ class ObserverDSCController(StatefulModule):
                  dsc_filter: nn.Module, last_step: nn.Module, delay_comp: nn.Module, sat_aux: nn.Module,
                  nussbaum: NussbaumFunction, saturation: Saturation, surface_gain: Tensor, nussbaum_rate: Tensor,
                  leak: Tensor, adapt_gain: Tensor, adapt_gain_step1: Tensor, adapt_gain_input: Tensor,
-                 w_step1_init=0.0, weights_ref: float = 0.0, zeta0=0.0, cross_term: str = "z1",
+                 w_step1_init=0.0, weights_ref: float = 0.0, zeta0=0.0, cross_term: nn.Module | None = None,
                  leak_step1: Tensor | None = None) -> None:
         super().__init__()
-        if cross_term not in ("z1", "z1sq_z2"):
-            raise ValueError(f"cross_term: expected 'z1' or 'z1sq_z2', got {cross_term!r}")
-        if cross_term == "z1sq_z2" and order != 2:
-            raise ValueError("cross_term: 'z1sq_z2' (variant cross_z1sq) is defined for n = 2 only")
+        cross_term = SurfaceCrossTerm() if cross_term is None else cross_term
+        if not isinstance(cross_term, nn.Module):
+            raise TypeError(f"cross_term: expected a module (z_1, z_n) -> c_prev such as SurfaceCrossTerm, got "
+                            f"{type(cross_term).__name__}")
+        orders = getattr(cross_term, "orders", None)  # the orders the part is defined for (None: any)
+        if orders is not None and order not in orders:
+            raise ValueError(f"cross_term: {type(cross_term).__name__} (variant cross_z1sq) is defined for "
+                             f"n in {orders} only, got n = {order}")
         dtype = surface_gain.dtype
         self.order, self.cross_term, self.nussbaum = order, cross_term, nussbaum
         self.observer, self.dsc_filter, self.last_step = observer, dsc_filter, last_step
@@ -182,7 +207,7 @@ class ObserverDSCController(StatefulModule):
         if n >= 3:
             c_prev = ctx.z[n - 1]  # (71)
         else:
-            c_prev = z1 if self.cross_term == "z1" else z1**2 * z_n  # (91) / R9 (variant f4)
+            c_prev = self.cross_term(z1, z_n)  # (91) / R9 (variant f4)
         x_hat_dot = self.observer.derivative(y, x_hat, obs, m.u_delayed)  # (16)
         residual, basis_s = self.delay_comp.residual_term(y, obs, s["w_input_gain"], x_hat_dot, h_hat,
                                                           integral, s)  # (66)

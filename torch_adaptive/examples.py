@@ -16,21 +16,37 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
-from torch import Tensor, nn
+from torch import nn
 
 from .closed_loop import ClosedLoop
-from .delay import ConstantDelay, as_numeric, check_batch_size, check_float_dtype, per_plant
+from .config import RUN_FLAGS, RUN_KEYS
+from .delay import ConstantDelay, check_batch_size, check_float_dtype, per_plant
+from .parameters import PARAMETERS, REQUIRED, Parameters, check_value, did_you_mean, info_of
 from .plants import ChainBenchmarkPlant, CSTRPlant, Example1Plant, StrictFeedbackPlant
 from .references import ConstantReference, CosineReference, SineReference
-from .variants import build_controller, design_of
+from .variants import Design, build_controller, design_of
 
-SCALAR_NAMES = ("lo", "hi", "width", "nodes", "nodes_S", "W0", "u_pre")
-COUNT_NAMES = ("nodes", "nodes_S")  # RBF nodes per axis: whole numbers >= 1
 _COMMON = dict(sigma_s1=None, W0=0.08, W_s1_0=0.1, W_1_0=0.13, W_f_0=0.13, W_S_0=0.0, W_H_0=0.5, zeta0=0.0, u_pre=0.0,
-               nodes=4, nodes_S=4,
-               # the delay-robust step 1 (docs/delay_robust_design.md; read only by the delay_robust designs):
-               # output lead rho, reference preview rho_r (fractions of tau), gain offset c_0, outer-gain bound kappa
-               rho=1.0, rho_r=1.0, c_0=0.0, kappa=1.0)
+               nodes=4, nodes_S=4)
+# the library's defaults of the parameters an example's table may leave out (the delay-robust step 1: rho, rho_r,
+# c_0, kappa; torch_adaptive.parameters.PARAMETERS)
+LIBRARY_DEFAULTS = {info.name: info.default for info in PARAMETERS if info.default is not REQUIRED}
+
+#: The signals a run of an example records by default (the paper's figures and the metrics); a design with a
+#: second Nussbaum gain adds :data:`SECOND_NUSSBAUM` (:func:`record_for`).
+EXAMPLE_RECORD = ("y", "y_ref", "v", "u", "x", "x_hat", "X", "zeta", "nussbaum", "lambda", "z1", "h_hat", "I")
+SECOND_NUSSBAUM = ("zeta2", "nussbaum2")
+
+
+@dataclass(frozen=True)
+class FigureSpec:
+    """One of the paper's figures of an example: file id, kind (``output``, ``state``, ``control``,
+    ``nussbaum``), plot options (states are 1-based indices into x / xhat), caption."""
+
+    id: str
+    kind: str
+    options: dict
+    caption: str
 
 
 @dataclass(frozen=True)
@@ -47,12 +63,24 @@ class ExampleSpec:
     dt: float
     transient: float
     description: str = ""
+    time_label: str = "t"  # the time axis of its figures
+    figures: tuple[FigureSpec, ...] = ()  # the paper's figures of it (torch_adaptive.report.write_example_figures)
 
     def defaults(self) -> dict:
-        """Every parameter of the example by name (design, plant, initial state)."""
-        out = dict(self.params)
+        """Every parameter of the example by name (design, plant, initial state; the library's defaults of
+        the names its table leaves out)."""
+        out = {name: value for name, value in LIBRARY_DEFAULTS.items() if name not in self.params}
+        out.update(self.params)
         out.update(self.plant_params)
         return out
+
+    def parameters(self, overrides: dict | Parameters | None = None, source: str = "") -> Parameters:
+        """The example's validated :class:`~torch_adaptive.parameters.Parameters`, its defaults updated by
+        ``overrides`` (spec names; a :class:`Parameters` is returned as it is)."""
+        if isinstance(overrides, Parameters):
+            return overrides
+        return Parameters.from_spec(resolve_parameters(self, overrides), self.order, self.plant_params,
+                                    source=source, example=self.name)
 
 
 EXAMPLE1 = ExampleSpec(
@@ -64,6 +92,14 @@ EXAMPLE1 = ExampleSpec(
                 xhat0_1=0.0, xhat0_2=0.0),
     t_end=20.0, dt=1e-3, transient=5.0,
     description="Example 1, eq. (89): second-order plant, y_r = cos t, tau = 0.35 s, |u| <= 10 (spec §11.1)",
+    time_label="t (s)",
+    figures=(
+        FigureSpec("fig1_output", "output", {"y_label": "y"}, "Fig. 1: output y = x_1 and reference y_r = cos t"),
+        FigureSpec("fig2_control", "control", {}, "Fig. 2: designed control v and system input u = sat(v)"),
+        FigureSpec("fig3_state1", "state", {"index": 1, "label": "x_1"}, "Fig. 3: x_1 and its estimate"),
+        FigureSpec("fig4_state2", "state", {"index": 2, "label": "x_2"}, "Fig. 4: x_2 and its estimate"),
+        FigureSpec("fig5_nussbaum", "nussbaum", {}, "Fig. 5: Nussbaum gain N(zeta) and its argument zeta"),
+    ),
 )
 
 EXAMPLE2 = ExampleSpec(
@@ -76,6 +112,18 @@ EXAMPLE2 = ExampleSpec(
     t_end=40.0, dt=2e-3, transient=10.0,
     description="Example 2, eqs. (100)-(102): two CSTRs in series, y_r = 1.15 mol/L, tau = 0.18 min, "
                 "u in [0, 20] (spec §11.2)",
+    time_label="t (min)",
+    figures=(
+        FigureSpec("fig7_output", "output", {"y_label": "C_A2 (mol/L)"},
+                   "Fig. 7: concentration of the second reactor C_A2 and its desired trajectory"),
+        FigureSpec("fig8_CA1", "state", {"index": 2, "label": "C_A1 (mol/L)"},
+                   "Fig. 8: first reactor C_A1 = x_2 and its estimate"),
+        FigureSpec("fig9_CA2", "state", {"index": 1, "label": "C_A2 (mol/L)"},
+                   "Fig. 9: second reactor C_A2 = x_1 and its estimate"),
+        FigureSpec("fig10_control", "control", {"y_label": "C_Ai (mol/L)"},
+                   "Fig. 10: manipulated variable C_Ai = u = sat(v) and the designed control v"),
+        FigureSpec("fig11_nussbaum", "nussbaum", {}, "Fig. 11: Nussbaum function N(zeta) and its argument zeta"),
+    ),
 )
 
 
@@ -106,7 +154,7 @@ def chain_example(order: int) -> ExampleSpec:
         plant=lambda batch, x0, dtype, **kw: ChainBenchmarkPlant(order, batch, x0, dtype, **kw),
         plant_params=dict(ChainBenchmarkPlant.nominal), reference=lambda: SineReference(0.5, 0.5),
         params=params, t_end=10.0, dt=1e-3, transient=2.0,
-        description=f"order-{order} benchmark chain (tests and the cost study)",
+        description=f"order-{order} benchmark chain (tests and the cost study)", figures=EXAMPLE1.figures,
     )
 
 
@@ -133,41 +181,73 @@ def get_example(name: str | ExampleSpec) -> ExampleSpec:
 
 
 def resolve_parameters(example: ExampleSpec, overrides: dict | None = None) -> dict:
-    """Defaults of the example updated by ``overrides`` (unknown names raise ValueError)."""
+    """Defaults of the example updated by ``overrides`` (spec name -> value), as a flat table of spec names.
+
+    Raises:
+        TypeError: if ``overrides`` is not a dict.
+        ValueError: for an unknown name, with the closest known one.
+    """
     if overrides is not None and not isinstance(overrides, dict):
         raise TypeError(f"overrides: expected a dict of spec name -> value, got {type(overrides).__name__}")
     params = example.defaults()
     for name, value in (overrides or {}).items():
         if name not in params:
-            raise ValueError(f"--set {name}: unknown parameter for {example.name}; expected one of {sorted(params)}")
+            raise ValueError(f"{name}: unknown parameter for {example.name}{did_you_mean(name, params)}; "
+                             f"expected one of {sorted(params)}")
         params[name] = value
     return params
 
 
-def _check_signs(params: dict, order: int) -> None:
-    """Design constants that must be positive (or non-negative), by spec name, before any work."""
-    positive = ["K", "K_2", "vartheta", "width"] + [f"pi_{i}" for i in range(2, order + 1)] + [
-        f"C_{i}" for i in range(1, order + 1)]  # C_i > 0: the surface gains of (39)
-    nonnegative = ["sigma", "sigma_s1", "beta", "gamma_s1", "gamma_S", "gamma_H"] + [
-        f"gamma_{i}" for i in range(1, order + 1)]
-    for names, ok, expected in ((positive, lambda v: v > 0, "> 0"), (nonnegative, lambda v: v >= 0, ">= 0")):
-        for name in names:
-            if params.get(name) is None:
-                continue
-            value = as_numeric(params[name], torch.float64, name, "a number or a (B,) tensor")
-            if not bool(ok(value).all()):
-                raise ValueError(f"{name}: expected {expected}, got {value.flatten()[:4].tolist()}")
+def resolve_config(example: str, config: dict | None, sets: dict) -> dict:
+    """The example's parameters as a run resolves them: defaults, then a config's ``[parameters]``, then
+    ``--set``; each value checked where it enters (:func:`~torch_adaptive.parameters.check_value`), with
+    messages naming it as the user wrote it (``[parameters] sigam``, ``--set C_1=-1.0``).
+
+    Args:
+        example: a name :func:`get_example` knows. config: a loaded configuration or None.
+        sets: parsed ``--set`` items (:func:`~torch_adaptive.config.parse_set`).
+
+    Returns:
+        Spec name -> float (None where the default is None and nothing was set: ``sigma_s1`` = sigma).
+
+    Raises:
+        ValueError: for an unknown example or parameter name (with a did-you-mean), or a bad value.
+    """
+    spec = get_example(example)
+    defaults = spec.defaults()
+    params = dict(defaults)
+    layers = [("[parameters]", (config or {}).get("parameters", {})), ("--set", sets or {})]
+    for source, table in layers:
+        for name, value in table.items():
+            if name not in defaults:
+                if name in RUN_KEYS:
+                    flag = f"--{name.replace('_', '-')} or " if name in RUN_FLAGS else ""
+                    hint = f" ({name} is a run setting, not a parameter: {flag}[run] {name} in --config)"
+                else:
+                    hint = did_you_mean(name, defaults)
+                raise ValueError(f"{source} {name}: unknown parameter for {spec.name}{hint}; "
+                                 f"expected one of {sorted(defaults)}")
+            params[name] = check_value(name, value, info_of(name, spec.order), source)
+    return params
 
 
-def build_example(example: str | ExampleSpec, variant: str = "proposed", batch: int = 1,
-                  overrides: dict | None = None, dtype: torch.dtype = torch.float64) -> ClosedLoop:
+def record_for(variant: str | Design) -> tuple[str, ...]:
+    """:data:`EXAMPLE_RECORD`, plus the second Nussbaum gain's signals where the design has them."""
+    design = design_of(variant)
+    return EXAMPLE_RECORD + (SECOND_NUSSBAUM if "zeta2" in design.signals else ())
+
+
+def build_example(example: str | ExampleSpec, variant: str | Design = "proposed", batch: int = 1,
+                  overrides: dict | Parameters | None = None, dtype: torch.dtype = torch.float64) -> ClosedLoop:
     """The closed loop of an example under a variant, for B plants.
 
     Args:
         example: ``"example1"``, ``"example2"``, ``"chain2"`` .. ``"chain5"`` or an :class:`ExampleSpec`.
-        variant: a name of spec §8 (see :data:`~torch_adaptive.variants.VARIANTS`).
+        variant: a name of spec §8 (see :data:`~torch_adaptive.variants.VARIANTS`) or a
+            :class:`~torch_adaptive.variants.Design`.
         batch: B.
-        overrides: spec name -> scalar or (B,) tensor.
+        overrides: spec name -> scalar or (B,) tensor; or a validated
+            :class:`~torch_adaptive.parameters.Parameters` of the example (used as it is).
         dtype: a floating-point dtype.
 
     Raises:
@@ -180,35 +260,22 @@ def build_example(example: str | ExampleSpec, variant: str = "proposed", batch: 
     check_float_dtype(dtype)
     spec = get_example(example)
     design = design_of(variant)
-    params = resolve_parameters(spec, overrides)
-    if params.get("sigma_s1") is None:
-        params["sigma_s1"] = params["sigma"]  # the W_s1 law's leak follows sigma unless set (spec §12)
-    params.update(design.forced)
+    params = spec.parameters(overrides)  # every value checked once, here (torch_adaptive.parameters)
+    if design.forced:
+        params = params.replace(**design.forced)  # no_sigma: sigma = sigma_s1 = 0 whatever the user set
+    return build_loop(spec, design, params, batch, dtype)
 
-    def param(name: str) -> Tensor:
-        if name not in params:
-            raise ValueError(f"{name}: missing parameter for {spec.name}")
-        return per_plant(params[name], batch, dtype, name)
 
-    def scalar(name: str) -> float:
-        value = as_numeric(params[name], torch.float64, name)  # float64: W0 = 0.08 is not a float32
-        if value.numel() != 1:
-            raise ValueError(f"{name}: a grid or reference-weight parameter must be one scalar for all plants")
-        if not bool(torch.isfinite(value).all()):
-            raise ValueError(f"{name}: expected a finite number, got {float(value)}")
-        return float(value)
-
+def build_loop(spec: ExampleSpec, design: Design, params: Parameters, batch: int,
+               dtype: torch.dtype = torch.float64) -> ClosedLoop:
+    """Plant, controller, reference and delay of an example from validated parameters."""
     n = spec.order
-    for name in SCALAR_NAMES:
-        scalar(name)  # numeric, one value, finite (u_pre = NaN would fill the delay queue with NaN)
-    for name in COUNT_NAMES:
-        count = scalar(name)
-        if count != int(count) or count < 1:
-            raise ValueError(f"{name}: expected a whole number of RBF nodes per axis >= 1, got {params[name]!r}")
-    _check_signs(params, n)
-    plant_params = {k: param(k) for k in spec.plant_params}
-    x0 = torch.stack([param(f"x0_{i}") for i in range(1, n + 1)], dim=1)
+    plant_params = {name: per_plant(value, batch, dtype, name) for name, value in params.plant.own.items()}
+    x0 = torch.stack([per_plant(value, batch, dtype, f"x0_{i + 1}")
+                      for i, value in enumerate(params.plant.initial_state)], dim=1)  # (B, n)
     plant = spec.plant(batch, x0, dtype, **plant_params)
-    controller = build_controller(design, n, batch, param, scalar, dtype)
-    delay = ConstantDelay(param("tau"), batch, dtype)
-    return ClosedLoop(plant, controller, spec.reference(), delay, history=scalar("u_pre"))
+    if params.order != n:
+        raise ValueError(f"params: parameters of order {params.order} for {spec.name} (n = {n})")
+    controller = build_controller(design, params, batch, dtype)
+    delay = ConstantDelay(per_plant(params.actuator.delay, batch, dtype, "tau"), batch, dtype)
+    return ClosedLoop(plant, controller, spec.reference(), delay, history=float(params.actuator.history))

@@ -12,30 +12,6 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-TIME_LABELS = {"example1": "t (s)", "example2": "t (min)"}
-
-# paper figure -> (kind, options, caption); states are 1-based indices into x / xhat
-EXAMPLE_FIGURES: dict[str, list[tuple[str, str, dict, str]]] = {
-    "example1": [
-        ("fig1_output", "output", {"y_label": "y"}, "Fig. 1: output y = x_1 and reference y_r = cos t"),
-        ("fig2_control", "control", {}, "Fig. 2: designed control v and system input u = sat(v)"),
-        ("fig3_state1", "state", {"index": 1, "label": "x_1"}, "Fig. 3: x_1 and its estimate"),
-        ("fig4_state2", "state", {"index": 2, "label": "x_2"}, "Fig. 4: x_2 and its estimate"),
-        ("fig5_nussbaum", "nussbaum", {}, "Fig. 5: Nussbaum gain N(zeta) and its argument zeta"),
-    ],
-    "example2": [
-        ("fig7_output", "output", {"y_label": "C_A2 (mol/L)"},
-         "Fig. 7: concentration of the second reactor C_A2 and its desired trajectory"),
-        ("fig8_CA1", "state", {"index": 2, "label": "C_A1 (mol/L)"},
-         "Fig. 8: first reactor C_A1 = x_2 and its estimate"),
-        ("fig9_CA2", "state", {"index": 1, "label": "C_A2 (mol/L)"},
-         "Fig. 9: second reactor C_A2 = x_1 and its estimate"),
-        ("fig10_control", "control", {"y_label": "C_Ai (mol/L)"},
-         "Fig. 10: manipulated variable C_Ai = u = sat(v) and the designed control v"),
-        ("fig11_nussbaum", "nussbaum", {}, "Fig. 11: Nussbaum function N(zeta) and its argument zeta"),
-    ],
-}
-
 
 def as_frame(data, plant: int = 0):
     """A DataFrame of one plant's series from a SimResult (``to_frame(plant)``) or a DataFrame."""
@@ -195,7 +171,7 @@ def plot_required_input(t, curves: Mapping[str, Sequence[float]], path, *, u_min
     return _save(fig, path)
 
 
-def write_example_figures(data, out_dir, example: str, *, u_min: float | None = None,
+def write_example_figures(data, out_dir, example, *, u_min: float | None = None,
                           u_max: float | None = None, prefix: str | None = None,
                           plant: int = 0) -> dict[str, Path]:
     """The paper's figure set of an example (Figs 1-5 or 7-11) plus ``<prefix>_adaptive.png``.
@@ -203,37 +179,52 @@ def write_example_figures(data, out_dir, example: str, *, u_min: float | None = 
     Args:
         data: a SimResult or the DataFrame of one plant.
         out_dir: folder of the PNGs, named ``<prefix>_<figure>.png`` (prefix: the example name).
-        example: ``"example1"`` or ``"example2"`` (others get the Example 1 layout).
+        example: an example's name or :class:`~torch_adaptive.examples.ExampleSpec`; its ``figures`` and
+            ``time_label`` say what to draw (an example without figures gets Example 1's set).
         u_min, u_max: actuator limits drawn on the control figure.
         plant: which plant of a SimResult.
 
     Returns:
         figure id -> path.
     """
+    spec = _example_spec(example)
     df = as_frame(data, plant)
     out_dir = Path(out_dir)
-    prefix = prefix or example
-    time_label = TIME_LABELS.get(example, "t")
+    prefix = prefix or spec.name
+    time_label = spec.time_label
     paths: dict[str, Path] = {}
-    for fig_id, kind, options, caption in EXAMPLE_FIGURES.get(example, EXAMPLE_FIGURES["example1"]):
-        path = out_dir / f"{prefix}_{fig_id}.png"
-        if kind == "output":
+    for figure in _figures(spec):
+        path = out_dir / f"{prefix}_{figure.id}.png"
+        caption, options = figure.caption, figure.options
+        if figure.kind == "output":
             plot_output(df, path, time_label=time_label, title=caption, **options)
-        elif kind == "state":
+        elif figure.kind == "state":
             plot_state_estimate(df, path, time_label=time_label, title=caption, **options)
-        elif kind == "control":
+        elif figure.kind == "control":
             plot_control(df, path, u_min=u_min, u_max=u_max, time_label=time_label, title=caption, **options)
-        elif kind == "nussbaum":
+        elif figure.kind == "nussbaum":
             plot_nussbaum(df, path, time_label=time_label, title=caption)
-        paths[fig_id] = path
+        paths[figure.id] = path
     paths["adaptive"] = plot_auxiliary(df, out_dir / f"{prefix}_adaptive.png", time_label=time_label,
                                        title="auxiliary state lambda (63), Hhat and the delay integral I")
     return paths
 
 
-def figure_captions(example: str) -> dict[str, str]:
-    """figure id -> caption of :data:`EXAMPLE_FIGURES` (plus ``adaptive``)."""
-    caps = {fig_id: cap for fig_id, _, _, cap in EXAMPLE_FIGURES.get(example, EXAMPLE_FIGURES["example1"])}
+def _example_spec(example):
+    from .examples import get_example
+
+    return get_example(example)
+
+
+def _figures(spec):
+    from .examples import EXAMPLE1
+
+    return spec.figures or EXAMPLE1.figures
+
+
+def figure_captions(example) -> dict[str, str]:
+    """figure id -> caption of the example's figures (plus ``adaptive``)."""
+    caps = {figure.id: figure.caption for figure in _figures(_example_spec(example))}
     caps["adaptive"] = "lambda, Hhat and I"
     return caps
 

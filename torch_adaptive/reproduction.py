@@ -136,8 +136,7 @@ def run_example2_study(*, T: float, dt: float, transient: float, progress: bool)
     Returns:
         (SimResult, labels, params): plant b is the run ``labels[b]``.
     """
-    from .commands.simulate import RECORD
-    from .examples import build_example, get_example
+    from .examples import EXAMPLE_RECORD, build_example, get_example
     from .simulate import simulate
 
     defaults = get_example("example2").defaults()
@@ -148,19 +147,18 @@ def run_example2_study(*, T: float, dt: float, transient: float, progress: bool)
         overrides["K"] = _tensor([defaults["K"], 5.0, defaults["K"]])
         overrides["sigma_s1"] = _tensor([defaults["sigma"], defaults["sigma"], 0.0])
     system = build_example("example2", "proposed", batch=len(labels), overrides=overrides)
-    result = simulate(system, T, dt, record_every=default_record_every(dt), transient=transient, record=RECORD,
+    result = simulate(system, T, dt, record_every=default_record_every(dt), transient=transient, record=EXAMPLE_RECORD,
                       progress=progress)
     return result, labels, defaults
 
 
 def run_example1(*, T: float, dt: float, transient: float, progress: bool):
     """Example 1, proposed scheme, the chosen parameter set of spec §11.1."""
-    from .commands.simulate import RECORD
-    from .examples import build_example, get_example
+    from .examples import EXAMPLE_RECORD, build_example, get_example
     from .simulate import simulate
 
     system = build_example("example1", "proposed", batch=1)
-    result = simulate(system, T, dt, record_every=default_record_every(dt), transient=transient, record=RECORD,
+    result = simulate(system, T, dt, record_every=default_record_every(dt), transient=transient, record=EXAMPLE_RECORD,
                       progress=progress)
     return result, get_example("example1").defaults()
 

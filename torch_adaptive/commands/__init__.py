@@ -228,7 +228,8 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
         ValueError: naming the offending value (unknown example or variant, unreadable config, malformed
             or unknown --set, bad horizon/step/plant count/recording interval/accuracy).
     """
-    from ..config import load_config, parse_set, resolve
+    from ..config import load_config, parse_set
+    from ..examples import resolve_config as resolve
     from ..variants import DESIGNS
 
     config = load_config(args.config) if getattr(args, "config", None) else {}

@@ -38,8 +38,6 @@ from . import (
 )
 
 PROGRESS_MIN_STEPS = 2000  # show a progress bar on runs at least this long
-RECORD = ("y", "y_ref", "v", "u", "x", "x_hat", "X", "zeta", "nussbaum", "lambda", "z1", "h_hat", "I")
-SECOND_NUSSBAUM = ("zeta2", "nussbaum2")  # recorded for the designs with a second Nussbaum state
 SUMMARY_METRICS = ("bounded", "rms_z1", "rms_z1_late", "z1_final", "tv_u", "frac_sat", "n_sign_N",
                    "peak_zeta",
                    "rms_obs_err_tr")
@@ -101,10 +99,10 @@ def run(args: argparse.Namespace) -> int:
 
     path = recorded_path(setup.config) or "auto"
 
-    from ..examples import build_example
+    from ..examples import build_example, record_for
 
     system = build_example(setup.example, setup.variant, batch=setup.plants, overrides=setup.params)
-    if path == "compiled" and not getattr(system, "compilable", True):
+    if path == "compiled" and not system.compilable:
         raise ValueError(f"--config {args.config}: path 'compiled' is not available for {setup.variant} "
                          "(it cannot be traced by torch.compile); use 'fused' or 'auto'")
     # --- all inputs valid: the work starts here
@@ -115,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     setup = choose_run_step(setup)  # the accuracy probe (nothing without --accuracy)
     progress = getattr(args, "progress", True) and setup.steps >= PROGRESS_MIN_STEPS
     result = simulate(system, setup.T, setup.dt, record_every=setup.record_every, transient=setup.transient,
-                      record=_record_names(system), progress=progress, path=path)
+                      record=record_for(setup.variant), progress=progress, path=path)
     out.mkdir(parents=True, exist_ok=True)  # only now: an error in the run leaves no empty folder behind
     frame = result.to_frame(plant=0)
     csv_path = out / f"{setup.example}.csv"
@@ -153,9 +151,3 @@ def run_layout(setup: RunSetup, path: str) -> dict:
     layout = setup.layout()
     layout["run"] = {**layout["run"], "transient": float(setup.transient), "path": str(path)}
     return layout
-
-
-def _record_names(loop) -> tuple[str, ...]:
-    """RECORD, plus the second Nussbaum state's signals for the designs that have one."""
-    has_second = any(name in ("zeta_last", "zetas") for name, _ in loop.state_layout())
-    return RECORD + (SECOND_NUSSBAUM if has_second else ())

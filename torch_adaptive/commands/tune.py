@@ -179,8 +179,9 @@ def resolve_study(args: argparse.Namespace, examples=EXAMPLES) -> StudySetup:
     Raises:
         ValueError: naming the offending value.
     """
-    from ..config import load_config, parse_set, resolve
+    from ..config import load_config, parse_set
     from ..examples import get_example
+    from ..examples import resolve_config as resolve
     from ..studies.sweep import default_run
 
     config = load_config(args.config) if getattr(args, "config", None) else {}

@@ -223,12 +223,12 @@ def write_ablation(plan: AblationPlan, frame, *, figures: bool = True) -> list[t
         for metric, path in population_boxplots(frame, MAIN_METRICS, out / "figures", plan.variants,
                                                 title=plan.example).items():
             written.append((path, f"{plan.example}: box plot of {metric} across variants (bounded plants)"))
-        from ..report import TIME_LABELS
+        from ..examples import get_example
 
         trajectories = nominal_trajectories(plan, frame)
         if trajectories:
             path = nominal_trajectory_plot(trajectories, out / "figures" / "nominal_trajectories.png",
                                            title=f"{plan.example}: nominal plant under each variant (cut at t_div)",
-                                           time_label=TIME_LABELS.get(plan.example, "t"))
+                                           time_label=get_example(plan.example).time_label)
             written.append((path, f"{plan.example}: y, u and zeta of the nominal plant under each variant"))
     return written

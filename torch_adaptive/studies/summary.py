@@ -73,24 +73,25 @@ def wilson_interval(k: int, n: int, z: float = WILSON_Z95) -> tuple[float, float
     return lower, upper
 
 
+#: signal -> the metrics of spec §9 computed from it (a design without the signal has them "not applicable")
+METRICS_OF_SIGNAL = {"x_hat": OBSERVER_METRICS, "lambda": LAMBDA_METRICS, "zeta2": SECOND_NUSSBAUM_METRICS}
+
+
 def not_applicable(variant) -> frozenset[str]:
     """The metrics of spec §9 that ``variant``'s design has no signal for (spec §8(c), §9).
 
-    ``multi_nussbaum`` has no observer and no lambda system (:data:`OBSERVER_METRICS`,
-    :data:`LAMBDA_METRICS`); the designs with one Nussbaum gain (all but ``multi_nussbaum`` and
-    ``nussbaum_last_step``) have no zeta_2 (:data:`SECOND_NUSSBAUM_METRICS`). An unknown name has none.
+    Read from the signals the design's parts declare (:attr:`~torch_adaptive.variants.Design.signals`):
+    without the observer (``multi_nussbaum``) the observer-error metrics (:data:`OBSERVER_METRICS`),
+    without the lambda system (``multi_nussbaum``, ``no_lambda``) ``peak_lam``, without a second Nussbaum
+    gain (all but ``multi_nussbaum`` and ``nussbaum_last_step``) the zeta_2 metrics. An unknown name has none.
     """
     from ..variants import DESIGNS, Design
 
     design = variant if isinstance(variant, Design) else DESIGNS.get(variant)
     if design is None:
         return frozenset()
-    missing: set[str] = set()
-    if design.structure == "multi_nussbaum":
-        missing.update(OBSERVER_METRICS, LAMBDA_METRICS)
-    elif design.last_step != "nussbaum":
-        missing.update(SECOND_NUSSBAUM_METRICS)
-    return frozenset(missing)
+    signals = design.signals
+    return frozenset(m for signal, metrics in METRICS_OF_SIGNAL.items() if signal not in signals for m in metrics)
 
 
 def mark_not_applicable(frame, variant=None, by: str = "variant"):

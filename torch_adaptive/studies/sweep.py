@@ -535,35 +535,21 @@ def _cost(task: ChunkTask) -> float:
 
 
 # ----------------------------------------------------------------------------------- thread safety
-def _part_thread_safe(module) -> bool:
-    """Whether a part of a closed loop may run in two threads of one process at once.
-
-    A part that declares ``thread_safe`` answers for itself. Otherwise a part that is not
-    compilable is taken as not thread-safe: here that is the nested ``torch.func.jvp`` of
-    ``no_dsc``'s :class:`~torch_adaptive.filters.ExactDerivative`, and torch's forward-mode AD keeps
-    its dual levels per process, so two threads' levels collide ("Trying to access a forward AD
-    level with an invalid index").
-    """
-    declared = getattr(module, "thread_safe", None)
-    if declared is not None:
-        return bool(declared)
-    return bool(getattr(module, "compilable", True))
-
-
 @functools.cache
 def variant_thread_safe(example: str, variant: str) -> bool:
-    """Whether the chunks of ``variant`` on ``example`` may run concurrently on a thread pool.
-
-    Asks the parts of the closed loop (a batch of one is built; a loop that cannot be built is
-    taken as unsafe, and its chunks then fail with the builder's error).
+    """Whether the chunks of ``variant`` may run concurrently on a thread pool: what its design's parts
+    declare (:attr:`~torch_adaptive.variants.Design.thread_safe`). Not ``no_dsc``: the nested
+    ``torch.func.jvp`` of its exact derivatives uses forward-mode AD, whose dual levels torch keeps per
+    process, so two threads' levels collide ("Trying to access a forward AD level with an invalid index").
+    An unknown variant is taken as unsafe (its chunks then fail with the builder's error). ``example`` is
+    kept for the callers: the answer does not depend on it.
     """
-    from ..examples import build_example
+    from ..variants import design_of
 
     try:
-        loop = build_example(example, variant, batch=1)
-    except Exception:  # noqa: BLE001 - the chunk reports the error when it runs
+        return design_of(variant).thread_safe
+    except ValueError:
         return False
-    return all(_part_thread_safe(module) for module in loop.modules())
 
 
 # ----------------------------------------------------------------------------------- the sweep

@@ -47,34 +47,20 @@ BEST_FILE = "best.toml"
 
 
 def design_parameters(variant: str) -> tuple[str, ...]:
-    """The parameters of :data:`SEARCH_SPACE` that ``variant``'s control laws use, in space order.
+    """The parameters of :data:`SEARCH_SPACE` (then :data:`EXTRA_SPACE`) that ``variant``'s control laws read,
+    in space order: what its parts declare (:meth:`~torch_adaptive.variants.Design.reads`), less what the
+    variant forces (no_sigma: sigma = 0).
 
     ``multi_nussbaum`` (§8(c)): K, K_2, C_1, C_2, pi_2, sigma, gamma_s1, gamma_2. The observer-based
     designs: K, C_1, C_2, sigma, gamma_s1, gamma_1, gamma_2, gamma_H, plus pi_2 (DSC filter),
     gamma_S (the W_S network: not with no_delay_comp or exact_hdot), vartheta (the regularised
-    inverse (71)), K_2 (nussbaum_last_step), beta (the lambda system: not with no_lambda); a
-    parameter the variant forces (no_sigma: sigma = 0) is left out.
+    inverse (71)), K_2 (nussbaum_last_step), beta (the lambda system: not with no_lambda); the
+    delay-robust designs add kappa and rho.
     """
     from ..variants import design_of
 
-    design = design_of(variant)
-    if design.structure == "multi_nussbaum":
-        used = {"K", "K_2", "C_1", "C_2", "pi_2", "sigma", "gamma_s1", "gamma_2"}
-    else:
-        used = {"K", "C_1", "C_2", "sigma", "gamma_s1", "gamma_1", "gamma_2", "gamma_H"}
-        if design.dsc_filter == "first_order":
-            used.add("pi_2")
-        if design.delay_comp == "integral" and design.residual == "network":
-            used.add("gamma_S")
-        if design.last_step == "inverse":
-            used.add("vartheta")
-        else:
-            used.add("K_2")
-        if design.sat_aux != "none":
-            used.add("beta")
-    used -= set(design.forced)
-    extra = tuple(EXTRA_SPACE) if getattr(design, "outer", None) == "delay_robust" else ()
-    return tuple(name for name in SEARCH_SPACE if name in used) + extra
+    used = set(design_of(variant).reads(2))  # the search space is that of the examples (n = 2)
+    return tuple(name for name in (*SEARCH_SPACE, *EXTRA_SPACE) if name in used)
 
 
 def unit_samples(n: int, seed: int, method: str = "sobol", dim: int | None = None) -> np.ndarray:
