@@ -9,7 +9,8 @@ design value is the spec's choice (§11.1, R18), the best of a random search. Th
 16.1 (R19), printed below.
 
 The parameter values are not restated here: they are the library's, ``get_example("example1")
-.defaults()`` (torch_adaptive/examples.py), printed below grouped by role. To try other values,
+.defaults()`` (torch_adaptive/examples.py), printed below grouped by role from the library's
+parameter table (torch_adaptive/parameters.py: symbol, equation, meaning). To try other values,
 edit ``overrides`` in the Parameters block (spec names, e.g. ``{"tau": 0.05, "u_max": 1000.0}``);
 an unknown name is refused with the list of known ones.
 
@@ -28,73 +29,15 @@ from pathlib import Path
 
 from torch_adaptive import report
 from torch_adaptive.design_checks import guideline_table, observer_polynomial_check, reference_feasibility
-from torch_adaptive.examples import build_example, get_example, resolve_parameters
+from torch_adaptive.examples import build_example, format_parameters, get_example, resolve_parameters
 from torch_adaptive.simulate import simulate
 
 EXAMPLE = get_example("example1")  # plant (89), y_r = cos t, and every default value (spec §11.1)
 
-# What each parameter is, by spec name: (symbol in the paper, meaning). The values come from EXAMPLE.
-ROLES = {
-    "Plant (89)": {
-        "g1": ("g_1", "virtual control coefficient, unknown sign"),
-        "b2": ("b_2", "G_2(x) = b_2 / (a_2 + tanh(1 + x_1)): its sign is the control direction"),
-        "a2": ("a_2", "denominator constant of G_2"),
-        "d1_amp": ("d_1", "amplitude of d_1(t) = d1_amp sin(t/3)"),
-        "d2_amp": ("d_2", "amplitude of d_2(t) = -d2_amp cos(t/6)"),
-    },
-    "Initial state": {
-        "x0_1": ("x_1(0)", "plant"), "x0_2": ("x_2(0)", "plant"),
-        "xhat0_1": ("Xhat_1(0)", "observer"), "xhat0_2": ("Xhat_2(0)", "observer"),
-    },
-    "Observer (16) and RBF networks (8)": {
-        "k_1": ("k_1", "observer gain"), "k_2": ("k_2", "observer gain"),
-        "lo": ("", "lowest RBF centre, every input"), "hi": ("", "highest RBF centre, every input"),
-        "width": ("", "RBF width w of exp(-|Z - mu|^2 / w^2)"), "nodes": ("", "RBF centres per input"),
-    },
-    "Controller (26)-(29), (39)-(40)": {
-        "C_1": ("C_1", "surface gain of step 1 (39)"), "C_2": ("C_2", "surface gain of the last step (71)"),
-        "pi_2": ("pi_2", "DSC filter time constant (27)"),
-        "K": ("K", "Nussbaum tuning rate, zetadot = z_1 beta_1 / K (40)"), "zeta0": ("zeta(0)", ""),
-    },
-    "Adaptation laws (41)-(42), (72)-(74)": {
-        "sigma": ("sigma", "sigma-modification (leak) of every law"),
-        "sigma_s1": ("", "leak of the W_s1 law alone (None: sigma)"),
-        "gamma_s1": ("gamma_s1", "rate of W_s1 (42)"), "gamma_1": ("gamma_1", "rate of W_1 (41)"),
-        "gamma_2": ("gamma_2", "rate of W_2 (72)"), "gamma_H": ("gamma_H", "rate of W_H (73)"),
-        "W0": ("W^0", "reference weights of the leak, every element"),
-        "W_s1_0": ("W_s1(0)", ""), "W_1_0": ("W_1(0)", ""), "W_f_0": ("W_i(0)", "i >= 2"),
-        "W_H_0": ("W_H(0)", ""),
-    },
-    "Auxiliary system (63) and control (71)": {
-        "beta": ("beta", "decay of lambda (63)"),
-        "vartheta": ("vartheta", "regularised inverse Hhat/(Hhat^2 + vartheta)"),
-    },
-    "Delay compensation: I(t) and W_S^T S_S(psi) (66), (74)": {
-        "gamma_S": ("gamma_S", "rate of W_S (74)"), "nodes_S": ("", "RBF centres per input of S_S"),
-        "W_S_0": ("W_S(0)", ""),
-    },
-    "Actuator and delay (1)-(2)": {
-        "u_min": ("", "lower limit of sat"), "u_max": ("u_m", "upper limit of sat"),
-        "tau": ("tau", "input delay (s)"), "u_pre": ("", "u(t) for t < 0"),
-    },
-    "Comparators only (spec §8)": {"K_2": ("K_2", "second Nussbaum rate (multi_nussbaum, nussbaum_last_step)")},
-}
-
-
 def print_parameters(params: dict, overrides: dict) -> None:
-    """Every parameter, grouped by role, with the paper's symbol; overridden values are marked."""
-    defaults = EXAMPLE.defaults()
-    known = {name for names in ROLES.values() for name in names}
-    groups = {**ROLES, "Other": {name: ("", "") for name in params if name not in known}}
-    for role, names in groups.items():
-        names = {name: text for name, text in names.items() if name in params}
-        if not names:
-            continue
-        print(role)
-        for name, (symbol, meaning) in names.items():
-            label = f"{symbol}: {meaning}" if symbol and meaning else symbol or meaning
-            note = f"   [override; default {defaults[name]!r}]" if name in overrides else ""
-            print(f"  {name:9s} = {params[name]!s:8s} {label}{note}")
+    """Every parameter, grouped by role, with the paper's symbol and equation (the library's table,
+    torch_adaptive.parameters.PARAMETERS); overridden values are marked."""
+    print(format_parameters(EXAMPLE, params, overrides))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -8,7 +8,8 @@ shared/spec/CONTROLLER.md §4-§6). Values are the paper's (Table 1 and the text
 N(zeta) = zeta^2 cos(zeta) and T = 40 min are the spec's choices (R11, R25).
 
 The parameter values are not restated here: they are the library's, ``get_example("example2")
-.defaults()`` (torch_adaptive/examples.py), printed below grouped by role. To try other values,
+.defaults()`` (torch_adaptive/examples.py), printed below grouped by role from the library's
+parameter table (torch_adaptive/parameters.py: symbol, equation, meaning). To try other values,
 edit ``overrides`` in the Parameters block (spec names, e.g. ``{"sigma_s1": 0.0}``, the leak-free
 W_s1 law of spec §12); an unknown name is refused with the list of known ones.
 
@@ -27,76 +28,15 @@ from pathlib import Path
 
 from torch_adaptive import report
 from torch_adaptive.design_checks import guideline_table, observer_polynomial_check, reference_feasibility
-from torch_adaptive.examples import build_example, get_example, resolve_parameters
+from torch_adaptive.examples import build_example, format_parameters, get_example, resolve_parameters
 from torch_adaptive.simulate import simulate
 
 EXAMPLE = get_example("example2")  # CSTRs (100)-(102), y_r = 1.15, and every default value (spec §11.2)
 
-# What each parameter is, by spec name: (symbol in the paper, meaning). The values come from EXAMPLE.
-ROLES = {
-    "Plant (100)-(102), Table 1": {
-        "V1": ("V_1", "volume of reactor 1 (L)"), "V2": ("V_2", "volume of reactor 2 (L)"),
-        "Fi": ("F_i", "feed flow (L/min): G_2 = F_i/V_1"), "F1": ("F_1", "flow 1 -> 2 (L/min): g_1 = F_1/V_2"),
-        "F2": ("F_2", "outlet flow (L/min)"),
-        "kr1": ("k_r1", "reaction coefficient, reactor 1 (L/(mol min)), order 2"),
-        "kr2": ("k_r2", "reaction coefficient, reactor 2 (L/(mol min)), order 2"),
-        "d2": ("d_2", "constant inlet mole flow into reactor 1 (mol/min)"),
-        "d1_step": ("d_1", "load step (102) into reactor 2 (mol/min)"), "t_step": ("", "time of the load step (min)"),
-    },
-    "Initial state (R23)": {
-        "x0_1": ("C_A2(0)", "plant, x_1 = y"), "x0_2": ("C_A1(0)", "plant, x_2"),
-        "xhat0_1": ("Xhat_1(0)", "observer"), "xhat0_2": ("Xhat_2(0)", "observer"),
-    },
-    "Observer (16) and RBF networks (8)": {
-        "k_1": ("k_1", "observer gain"), "k_2": ("k_2", "observer gain"),
-        "lo": ("", "lowest RBF centre, every input"), "hi": ("", "highest RBF centre, every input"),
-        "width": ("", "RBF width w of exp(-|Z - mu|^2 / w^2)"), "nodes": ("", "RBF centres per input"),
-    },
-    "Controller (26)-(29), (39)-(40)": {
-        "C_1": ("C_1", "surface gain of step 1 (39)"), "C_2": ("C_2", "surface gain of the last step (71)"),
-        "pi_2": ("pi_2", "DSC filter time constant (27)"),
-        "K": ("K", "Nussbaum tuning rate, zetadot = z_1 beta_1 / K (40)"), "zeta0": ("zeta(0)", ""),
-    },
-    "Adaptation laws (41)-(42), (72)-(74)": {
-        "sigma": ("sigma", "sigma-modification (leak) of every law"),
-        "sigma_s1": ("", "leak of the W_s1 law alone (None: sigma)"),
-        "gamma_s1": ("gamma_s1", "rate of W_s1 (42)"), "gamma_1": ("gamma_1", "rate of W_1 (41)"),
-        "gamma_2": ("gamma_2", "rate of W_2 (72)"), "gamma_H": ("gamma_H", "rate of W_H (73)"),
-        "W0": ("W^0", "reference weights of the leak, every element"),
-        "W_s1_0": ("W_s1(0)", ""), "W_1_0": ("W_1(0)", ""), "W_f_0": ("W_i(0)", "i >= 2"),
-        "W_H_0": ("W_H(0)", ""),
-    },
-    "Auxiliary system (63) and control (71)": {
-        "beta": ("beta", "decay of lambda (63)"),
-        "vartheta": ("vartheta", "regularised inverse Hhat/(Hhat^2 + vartheta)"),
-    },
-    "Delay compensation: I(t) and W_S^T S_S(psi) (66), (74)": {
-        "gamma_S": ("gamma_S", "rate of W_S (74)"), "nodes_S": ("", "RBF centres per input of S_S"),
-        "W_S_0": ("W_S(0)", ""),
-    },
-    "Actuator and delay (1)-(2)": {
-        "u_min": ("C_AD", "lower limit of sat, C_Ai (mol/L), R2"),
-        "u_max": ("C_AC", "upper limit of sat, C_Ai (mol/L)"),
-        "tau": ("tau", "transport delay (min)"), "u_pre": ("", "u(t) for t < 0"),
-    },
-    "Comparators only (spec §8)": {"K_2": ("K_2", "second Nussbaum rate (multi_nussbaum, nussbaum_last_step)")},
-}
-
-
 def print_parameters(params: dict, overrides: dict) -> None:
-    """Every parameter, grouped by role, with the paper's symbol; overridden values are marked."""
-    defaults = EXAMPLE.defaults()
-    known = {name for names in ROLES.values() for name in names}
-    groups = {**ROLES, "Other": {name: ("", "") for name in params if name not in known}}
-    for role, names in groups.items():
-        names = {name: text for name, text in names.items() if name in params}
-        if not names:
-            continue
-        print(role)
-        for name, (symbol, meaning) in names.items():
-            label = f"{symbol}: {meaning}" if symbol and meaning else symbol or meaning
-            note = f"   [override; default {defaults[name]!r}]" if name in overrides else ""
-            print(f"  {name:9s} = {params[name]!s:8s} {label}{note}")
+    """Every parameter, grouped by role, with the paper's symbol and equation (the library's table,
+    torch_adaptive.parameters.PARAMETERS); overridden values are marked."""
+    print(format_parameters(EXAMPLE, params, overrides))
 
 
 def main(argv: list[str] | None = None) -> int:

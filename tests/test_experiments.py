@@ -55,8 +55,8 @@ def test_example_script_runs_and_writes_its_files(name, horizon, unit, tmp_path,
     metrics = pd.read_csv(out / f"{name}_metrics.csv")
     assert len(metrics) == 1 and bool(metrics["bounded"].iloc[0])
     # the parameters are printed by role, every one of them, with the library's value
-    for role in ("Observer (16)", "Controller (26)-(29)", "Adaptation laws", "Auxiliary system (63)",
-                 "Delay compensation", "Actuator and delay"):
+    for role in ("Observer (16)", "Controller (26)", "adaptation laws", "auxiliary system (63)",
+                 "Delay compensation", "Actuator and delay", "RBF networks (8)", "Plant ("):
         assert role in text
     defaults = get_example(name).defaults()
     printed = printed_parameters(text)

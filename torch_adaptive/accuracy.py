@@ -170,6 +170,13 @@ def _nominal(example: str, overrides: dict | None) -> dict:
     return {k: (v if v is None or isinstance(v, str) else _scalar(k, v)) for k, v in params.items()}
 
 
+def _nominal_delay(example: str, nominal: dict) -> float:
+    """tau of the nominal plant (its :class:`~torch_adaptive.parameters.ActuatorParameters`)."""
+    from .examples import get_example
+
+    return float(get_example(example).parameters(nominal).actuator.delay)
+
+
 def probe_population(example: str, overrides: dict | None, probe_plants: int = PROBE_PLANTS, seed: int = 0):
     """The probed plants: plant 0 (nominal) and plants 1..P of the population of ``seed``, as a DataFrame."""
     from .studies.population import sample_population
@@ -203,7 +210,7 @@ def step_rules(example: str, overrides: dict | None, t_end: float, transient: fl
     taus = [float(t) for t in probed["tau"]] + [float(t) for t in delays]
     jumps = _discontinuities(example, nominal)
     return StepRules(t_end=float(t_end), transient=float(transient), record_every=record_every,
-                     discontinuities=jumps, nominal_delay=float(nominal["tau"]), min_delay=min(taus))
+                     discontinuities=jumps, nominal_delay=_nominal_delay(example, nominal), min_delay=min(taus))
 
 
 # ------------------------------------------------------------------------------------------------ probe

@@ -50,6 +50,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .parameters import Parameters, spec_index
+
 RK4_REAL_AXIS_LIMIT = 2.785293563405282  # RK4 stable on z = lambda dt real iff -2.785 < z <= 0
 
 
@@ -480,12 +482,31 @@ def network_nodes(order: int, nodes_per_dim: int, nodes_per_dim_S: int | None = 
     return nodes
 
 
-def network_table(order: int, params: dict):
-    """Design step 3: the RBF networks (8), their inputs, node counts and the shared grid."""
+def as_parameters(order: int, params) -> Parameters:
+    """``params`` as validated :class:`~torch_adaptive.parameters.Parameters` of order n: a Parameters is
+    returned as it is; a table of spec names (plant names included) is checked (``from_spec``)."""
+    if isinstance(params, Parameters):
+        return params
+    index = spec_index(order)
+    return Parameters.from_spec(params, order, [name for name in params if name not in index])
+
+
+def _actuator_bound(p: Parameters) -> float:
+    """u_m = max(|u_min|, |u_max|) (R2), over the plants."""
+    return max(float(np.max(np.abs(np.asarray(p.actuator.u_min, dtype=float)))),
+               float(np.max(np.abs(np.asarray(p.actuator.u_max, dtype=float)))))
+
+
+def network_table(order: int, params):
+    """Design step 3: the RBF networks (8), their inputs, node counts and the shared grid.
+
+    Args:
+        params: :class:`~torch_adaptive.parameters.Parameters` or a table of spec names.
+    """
     import pandas as pd
 
-    q = int(params.get("nodes", 4))
-    nodes = network_nodes(order, q, int(params.get("nodes_S", q)))
+    net = as_parameters(order, params).networks
+    nodes = network_nodes(order, int(net.nodes), int(net.nodes_input))
     hats = ", ".join(f"Xhat_{j}" for j in range(2, order + 1))
     inputs = {"W_s1": "[y]", "W_H": f"[y, {hats}]", "W_S": f"[y, {hats}, Hhat, I]"}
     for i in range(1, order + 1):
@@ -496,13 +517,12 @@ def network_table(order: int, params: dict):
     for name, r in nodes.items():
         rows.append({"network": name, "estimates": estimates.get(name, f"F_{name[2:]}  (11)"),
                      "input": inputs[name], "nodes r": r,
-                     "grid": f"linspace({params.get('lo')}, {params.get('hi')}, 4)^d, width "
-                             f"{params.get('width')}"})
+                     "grid": f"linspace({net.lo}, {net.hi}, {int(net.nodes)})^d, width {net.width}"})
     return pd.DataFrame(rows)
 
 
 # ----------------------------------------------------------------------------------- step 4
-def guideline_table(order: int, params: dict):
+def guideline_table(order: int, params):
     """Design step 4 (after (88); spec R27): each guideline inequality with its two sides.
 
     Rows: sigma/gamma_i >= (5/2) r_i for i = 1..n; pi_{j+1} < 2 for j = 1..n-1;
@@ -513,21 +533,22 @@ def guideline_table(order: int, params: dict):
     """
     import pandas as pd
 
-    nodes = network_nodes(order, int(params.get("nodes", 4)))
-    sigma = float(params["sigma"])
-    u_m = max(abs(float(params["u_min"])), abs(float(params["u_max"])))
+    p = as_parameters(order, params)
+    nodes = network_nodes(order, int(p.networks.nodes))
+    sigma = float(p.gains.leak)
+    u_m = _actuator_bound(p)
     rows = []
     for i in range(1, order + 1):
-        gamma = float(params[f"gamma_{i}"])
+        gamma = float(p.gains.adapt[i - 1])  # gamma_i
         lhs = sigma / gamma if gamma != 0 else math.inf
         rhs = 2.5 * nodes[f"W_{i}"]
         rows.append({"guideline": f"sigma/gamma_{i} >= (5/2) r_{i}", "lhs": lhs, "relation": ">=", "rhs": rhs,
                      "passed": lhs >= rhs, "detail": f"{sigma:g}/{gamma:g} vs 2.5*{nodes[f'W_{i}']}"})
     for j in range(1, order):
-        pi = float(params[f"pi_{j + 1}"])
+        pi = float(p.gains.filter_time[j - 1])  # pi_(j+1)
         rows.append({"guideline": f"pi_{j + 1} < 2", "lhs": pi, "relation": "<", "rhs": 2.0,
                      "passed": pi < 2.0, "detail": "DSC filter time constant (27)"})
-    gamma_h = float(params["gamma_H"])
+    gamma_h = float(p.gains.adapt_input)  # gamma_H
     lhs = sigma / gamma_h if gamma_h != 0 else math.inf
     rhs = (0.5 + 2.0 * u_m) * nodes["W_H"]
     rows.append({"guideline": "sigma/gamma_H >= (1/2 + 2 u_m) r_H", "lhs": lhs, "relation": ">=", "rhs": rhs,
@@ -542,7 +563,7 @@ def rk4_amplification(z: complex) -> complex:
     return 1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24
 
 
-def step_size_table(order: int, params: dict, dt: float):
+def step_size_table(order: int, params, dt: float):
     """The RK4 step against the fast linear modes: DSC filters omegadot = -omega/pi and the observer poles.
 
     Rows: for each pi_i, dt/pi_i against the RK4 real-axis limit 2.785 and pi_i/dt (steps per time
@@ -551,14 +572,15 @@ def step_size_table(order: int, params: dict, dt: float):
     """
     import pandas as pd
 
+    record = as_parameters(order, params)
     rows = []
     for i in range(2, order + 1):
-        pi = float(params[f"pi_{i}"])
+        pi = float(record.gains.filter_time[i - 2])  # pi_i
         ratio = dt / pi if pi > 0 else math.inf
         rows.append({"mode": f"DSC filter pi_{i} = {pi:g}", "quantity": "dt/pi", "value": ratio,
                      "limit": f"< {RK4_REAL_AXIS_LIMIT:.3f}", "passed": ratio < RK4_REAL_AXIS_LIMIT,
                      "note": f"{pi / dt:.1f} steps per time constant" if pi > 0 else "pi <= 0"})
-    roots = observer_polynomial_check([params[f"k_{i}"] for i in range(1, order + 1)]).roots
+    roots = observer_polynomial_check(list(record.observer.gains)).roots  # k_1..k_n (17)
     for p in roots:
         amp = abs(rk4_amplification(p * dt))
         label = f"{p.real:.4g}" if p.imag == 0 else f"{p.real:.4g}{p.imag:+.4g}j"
@@ -566,7 +588,7 @@ def step_size_table(order: int, params: dict, dt: float):
                      "limit": "|R(p dt)| <= 1", "passed": amp <= 1.0,
                      "note": (f"|R(p dt)| = {amp:.4f}; 1/|p| = {1 / abs(p):.4g}" if abs(p) > 0
                               else "pole at 0")})
-    tau = float(params["tau"])
+    tau = float(record.actuator.delay)
     rows.append({"mode": f"input delay tau = {tau:g}", "quantity": "tau/dt", "value": tau / dt,
                  "limit": ">= 2",
                  "passed": tau / dt >= 2 - 1e-9, "note": "delay queue: tau >= dt (fused), >= 2 dt "
@@ -632,7 +654,7 @@ def exact_tracking_input_example1(t, params: dict) -> tuple[np.ndarray, np.ndarr
     return u_d, x1, x2
 
 
-def reference_feasibility(example: str, params: dict, t_end: float,
+def reference_feasibility(example: str, params, t_end: float,
                           dt: float = 1e-3) -> ReferenceFeasibility | None:
     """Can the actuator produce the input exact tracking needs? (Example 1: R19; Example 2: steady states.)
 
@@ -640,13 +662,20 @@ def reference_feasibility(example: str, params: dict, t_end: float,
     during 32 % of the time, for the input the plant receives). Example 2: the steady-state inlet
     concentration C_Ai for y = y_r before and after the load step (spec §11.2: 9.57 and 6.50 mol/L,
     C_A1 = 2.651 and 2.151). Other examples: None.
+
+    Args:
+        params: :class:`~torch_adaptive.parameters.Parameters` or a table of spec names (plant names included).
     """
-    u_min, u_max = float(params["u_min"]), float(params["u_max"])
+    from .examples import get_example
+
+    record = as_parameters(get_example(example).order, params)
+    plant = record.plant.own  # the plant's own parameters, by name (g1, b2, ... or V1, F1, ...)
+    u_min, u_max = float(record.actuator.u_min), float(record.actuator.u_max)
     if example == "example1":
-        tau = float(params["tau"])
+        tau = float(record.actuator.delay)
         t = np.arange(0.0, t_end + 0.5 * dt, dt)
-        received, x1, x2 = exact_tracking_input_example1(t, params)
-        required, _, _ = exact_tracking_input_example1(t + tau, params)  # u(t) = u_d(t + tau)
+        received, x1, x2 = exact_tracking_input_example1(t, plant)
+        required, _, _ = exact_tracking_input_example1(t + tau, plant)  # u(t) = u_d(t + tau)
 
         def stats(u):
             return float(np.max(np.abs(u))), float(np.mean((u > u_max) | (u < u_min)))
@@ -660,11 +689,11 @@ def reference_feasibility(example: str, params: dict, t_end: float,
                                     np.stack([x1, x2], axis=1))
     if example == "example2":
         y = 1.15
-        F1, F2, Fi = float(params["F1"]), float(params["F2"]), float(params["Fi"])
-        V1, V2 = float(params["V1"]), float(params["V2"])
-        kr1, kr2 = float(params["kr1"]), float(params["kr2"])
-        d2, d1 = float(params["d2"]), float(params["d1_step"])
-        t_step = float(params["t_step"])
+        F1, F2, Fi = float(plant["F1"]), float(plant["F2"]), float(plant["Fi"])
+        V1, V2 = float(plant["V1"]), float(plant["V2"])
+        kr1, kr2 = float(plant["kr1"]), float(plant["kr2"])
+        d2, d1 = float(plant["d2"]), float(plant["d1_step"])
+        t_step = float(plant["t_step"])
         values = []
         for load in (0.0, d1):
             ca1 = (F2 / V2 * y + kr2 * y**2 - load / V2) / (F1 / V2)  # dC_A2/dt = 0, (100)
@@ -705,27 +734,29 @@ class DesignReport:
         return bool(self.observer.passed and self.lmi.feasible and self.guidelines["passed"].all())
 
 
-def control_coefficient_bound(example: str, params: dict) -> float:
+def control_coefficient_bound(example: str, params) -> float:
     """|g'| = |g_1 ... g_{n-1} sign(G_n)| of the nominal plant (Remark 1), the least admissible gbar'."""
     import torch
 
     from .examples import get_example
 
     spec = get_example(example)
-    plant_params = {k: params[k] for k in spec.plant_params}
+    plant_params = dict(params.plant.own) if isinstance(params, Parameters) else {
+        k: params[k] for k in spec.plant_params}
     x0 = torch.zeros(1, spec.order, dtype=torch.float64)
     plant = spec.plant(1, x0, torch.float64, **plant_params)
     return float(plant.ctrl_coeffs().prod(dim=1).abs()[0])
 
 
-def run_design_checks(example: str, params: dict, *, dt: float | None = None, q: float = 1.0,
+def run_design_checks(example: str, params, *, dt: float | None = None, q: float = 1.0,
                       g_bar: float | None = None, t_end: float | None = None,
                       max_pole: float | None = None) -> DesignReport:
     """All design checks for ``example`` with resolved parameters ``params`` (spec names).
 
     Args:
         example: ``"example1"`` or ``"example2"`` (or a chain benchmark name).
-        params: resolved parameters (:func:`torch_adaptive.config.resolve`).
+        params: :class:`~torch_adaptive.parameters.Parameters`, or resolved spec names
+            (:func:`torch_adaptive.examples.resolve_config`); validated once, here.
         dt: the integration step (default: the example's).
         q: Q = q I in (76).
         g_bar: gbar' of (76) (default: |g'| of the nominal plant).
@@ -740,9 +771,10 @@ def run_design_checks(example: str, params: dict, *, dt: float | None = None, q:
     n = spec.order
     dt = spec.dt if dt is None else float(dt)
     t_end = spec.t_end if t_end is None else float(t_end)
-    gains = [float(params[f"k_{i}"]) for i in range(1, n + 1)]
-    u_m = max(abs(float(params["u_min"])), abs(float(params["u_max"])))
-    g_bar = control_coefficient_bound(spec.name, params) if g_bar is None else float(g_bar)
+    p = spec.parameters(params if isinstance(params, Parameters) else dict(params))  # validated once, here
+    gains = [float(k) for k in p.observer.gains]  # k_1..k_n (17)
+    u_m = _actuator_bound(p)
+    g_bar = control_coefficient_bound(spec.name, p) if g_bar is None else float(g_bar)
     observer = observer_polynomial_check(gains)
     if max_pole is None:
         fastest = max(abs(r) for r in observer.roots)
@@ -751,9 +783,9 @@ def run_design_checks(example: str, params: dict, *, dt: float | None = None, q:
         example=spec.name, params=params, dt=dt,
         observer=observer,
         lmi=riccati_lmi_check(gains, u_m, g_bar, q),
-        networks=network_table(n, params),
-        guidelines=guideline_table(n, params),
-        step_sizes=step_size_table(n, params, dt),
-        reference=reference_feasibility(spec.name, params, t_end),
+        networks=network_table(n, p),
+        guidelines=guideline_table(n, p),
+        step_sizes=step_size_table(n, p, dt),
+        reference=reference_feasibility(spec.name, p, t_end),
         feasible_gain=feasible_observer_gain(n, u_m, g_bar, max_pole=float(max_pole)),
     )

@@ -231,6 +231,36 @@ def resolve_config(example: str, config: dict | None, sets: dict) -> dict:
     return params
 
 
+def format_parameters(example: str | ExampleSpec, values: dict, overrides=()) -> str:
+    """Every parameter of ``values`` (spec names), grouped by its record, with the paper's symbol, equation
+    and meaning (:data:`~torch_adaptive.parameters.PARAMETERS`; the plant's from its ``parameter_roles``);
+    a name in ``overrides`` is marked with its default. The role tables of the experiment scripts."""
+    from .parameters import RECORD_TITLES, spec_index
+
+    spec = get_example(example)
+    defaults = spec.defaults()
+    index = spec_index(spec.order)
+    plant_class = spec.plant if isinstance(spec.plant, type) else None
+    plant_roles = getattr(plant_class, "parameter_roles", {})
+    groups: dict[str, list[tuple[str, str]]] = {f"Plant ({spec.name})": []}
+    for name in spec.plant_params:
+        symbol, meaning = plant_roles.get(name, ("", ""))
+        groups[f"Plant ({spec.name})"].append((name, f"{symbol}: {meaning}" if symbol else meaning))
+    for name, (info, step) in index.items():
+        symbol = info.symbol if step is None else info.symbol.replace("_i", f"_{step}", 1)  # k_i -> k_2
+        groups.setdefault(RECORD_TITLES[info.record], []).append((name, f"{symbol}: {info.meaning}  [{info.where}]"))
+    lines = []
+    for title, rows in groups.items():
+        rows = [(name, label) for name, label in rows if name in values]
+        if not rows:
+            continue
+        lines.append(title)
+        for name, label in rows:
+            note = f"   [override; default {defaults[name]!r}]" if name in overrides else ""
+            lines.append(f"  {name:9s} = {values[name]!s:8s} {label}{note}")
+    return "\n".join(lines)
+
+
 def record_for(variant: str | Design) -> tuple[str, ...]:
     """:data:`EXAMPLE_RECORD`, plus the second Nussbaum gain's signals where the design has them."""
     design = design_of(variant)

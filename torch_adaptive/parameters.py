@@ -52,6 +52,7 @@ class ParameterInfo:
         first: the first step of a family (1 or 2); None for one parameter.
         optional: None is allowed and means "the default" (``sigma_s1``: equal to sigma).
         default: the value a table that lacks the name gets (:data:`REQUIRED`: none, the name must be given).
+        meaning: what it is, in a few words (the role tables of the experiment scripts).
     """
 
     name: str
@@ -64,6 +65,7 @@ class ParameterInfo:
     first: int | None = None
     optional: bool = False
     default: Any = None
+    meaning: str = ""
 
     def names(self, order: int) -> tuple[str, ...]:
         """The spec names of this entry for order n (``C_1 .. C_n`` for a family)."""
@@ -72,61 +74,83 @@ class ParameterInfo:
         return tuple(self.name.replace("{i}", str(i)) for i in range(self.first, order + 1))
 
 
-def _p(name, record, attribute, symbol, where, rule="finite", **kw) -> ParameterInfo:
+def _p(name, record, attribute, symbol, where, rule="finite", **kw) -> ParameterInfo:  # one row of the table
     return ParameterInfo(name, record, attribute, symbol, where, rule, **kw)
 
 
 #: The one mapping: spec name <-> record attribute, with the paper's symbol, equation and the value's rule.
 PARAMETERS: tuple[ParameterInfo, ...] = (
     # the plant's initial state (its own parameters are declared by the plant class: ``nominal``)
-    _p("x0_{i}", "plant", "initial_state", "x_i(0)", "spec §11", first=1),
+    _p("x0_{i}", "plant", "initial_state", "x_i(0)", "spec §11", first=1, meaning="initial state of the plant"),
     # the NN observer (16)-(17)
-    _p("k_{i}", "observer", "gains", "k_i", "(16), (17): Hurwitz", "module", first=1),
-    _p("xhat0_{i}", "observer", "initial_estimate", "x̂_i(0)", "(16)", first=1),
-    _p("W_1_0", "observer", "w1_init", "Ŵ_1(0)", "(41)"),
-    _p("W_f_0", "observer", "wf_init", "Ŵ_i(0), i >= 2", "(52), (61), (72)"),
-    _p("W_H_0", "observer", "wh_init", "Ŵ_H(0)", "(73)"),
+    _p("k_{i}", "observer", "gains", "k_i", "(16), (17): Hurwitz", "module", first=1, meaning="observer gain"),
+    _p("xhat0_{i}", "observer", "initial_estimate", "Xhat_i(0)", "(16)", first=1,
+       meaning="initial estimate of the observer"),
+    _p("W_1_0", "observer", "w1_init", "W_1(0)", "(41)", meaning="initial weights of W_1"),
+    _p("W_f_0", "observer", "wf_init", "W_i(0), i >= 2", "(52), (61), (72)",
+       meaning="initial weights of W_i, i >= 2"),
+    _p("W_H_0", "observer", "wh_init", "W_H(0)", "(73)", meaning="initial weights of W_H (Hhat)"),
     # the RBF networks' grids and reference weight (spec §12)
-    _p("lo", "networks", "lo", "grid lower end", "spec §12", shared=True),
-    _p("hi", "networks", "hi", "grid upper end", "spec §12", shared=True),
-    _p("width", "networks", "width", "RBF width", "spec §12", "positive", shared=True),
-    _p("nodes", "networks", "nodes", "nodes per axis", "spec §12", "count", shared=True),
-    _p("nodes_S", "networks", "nodes_input", "nodes per axis of W_S", "(66), spec §12", "count", shared=True),
-    _p("W0", "networks", "weights_ref", "W^0", "(41): sigma-modification centre", shared=True),
+    _p("lo", "networks", "lo", "grid lower end", "spec §12", shared=True, meaning="lowest RBF centre, every input"),
+    _p("hi", "networks", "hi", "grid upper end", "spec §12", shared=True, meaning="highest RBF centre, every input"),
+    _p("width", "networks", "width", "RBF width", "spec §12", "positive", shared=True,
+       meaning="RBF width w of exp(-|Z - mu|^2 / w^2)"),
+    _p("nodes", "networks", "nodes", "nodes per axis", "spec §12", "count", shared=True,
+       meaning="RBF centres per input"),
+    _p("nodes_S", "networks", "nodes_input", "nodes per axis of W_S", "(66), spec §12", "count", shared=True,
+       meaning="RBF centres per input of S_S"),
+    _p("W0", "networks", "weights_ref", "W^0", "(41): sigma-modification centre", shared=True,
+       meaning="reference weights of the leak, every element"),
     # gains of the surfaces, filters, Nussbaum gain and adaptation laws
-    _p("C_{i}", "gains", "surface", "c_i", "(39), (51), (60), (71)", "positive", first=1),
-    _p("pi_{i}", "gains", "filter_time", "π_i", "(27)", "positive", first=2),
-    _p("K", "gains", "nussbaum_rate", "K", "(40)", "positive"),
-    _p("K_2", "gains", "nussbaum_rate_2", "K_2", "§8(c), (c2)", "positive"),
-    _p("sigma", "gains", "leak", "σ", "(41), (52), (72)-(74)", "nonnegative"),
-    _p("sigma_s1", "gains", "leak_step1", "σ of (42)", "(42), spec §12", "nonnegative", optional=True),
-    _p("gamma_s1", "gains", "adapt_step1", "γ_s1", "(42)", "nonnegative"),
-    _p("gamma_{i}", "gains", "adapt", "γ_i", "(41), (52), (61), (72)", "nonnegative", first=1),
-    _p("gamma_H", "gains", "adapt_input", "γ_H", "(73)", "nonnegative"),
-    _p("vartheta", "gains", "singular_eps", "ϑ", "(71)", "positive"),
-    _p("zeta0", "gains", "zeta0", "ζ(0)", "(40)"),
-    _p("W_s1_0", "gains", "w_step1_init", "Ŵ_s1(0)", "(42)"),
+    _p("C_{i}", "gains", "surface", "c_i", "(39), (51), (60), (71)", "positive", first=1,
+       meaning="surface gain of step i"),
+    _p("pi_{i}", "gains", "filter_time", "pi_i", "(27)", "positive", first=2, meaning="DSC filter time constant"),
+    _p("K", "gains", "nussbaum_rate", "K", "(40)", "positive",
+       meaning="Nussbaum tuning rate, zetadot = z_1 beta_1 / K"),
+    _p("K_2", "gains", "nussbaum_rate_2", "K_2", "§8(c), (c2)", "positive",
+       meaning="second Nussbaum rate (multi_nussbaum, nussbaum_last_step)"),
+    _p("sigma", "gains", "leak", "sigma", "(41), (52), (72)-(74)", "nonnegative",
+       meaning="sigma-modification (leak) of every law"),
+    _p("sigma_s1", "gains", "leak_step1", "sigma of (42)", "(42), spec §12", "nonnegative", optional=True,
+       meaning="leak of the W_s1 law alone (None: sigma)"),
+    _p("gamma_s1", "gains", "adapt_step1", "gamma_s1", "(42)", "nonnegative", meaning="adaptation rate of W_s1"),
+    _p("gamma_{i}", "gains", "adapt", "gamma_i", "(41), (52), (61), (72)", "nonnegative", first=1,
+       meaning="adaptation rate of W_i"),
+    _p("gamma_H", "gains", "adapt_input", "gamma_H", "(73)", "nonnegative", meaning="adaptation rate of W_H"),
+    _p("vartheta", "gains", "singular_eps", "vartheta", "(71)", "positive",
+       meaning="regularised inverse Hhat/(Hhat^2 + vartheta)"),
+    _p("zeta0", "gains", "zeta0", "zeta(0)", "(40)", meaning="initial Nussbaum argument"),
+    _p("W_s1_0", "gains", "w_step1_init", "W_s1(0)", "(42)", meaning="initial weights of W_s1"),
     # the compensators: delay (W_S, (66), (74)) and saturation (lambda, (63))
-    _p("gamma_S", "compensators", "adapt_delay", "γ_S", "(74)", "nonnegative"),
-    _p("W_S_0", "compensators", "w_delay_init", "Ŵ_S(0)", "(74)"),
-    _p("beta", "compensators", "sat_aux_decay", "β", "(63), (71)", "nonnegative"),
+    _p("gamma_S", "compensators", "adapt_delay", "gamma_S", "(74)", "nonnegative", meaning="adaptation rate of W_S"),
+    _p("W_S_0", "compensators", "w_delay_init", "W_S(0)", "(74)", meaning="initial weights of W_S"),
+    _p("beta", "compensators", "sat_aux_decay", "beta", "(63), (71)", "nonnegative", meaning="decay of lambda"),
     # the actuator and the input delay
-    _p("u_min", "actuator", "u_min", "u_min", "(2)", "module"),
-    _p("u_max", "actuator", "u_max", "u_max", "(2)", "module"),
-    _p("tau", "actuator", "delay", "τ", "(1)", "module"),
-    _p("u_pre", "actuator", "history", "u(t), t < 0", "spec §7", shared=True),
+    _p("u_min", "actuator", "u_min", "u_min", "(2)", "module", meaning="lower limit of sat"),
+    _p("u_max", "actuator", "u_max", "u_max", "(2)", "module", meaning="upper limit of sat"),
+    _p("tau", "actuator", "delay", "tau", "(1)", "module", meaning="input delay"),
+    _p("u_pre", "actuator", "history", "u(t), t < 0", "spec §7", shared=True, meaning="u(t) for t < 0"),
     # the delay-robust step 1 (docs/delay_robust_design.md; read only by the delay_robust designs)
-    _p("rho", "delay_robust", "prediction", "ρ (fraction of τ)", "docs/delay_robust_design.md",
-       "nonnegative", default=1.0),
-    _p("rho_r", "delay_robust", "preview", "ρ_r (fraction of τ)", "docs/delay_robust_design.md",
-       "nonnegative", default=1.0),
-    _p("c_0", "delay_robust", "gain_offset", "c_0", "docs/delay_robust_design.md",
-       "nonnegative", default=0.0),
-    _p("kappa", "delay_robust", "gain_bound", "κ", "docs/delay_robust_design.md",
-       "positive", default=1.0),
+    _p("rho", "delay_robust", "prediction", "rho (fraction of tau)", "docs/delay_robust_design.md", "nonnegative",
+       default=1.0, meaning="output lead, a fraction of tau"),
+    _p("rho_r", "delay_robust", "preview", "rho_r (fraction of tau)", "docs/delay_robust_design.md", "nonnegative",
+       default=1.0, meaning="reference preview, a fraction of tau"),
+    _p("c_0", "delay_robust", "gain_offset", "c_0", "docs/delay_robust_design.md", "nonnegative", default=0.0,
+       meaning="offset of the step-1 gain (5 in (39))"),
+    _p("kappa", "delay_robust", "gain_bound", "kappa", "docs/delay_robust_design.md", "positive", default=1.0,
+       meaning="bound of the outer gain: abs(Nbar)(C_1 + c_0) <= kappa / tau"),
 )
 
 RECORDS = ("plant", "observer", "networks", "gains", "compensators", "actuator", "delay_robust")
+RECORD_TITLES = {  # record -> the heading of its group in a printed parameter table
+    "plant": "Initial state",
+    "observer": "Observer (16)-(17)",
+    "networks": "RBF networks (8), spec §12",
+    "gains": "Controller (26)-(40) and adaptation laws (41)-(42), (71)-(73)",
+    "compensators": "Delay compensation (66), (74) and auxiliary system (63)",
+    "actuator": "Actuator and delay (1)-(2)",
+    "delay_robust": "Delay-robust step 1 (docs/delay_robust_design.md; the delay_robust designs only)",
+}
 
 
 def spec_index(order: int) -> dict[str, tuple[ParameterInfo, int | None]]:
@@ -148,7 +172,7 @@ def roles(order: int = 2) -> list[dict]:
     """The mapping as rows (spec name, record, attribute, symbol, equation, rule): the role tables of the
     experiment scripts and the docs."""
     return [dict(name=name, record=info.record, attribute=info.attribute, symbol=info.symbol, where=info.where,
-                 rule=info.rule) for name, (info, _) in spec_index(order).items()]
+                 rule=info.rule, meaning=info.meaning) for name, (info, _) in spec_index(order).items()]
 
 
 def did_you_mean(name: str, choices: Iterable[str]) -> str:

@@ -145,6 +145,13 @@ class Example1Plant(StrictFeedbackPlant):
     order = 2
     parameter_names = ("g1", "b2", "a2", "d1_amp", "d2_amp")
     nominal = dict(g1=0.3, b2=7.0, a2=15.0, d1_amp=0.2, d2_amp=0.1)
+    parameter_roles = {  # name -> (symbol in (89), meaning): the role tables of the experiment scripts
+        "g1": ("g_1", "virtual control coefficient, unknown sign"),
+        "b2": ("b_2", "G_2(x) = b_2 / (a_2 + tanh(1 + x_1)): its sign is the control direction"),
+        "a2": ("a_2", "denominator constant of G_2"),
+        "d1_amp": ("d_1", "amplitude of d_1(t) = d1_amp sin(t/3)"),
+        "d2_amp": ("d_2", "amplitude of d_2(t) = -d2_amp cos(t/6)"),
+    }
     parameter_bounds = {
         "g1": ("!= 0", "the control coefficient g_1 of (1)"),
         "b2": ("!= 0", "G_2 = b2/(a2 + tanh(1 + x1)) must not vanish"),
@@ -181,6 +188,15 @@ class CSTRPlant(StrictFeedbackPlant):
     parameter_names = ("V1", "V2", "Fi", "F1", "F2", "kr1", "kr2", "d2", "d1_step", "t_step")
     nominal = dict(V1=25.0, V2=25.0, Fi=10.0, F1=10.0, F2=10.0, kr1=0.428, kr2=0.454, d2=6.0,
                    d1_step=5.0, t_step=20.0)
+    parameter_roles = {  # name -> (symbol in (100)-(102), Table 1, meaning)
+        "V1": ("V_1", "volume of reactor 1 (L)"), "V2": ("V_2", "volume of reactor 2 (L)"),
+        "Fi": ("F_i", "feed flow (L/min): G_2 = F_i/V_1"), "F1": ("F_1", "flow 1 -> 2 (L/min): g_1 = F_1/V_2"),
+        "F2": ("F_2", "outlet flow (L/min)"),
+        "kr1": ("k_r1", "reaction coefficient, reactor 1 (L/(mol min)), order 2"),
+        "kr2": ("k_r2", "reaction coefficient, reactor 2 (L/(mol min)), order 2"),
+        "d2": ("d_2", "constant inlet mole flow into reactor 1 (mol/min)"),
+        "d1_step": ("d_1", "load step (102) into reactor 2 (mol/min)"), "t_step": ("", "time of the load step (min)"),
+    }
     parameter_bounds = {
         "V1": ("> 0", "a reactor volume"),
         "V2": ("> 0", "a reactor volume"),
@@ -224,6 +240,8 @@ class ChainBenchmarkPlant(StrictFeedbackPlant):
 
     parameter_names = ("g", "b", "a", "dist")
     nominal = dict(g=1.0, b=1.0, a=0.5, dist=0.05)
+    parameter_roles = {"g": ("g", "coupling of the chain"), "b": ("b", "G_n = b (1 + 0.3 sin^2 x_1)"),
+                       "a": ("a", "damping"), "dist": ("", "disturbance amplitude")}
     parameter_bounds = {
         "g": ("!= 0", "the coupling g of the chain"),
         "b": ("!= 0", "G_n = b (1 + 0.3 sin^2 x_1) must not vanish"),

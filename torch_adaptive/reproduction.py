@@ -165,7 +165,10 @@ def run_example1(*, T: float, dt: float, transient: float, progress: bool):
 
 def _example2_mechanism(frame, params: dict, T: float) -> dict:
     """Numbers behind the slow start and the offset, from the nominal run's recorded series."""
-    u_min = float(params["u_min"])
+    from .examples import get_example
+
+    record = get_example("example2").parameters(params)
+    u_min = float(record.actuator.u_min)
     t_sign = _first_time(frame, frame["nussbaum"] < 0)
     early = frame["t"] < (t_sign if not math.isnan(t_sign) else T)
     zeta_T = float(frame["zeta"].iloc[-1])
@@ -174,10 +177,11 @@ def _example2_mechanism(frame, params: dict, T: float) -> dict:
         "y_min": float(frame["y"].min()), "t_y_min": float(frame["t"][frame["y"].idxmin()]),
         "t_N_negative": t_sign,
         "frac_u_at_lower_limit_before": float((frame["u"][early] <= u_min + 1e-12).mean()),
-        "zeta_T": zeta_T, "N_T": n_T, "p_gain": abs(n_T) * (float(params["C_1"]) + 5.0),
+        "zeta_T": zeta_T, "N_T": n_T,
+        "p_gain": abs(n_T) * (float(record.gains.surface[0]) + 5.0),  # abs(N) (C_1 + 5), (39)
         "y_T": float(frame["y"].iloc[-1]), "xhat2_T": float(frame["xhat2"].iloc[-1]),
         "x2_T": float(frame["x2"].iloc[-1]), "h_hat_T": float(frame["h_hat"].iloc[-1]),
-        "leak_time_constant": 1.0 / float(params["sigma"]),
+        "leak_time_constant": 1.0 / float(record.gains.leak),  # 1 / sigma
     }
     if T > 20.0:
         out["y_before_step"] = _value_at(frame, "y", 19.95)
@@ -269,10 +273,11 @@ def write_reproduction_report(out_dir: Path, *, quick: bool = False, progress: b
 
     # ------------------------------------------------------------------ figures and tables
     rel = lambda p: Path(p).relative_to(out_dir).as_posix()  # noqa: E731
-    figs2 = report.write_example_figures(nominal2, fig_dir, "example2", u_min=float(params2["u_min"]),
-                                         u_max=float(params2["u_max"]))
-    figs1 = report.write_example_figures(frame1, fig_dir, "example1", u_min=float(params1["u_min"]),
-                                         u_max=float(params1["u_max"]))
+    record2, record1 = ex2.parameters(params2), ex1.parameters(params1)  # the typed records of both runs
+    figs2 = report.write_example_figures(nominal2, fig_dir, "example2", u_min=float(record2.actuator.u_min),
+                                         u_max=float(record2.actuator.u_max))
+    figs1 = report.write_example_figures(frame1, fig_dir, "example1", u_min=float(record1.actuator.u_min),
+                                         u_max=float(record1.actuator.u_max))
     compare_fig = report.plot_comparison(frames2, fig_dir / "example2_offset_comparison.png",
                                          time_label="t (min)", y_label="C_A2 (mol/L)",
                                          title="Example 2: nominal run against one-parameter changes")
@@ -401,14 +406,15 @@ def write_reproduction_report(out_dir: Path, *, quick: bool = False, progress: b
         state_now = (f"at t = {T2:g}, zeta = {mech['zeta_T']:.3f}, N(zeta) = {mech['N_T']:.3f}, so the loop "
                      "gain "
                      f"|N(zeta)| (C_1 + 5) = {mech['p_gain']:.1f} (spec: N(2.13) = -2.39, ~29)")
-    add(f"After the Nussbaum phase, alpha_1 = N(zeta) beta_1 with zeta nearly frozen (K = {params2['K']:g}) "
-        "acts as "
+    add("After the Nussbaum phase, alpha_1 = N(zeta) beta_1 with zeta nearly frozen "
+        f"(K = {record2.gains.nussbaum_rate:g}) acts as "
         f"a proportional controller: {state_now}. A P-type loop holds the plant only with a "
         "nonzero error. The only integrator in the tracking path, W_s1 (W_s1dot = gamma_s1 z_1 S_s1 - sigma "
-        f"(W_s1 - W^0)), is made leaky by sigma = {params2['sigma']:g} (time constant 1/sigma = "
+        f"(W_s1 - W^0)), is made leaky by sigma = {record2.gains.leak:g} (time constant 1/sigma = "
         f"{mech['leak_time_constant']:.2f} min), so it cannot integrate the offset away. Separately, "
         "sigma/gamma = "
-        f"{params2['sigma'] / params2['gamma_1']:.0f}-{params2['sigma'] / params2['gamma_H']:.0f} keeps "
+        f"{record2.gains.leak / record2.gains.adapt[0]:.0f}-{record2.gains.leak / record2.gains.adapt_input:.0f} "
+        "keeps "
         f"every weight near W^0: the networks barely learn and the observer stays biased (Xhat_2 = "
         f"{mech['xhat2_T']:.2f} against C_A1 = {mech['x2_T']:.2f} at t = {T2:g}; Hhat = "
         f"{mech['h_hat_T']:.2f} "

@@ -323,9 +323,9 @@ def _claim_inequality_76(out: Path) -> list[str]:
     verdicts = []
     lines = []
     for example in ("example1", "example2"):
-        params = get_example(example).defaults()
-        k = (float(params["k_1"]), float(params["k_2"]))
-        u_m = max(abs(float(params["u_min"])), abs(float(params["u_max"])))
+        params = get_example(example).parameters()
+        k = tuple(float(gain) for gain in params.observer.gains)  # (k_1, k_2), (17)
+        u_m = max(abs(float(params.actuator.u_min)), abs(float(params.actuator.u_max)))  # R2
         g_bar = control_coefficient_bound(example, params)
         paper = riccati_lmi_check(k, u_m, g_bar)
         holds = paper.hinf_norm_q0 < 1

@@ -120,8 +120,9 @@ class SweepSetup:
                     raise ValueError(f"dt {dt:g}: must divide {what} = {value:g} ({self.example})")
             if not _divides(dt, self.record_every):
                 raise ValueError(f"record_every {self.record_every:g}: must be a multiple of dt {dt:g}")
-        if max(self.dts) > spec.params["tau"] / 2 * (1 + 1e-9):
-            raise ValueError(f"dt {max(self.dts):g}: above tau/2 = {spec.params['tau'] / 2:g} ({self.example})")
+        tau = float(spec.parameters().actuator.delay)
+        if max(self.dts) > tau / 2 * (1 + 1e-9):
+            raise ValueError(f"dt {max(self.dts):g}: above tau/2 = {tau / 2:g} ({self.example})")
 
 
 def _divides(dt: float, value: float) -> bool:

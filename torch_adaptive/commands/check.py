@@ -162,10 +162,13 @@ def _indent(text: str, prefix: str = "  ") -> str:
     return "\n".join(prefix + line for line in text.splitlines())
 
 
-def check_limits(params: dict) -> None:
+def check_limits(actuator) -> None:
     """The inputs every design needs, checked as ``simulate`` checks them: the actuator range (2) (u_min <
     u_max) and the input delay (tau > 0). What the design checks judge (gains, guidelines) is reported, not
     refused.
+
+    Args:
+        actuator: the :class:`~torch_adaptive.parameters.ActuatorParameters` of the run.
 
     Raises:
         ValueError: naming the parameter.
@@ -175,17 +178,19 @@ def check_limits(params: dict) -> None:
     from ..actuator import as_limits
     from ..delay import ConstantDelay
 
-    as_limits(params["u_min"], params["u_max"], 1, torch.float64)
-    ConstantDelay(params["tau"], 1, torch.float64)
+    as_limits(actuator.u_min, actuator.u_max, 1, torch.float64)  # (2)
+    ConstantDelay(actuator.delay, 1, torch.float64)  # tau > 0
 
 
 def run(args: argparse.Namespace) -> int:
     """Resolve the parameters, run the checks, print them."""
     from ..design_checks import run_design_checks
+    from ..examples import get_example
 
     setup = resolve_run(args)
-    check_limits(setup.params)
-    report = run_design_checks(setup.example, setup.params, dt=setup.dt, q=args.q, g_bar=args.g_bar,
+    params = get_example(setup.example).parameters(setup.params)  # validated once, here
+    check_limits(params.actuator)
+    report = run_design_checks(setup.example, params, dt=setup.dt, q=args.q, g_bar=args.g_bar,
                                max_pole=getattr(args, "max_pole", None))
     print(format_report(report))
     if getattr(args, "strict", False) and not report.passed:

@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
 
     path = recorded_path(setup.config) or "auto"
 
-    from ..examples import build_example, record_for
+    from ..examples import build_example, get_example, record_for
 
     system = build_example(setup.example, setup.variant, batch=setup.plants, overrides=setup.params)
     if path == "compiled" and not system.compilable:
@@ -127,8 +127,9 @@ def run(args: argparse.Namespace) -> int:
                    accuracy=setup.step.describe() if setup.step is not None else None)
     figures = {}
     if getattr(args, "figures", True):
-        figures = report.write_example_figures(frame, out, setup.example, u_min=float(setup.params["u_min"]),
-                                               u_max=float(setup.params["u_max"]))
+        actuator = get_example(setup.example).parameters(setup.params).actuator
+        figures = report.write_example_figures(frame, out, setup.example, u_min=float(actuator.u_min),
+                                               u_max=float(actuator.u_max))
     wall = result.info.get("wall_s", float("nan"))
     print(f"{setup.example} / {setup.variant}: {setup.plants} plant(s), T = {setup.T:g}, dt = {setup.dt:g} "
           f"({setup.steps} steps) in {wall:.1f} s; metrics after {transient_note}")
@@ -148,6 +149,10 @@ def run_layout(setup: RunSetup, path: str) -> dict:
     """The run's configuration for config.toml and the manifest: ``setup.layout()`` with the numbers it leaves
     out, ``[run] transient`` (T_tr) and ``[run] path`` (the simulator path taken: fused and compiled differ in
     the last bits), so that ``simulate --config`` reproduces the metrics bit for bit."""
+    from ..parameters import RunSettings
+
     layout = setup.layout()
-    layout["run"] = {**layout["run"], "transient": float(setup.transient), "path": str(path)}
+    run = RunSettings(T=setup.T, dt=setup.dt, transient=float(setup.transient), record_every=setup.record_every,
+                      plants=setup.plants, path=str(path))  # checked: whole steps, a multiple of dt, T_tr >= 0
+    layout["run"] = run.table()
     return layout

@@ -148,7 +148,8 @@ def plan_margins(example: str, out_dir, *, variants=("proposed",), grid: MarginG
     run = run or default_run(example)
     base = dict(base or {})
     nominal = resolve_parameters(get_example(example), base)
-    u_min, u_max = float(nominal["u_min"]), float(nominal["u_max"])
+    actuator = get_example(example).parameters(nominal).actuator
+    u_min, u_max = float(actuator.u_min), float(actuator.u_max)
     symmetric = u_min == -u_max
     if not symmetric and any(u <= u_min for u in grid.u_limits):
         raise ValueError(f"--u-max {list(grid.u_limits)}: every limit must exceed {example}'s u_min = {u_min:g}")
