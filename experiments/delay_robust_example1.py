@@ -83,7 +83,7 @@ def search(name: str, n: int, seed: int, dt: float):
     nominal = resolve_parameters(EXAMPLE1)
     table = draw_candidates("proposed", n, seed, nominal)  # the shared draws (same columns for both designs)
     extras = None
-    if design_of(name).outer == "delay_robust":
+    if design_of(name).outer.name == "delay_robust":
         extras = new_parameter_draws(n, seed)
         for key, values in extras.items():
             table[key] = values

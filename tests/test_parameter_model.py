@@ -123,7 +123,7 @@ def test_declared_states_signals_and_compilability_match_the_modules(variant):
     design = design_of(variant)
     loop = build_example("example2", variant, batch=1)
     states = {name for name, _ in loop.state_layout()}
-    declared = {name.replace("{i>=2}", "2").replace("{i}", "1") for name in design.states}
+    declared = set(design.states(2))
     assert declared <= states, declared - states
     assert ("x_hat" in design.signals) == ("x_hat" in states)
     assert ("lambda" in design.signals) == ("sat_aux" in states)
@@ -179,3 +179,63 @@ def test_a_design_reads_what_its_parts_declare_and_nothing_else(variant):
 @pytest.mark.parametrize("variant", list(DESIGNS))
 def test_the_search_space_of_a_design_is_what_it_reads(variant):
     assert set(design_parameters(variant)) <= set(design_of(variant).reads(2))
+
+
+# ------------------------------------------------------------------------------------------------ review findings
+@pytest.mark.parametrize("table, match", [
+    ({"width": [2.0]}, r"^\[parameters\] width: expected a number"),  # a TOML array: was a traceback
+    ({"u_max": [20.0]}, r"^\[parameters\] u_max: expected a number"),  # was found after the whole run
+    ({"C_1": [2.0, 3.0]}, r"^\[parameters\] C_1: expected a number"),  # per-plant values are the API's
+    ({"K": 10**400}, r"^\[parameters\] K: expected a number"),  # OverflowError: was a traceback
+])
+def test_a_file_value_must_be_one_number(table, match):
+    with pytest.raises(ValueError, match=match):
+        resolve_config("example2", {"parameters": table}, {})
+
+
+def test_the_api_takes_a_one_element_list_for_a_shared_parameter():
+    loop = build_example("example2", overrides={"width": [6.0]})
+    reference = build_example("example2")
+    y = torch.tensor([[0.3]], dtype=torch.float64)
+    assert torch.equal(loop.controller.step1_net.regressor.basis(y), reference.controller.step1_net.regressor.basis(y))
+
+
+def test_a_design_gets_back_the_parts_its_structure_has():
+    import dataclasses as dc
+
+    design = dc.replace(design_of("multi_nussbaum"), structure="observer")
+    assert design.residual is not None and design.ch_form is not None and design.observer is not None
+    build_example("example2", design)  # builds: the compensator's parts are back
+    with pytest.raises(ValueError, match=r"^residual: the design with delay_comp='none' has no residual part"):
+        Design(delay_comp="none", residual="exact")
+    with pytest.raises(ValueError, match=r"^freeze: the design with multi_nussbaum has no freeze part"):
+        Design(structure="multi_nussbaum", freeze="saturated")
+
+
+def test_parameters_of_another_example_are_refused_before_building():
+    with pytest.raises(ValueError, match=r"^overrides: Parameters of order 3"):
+        build_example("example1", overrides=get_example("chain3").parameters())
+    with pytest.raises(ValueError, match=r"^overrides: Parameters of order 2 with plant parameters \['F1'"):
+        build_example("example1", overrides=get_example("example2").parameters())
+
+
+def test_the_design_tables_refuse_a_misspelt_spec_name():
+    from torch_adaptive.design_checks import guideline_table
+
+    table = dict(get_example("example2").defaults(), sigam=1.0)
+    with pytest.raises(ValueError, match=r"^sigam: unknown parameter \(did you mean sigma\?\)"):
+        guideline_table(2, table)
+
+
+def test_the_delay_robust_experiment_draws_its_new_parameters():
+    """experiments/delay_robust_example1.py compared a Part with a string and stopped drawing rho and kappa."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "delay_robust_example1.py"
+    spec = importlib.util.spec_from_file_location("delay_robust_example1", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert design_of("delay_robust").outer.name == "delay_robust"
+    frame, _ = module.search("delay_robust", 3, 0, 0.05)
+    assert {"kappa", "rho"} <= set(frame.columns)

@@ -45,6 +45,7 @@ gbar'^2 (4 + 3 u_m) = 10.24 >= 4, infeasible for every gain.
 
 from __future__ import annotations
 
+import difflib
 import math
 from dataclasses import dataclass, field
 
@@ -488,7 +489,12 @@ def as_parameters(order: int, params) -> Parameters:
     if isinstance(params, Parameters):
         return params
     index = spec_index(order)
-    return Parameters.from_spec(params, order, [name for name in params if name not in index])
+    others = [name for name in params if name not in index]  # the plant's own names
+    for name in others:
+        close = difflib.get_close_matches(name, list(index), n=1, cutoff=0.8)
+        if close:  # sigam: a typo of a spec name, not a plant's parameter
+            raise ValueError(f"{name}: unknown parameter (did you mean {close[0]}?)")
+    return Parameters.from_spec(params, order, others)
 
 
 def _actuator_bound(p: Parameters) -> float:

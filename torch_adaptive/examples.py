@@ -298,14 +298,20 @@ def build_example(example: str | ExampleSpec, variant: str | Design = "proposed"
 
 def build_loop(spec: ExampleSpec, design: Design, params: Parameters, batch: int,
                dtype: torch.dtype = torch.float64) -> ClosedLoop:
-    """Plant, controller, reference and delay of an example from validated parameters."""
+    """Plant, controller, reference and delay of an example from validated parameters.
+
+    Raises:
+        ValueError: if ``params`` are not of this example (another order, another plant's parameters).
+    """
     n = spec.order
+    if params.order != n or set(params.plant.own) != set(spec.plant_params):
+        raise ValueError(f"overrides: Parameters of order {params.order} with plant parameters "
+                         f"{sorted(params.plant.own)}, not those of {spec.name} (n = {n}, "
+                         f"{sorted(spec.plant_params)})")
     plant_params = {name: per_plant(value, batch, dtype, name) for name, value in params.plant.own.items()}
     x0 = torch.stack([per_plant(value, batch, dtype, f"x0_{i + 1}")
                       for i, value in enumerate(params.plant.initial_state)], dim=1)  # (B, n)
     plant = spec.plant(batch, x0, dtype, **plant_params)
-    if params.order != n:
-        raise ValueError(f"params: parameters of order {params.order} for {spec.name} (n = {n})")
     controller = build_controller(design, params, batch, dtype)
     delay = ConstantDelay(per_plant(params.actuator.delay, batch, dtype, "tau"), batch, dtype)
     return ClosedLoop(plant, controller, spec.reference(), delay, history=float(params.actuator.history))

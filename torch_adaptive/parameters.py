@@ -205,7 +205,7 @@ def _numeric(value, label: str, expected: str, error: type[Exception] = TypeErro
         raise error(f"{label}: expected {expected}, got {value!r} ({type(value).__name__})")
     try:
         return torch.as_tensor(value, dtype=torch.float64)  # float64: W0 = 0.08 is not a float32
-    except (TypeError, ValueError, RuntimeError) as err:
+    except (TypeError, ValueError, RuntimeError, OverflowError) as err:
         raise error(f"{label}: expected {expected}, got {value!r} ({err})") from None
 
 
@@ -235,6 +235,8 @@ def check_value(name: str, value, info: ParameterInfo | None, source: str = "") 
     tensor = _numeric(value, label, expected, ValueError if source else TypeError)  # a file's value: a usage error
     if shared and tensor.numel() != 1:
         raise ValueError(f"{label}: a grid or reference-weight parameter must be one scalar for all plants")
+    if source and tensor.ndim != 0:  # a file or a flag gives one number; per-plant values are the API's
+        raise ValueError(f"{label}: expected {expected}, got {value!r}")
     if tensor.ndim > 1:
         raise ValueError(f"{label}: expected a scalar or a (B,) tensor, got shape {tuple(tensor.shape)}")
     if not bool(tensor.isfinite().all()):
@@ -250,9 +252,11 @@ def check_value(name: str, value, info: ParameterInfo | None, source: str = "") 
         if not bool(ok.all()):
             raise ValueError(f"{label}: expected {'> 0' if rule == 'positive' else '>= 0'}, got "
                              f"{tensor.flatten()[:4].tolist()}")
-    if source and isinstance(value, numbers.Real):
-        return float(value)  # a file's or --set's number: K = 45 in TOML is the gain 45.0
-    return value  # the API's value as given (a float, an int, a (B,) tensor)
+    if source:
+        return float(tensor)  # a file's or --set's number: K = 45 in TOML is the gain 45.0
+    if shared and not isinstance(value, numbers.Real):
+        return float(tensor)  # one value for all plants: width=[2.0] or a 0-d tensor is the number
+    return value  # the API's value as given (a float, an int, a (B,) tensor or sequence)
 
 
 # ------------------------------------------------------------------------------------------------ the records

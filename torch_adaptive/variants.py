@@ -103,15 +103,21 @@ class Part:
 
     def read_names(self, order: int) -> tuple[str, ...]:
         """:attr:`reads` expanded for order n (``C_{i}`` -> C_1..C_n, ``gamma_{i>=2}`` -> gamma_2..gamma_n)."""
-        out: list[str] = []
-        for pattern in self.reads:
-            if "{i" not in pattern:
-                out.append(pattern)
-                continue
-            stem, _, rest = pattern.partition("{i")
-            first = int(rest[2:-1]) if rest.startswith(">=") else 1
-            out.extend(f"{stem}{i}" for i in range(first, order + 1))
-        return tuple(out)
+        return _expand(self.reads, order)
+
+
+def _expand(patterns: tuple[str, ...], order: int) -> tuple[str, ...]:
+    """Names with a step pattern, ``{i}`` (1..n) or ``{i>=k}`` (k..n), expanded for order n."""
+    out: list[str] = []
+    for pattern in patterns:
+        if "{i" not in pattern:
+            out.append(pattern)
+            continue
+        stem, _, rest = pattern.partition("{i")
+        bound, _, suffix = rest.partition("}")
+        first = int(bound[2:]) if bound.startswith(">=") else 1
+        out.extend(f"{stem}{i}{suffix}" for i in range(first, order + 1))
+    return tuple(out)
 
 
 # ------------------------------------------------------------------------------------------------ builders
@@ -239,7 +245,7 @@ def _register(*parts: Part) -> None:
 
 
 _register(
-    Part("structure", "observer", _observer_structure, states=("zeta", "w_step1", "w_input_gain"),
+    Part("structure", "observer", _observer_structure, states=("zeta", "w_step1"),
          reads=("K", "C_{i}", "sigma", "sigma_s1", "gamma_s1", "gamma_{i}", "gamma_H", "zeta0", "W_s1_0", *GRID),
          signals=CORE_SIGNALS, about="observer-based DSC with one Nussbaum gain, (26)-(74)"),
     Part("structure", "multi_nussbaum", _multi_nussbaum, states=("zetas", "w_step1", "w_sf_{i>=2}"),
@@ -345,14 +351,25 @@ class Design:
     orders: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
-        multi = (self.structure.name if isinstance(self.structure, Part) else self.structure) == "multi_nussbaum"
-        integral = (self.delay_comp.name if isinstance(self.delay_comp, Part) else self.delay_comp) == "integral"
+        def name_of(value) -> str | None:
+            return value.name if isinstance(value, Part) else value
+
+        structure = name_of(self.structure) or _DEFAULT_PARTS["structure"]
+        multi = structure == "multi_nussbaum"
+        integral = (name_of(self.delay_comp) or _DEFAULT_PARTS["delay_comp"]) == "integral"
         for role in ROLES:
             value = getattr(self, role)
             absent = (multi and role in OBSERVER_ROLES) or (role in INTEGRAL_ROLES and (multi or not integral))
-            if value is None and not absent:
+            if absent:
+                if value is not None and name_of(value) != _DEFAULT_PARTS[role]:
+                    owner = "multi_nussbaum" if multi else f"delay_comp={name_of(self.delay_comp)!r}"
+                    raise ValueError(f"{role}: the design with {owner} has no {role} part, got "
+                                     f"{name_of(value)!r}")
+                object.__setattr__(self, role, None)
+                continue
+            if value is None:
                 value = _DEFAULT_PARTS[role]  # a role this structure has: its default part
-            object.__setattr__(self, role, None if absent else part(role, value))
+            object.__setattr__(self, role, part(role, value))
         if self.freeze is not None and self.freeze.name != "none" and self.outer.name != "delay_robust":
             raise ValueError("freeze: a Nussbaum tuning rule needs outer='delay_robust'")
         object.__setattr__(self, "forced", MappingProxyType(dict(self.forced)))
@@ -371,9 +388,9 @@ class Design:
     def signals(self) -> frozenset[str]:
         return frozenset(s for p in self.parts for s in p.signals)
 
-    @property
-    def states(self) -> tuple[str, ...]:
-        return tuple(s for p in self.parts for s in p.states)
+    def states(self, order: int) -> tuple[str, ...]:
+        """The integrated states the parts add, for order n (``w_obs_{i}`` -> w_obs_1..w_obs_n)."""
+        return tuple(dict.fromkeys(s for p in self.parts for s in _expand(p.states, order)))
 
     @property
     def compilable(self) -> bool:

@@ -529,8 +529,12 @@ class SweepOutcome:
 
 
 def _cost(task: ChunkTask) -> float:
-    """A rough relative cost, to start the longest chunks first (no_dsc costs ~8x a step)."""
-    per_step = 8.0 if task.variant == "no_dsc" else 1.0
+    """A rough relative cost, to start the longest chunks first (a design that cannot be compiled, no_dsc's
+    nested forward-mode AD, costs ~8x a step)."""
+    from ..variants import DESIGNS
+
+    design = DESIGNS.get(task.variant)
+    per_step = 8.0 if design is not None and not design.compilable else 1.0
     return task.run.steps * per_step * (1.0 + task.size / 128)
 
 
