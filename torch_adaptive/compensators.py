@@ -82,14 +82,14 @@ class ExactResidual(nn.Module):
 class AdaptedInputGainTerm(nn.Module):
     """The delay term of C_H as the paper adapts it: (Wdot_H^T S_H) I, eq. (64)."""
 
-    def forward(self, dw_input_gain: Tensor, basis_input_gain: Tensor, h_hat: Tensor, integral: Tensor) -> Tensor:
+    def term(self, dw_input_gain: Tensor, basis_input_gain: Tensor, h_hat: Tensor, integral: Tensor) -> Tensor:
         return (dw_input_gain * basis_input_gain).sum(-1) * integral  # (64)
 
 
 class LiteralInputGainTerm(nn.Module):
     """Variant ``CH_hatI`` (§8(f6)): the delay term of C_H read literally from (91), Hhat I."""
 
-    def forward(self, dw_input_gain: Tensor, basis_input_gain: Tensor, h_hat: Tensor, integral: Tensor) -> Tensor:
+    def term(self, dw_input_gain: Tensor, basis_input_gain: Tensor, h_hat: Tensor, integral: Tensor) -> Tensor:
         return h_hat * integral  # (91)
 
 
@@ -119,7 +119,7 @@ class IntegralDelayCompensator(StatefulModule):
         return h_hat * integral  # + Hhat I in z_n (26)
 
     def ch_term(self, dw_input_gain: Tensor, basis_input_gain: Tensor, h_hat: Tensor, integral: Tensor) -> Tensor:
-        return self.ch_form(dw_input_gain, basis_input_gain, h_hat, integral)  # (64) / (91)
+        return self.ch_form.term(dw_input_gain, basis_input_gain, h_hat, integral)  # (64) / (91)
 
     def predictor_rate(self, taudot: Tensor, u_delayed: Tensor) -> Tensor:
         return taudot * u_delayed  # the taudot u(t - tau) term of (71)

@@ -63,7 +63,7 @@ class SurfaceCrossTerm(nn.Module):
 
     orders = None  # every n (for n >= 3 the last step couples to z_(n-1), (71), whatever the part)
 
-    def forward(self, z1: Tensor, z_n: Tensor) -> Tensor:
+    def term(self, z1: Tensor, z_n: Tensor) -> Tensor:  # a method, not forward: no Module.__call__ in the step
         return z1  # (91)
 
 
@@ -72,7 +72,7 @@ class SquaredSurfaceCrossTerm(nn.Module):
 
     orders = (2,)
 
-    def forward(self, z1: Tensor, z_n: Tensor) -> Tensor:
+    def term(self, z1: Tensor, z_n: Tensor) -> Tensor:
         return z1**2 * z_n  # R9
 
 
@@ -104,7 +104,7 @@ class ObserverDSCController(StatefulModule):
         super().__init__()
         cross_term = SurfaceCrossTerm() if cross_term is None else cross_term
         if not isinstance(cross_term, nn.Module):
-            raise TypeError(f"cross_term: expected a module (z_1, z_n) -> c_prev such as SurfaceCrossTerm, got "
+            raise TypeError(f"cross_term: expected a module with term(z_1, z_n) -> c_prev (SurfaceCrossTerm), got "
                             f"{type(cross_term).__name__}")
         orders = getattr(cross_term, "orders", None)  # the orders the part is defined for (None: any)
         if orders is not None and order not in orders:
@@ -207,7 +207,7 @@ class ObserverDSCController(StatefulModule):
         if n >= 3:
             c_prev = ctx.z[n - 1]  # (71)
         else:
-            c_prev = self.cross_term(z1, z_n)  # (91) / R9 (variant f4)
+            c_prev = self.cross_term.term(z1, z_n)  # (91) / R9 (variant f4)
         x_hat_dot = self.observer.derivative(y, x_hat, obs, m.u_delayed)  # (16)
         residual, basis_s = self.delay_comp.residual_term(y, obs, s["w_input_gain"], x_hat_dot, h_hat,
                                                           integral, s)  # (66)
