@@ -1,6 +1,6 @@
 """A delay-robust design for Example 1, eq. (89): tuned against the paper's design with the same budget.
 
-Design: docs/delay_robust_design.md (variant ``delay_robust``, :mod:`torch_adaptive.delay_robust`); the
+Design: docs/delay_robust_design.md (variant ``delay_robust``, :mod:`torch_adaptive.control._delay_robust`); the
 paper's design is ``proposed`` (spec §4-§6). Notation as in the paper and the spec.
 
 Protocol (spec §12 "Tuned comparison", issue 10 item 2):
@@ -8,7 +8,7 @@ Protocol (spec §12 "Tuned comparison", issue 10 item 2):
 1. Search: N candidate sets per design, one batched run each on the nominal plant (T = 20 s, T_tr = 5 s).
    Candidate 0 is the example's set (spec §11.1) with, for ``delay_robust``, the defaults of its new
    parameters. The parameters both designs have (K, C_1, C_2, pi_2, sigma, the gammas, beta, vartheta)
-   take *identical* draws (the scrambled Sobol sample of :mod:`torch_adaptive.studies.tuning`, same seed,
+   take *identical* draws (the scrambled Sobol sample of :mod:`torch_adaptive.studies._tuning`, same seed,
    log-uniform over its SEARCH_SPACE); the new parameters (kappa log-uniform in [0.1, 10], rho uniform in
    [0, 1]) come from a second Sobol stream. Score: rms_z1 after 5 s among bounded runs.
 2. Population: the best set of each design on the Example 1 population (64 plants, seed 0: random signs of
@@ -33,12 +33,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from torch_adaptive.examples import EXAMPLE1, build_example, resolve_parameters
-from torch_adaptive.simulate import simulate
-from torch_adaptive.studies.population import sample_population
-from torch_adaptive.studies.summary import share_text
-from torch_adaptive.studies.tuning import draw_candidates
-from torch_adaptive.variants import DELAY_ROBUST, design_of
+from torch_adaptive.design._examples import EXAMPLE1, build_example, resolve_parameters
+from torch_adaptive.design._population import sample_population
+from torch_adaptive.design._variants import DELAY_ROBUST, design_of
+from torch_adaptive.sim._simulate import simulate
+from torch_adaptive.studies._summary import share_text
+from torch_adaptive.studies._tuning import draw_candidates
 
 # ---------------------------------------------------------------------- Parameters
 T, T_TR = 20.0, 5.0  # horizon and transient of the metrics (s), spec §11.1

@@ -3,14 +3,14 @@
 A second-order strict-feedback plant with an unknown control direction, input delay tau = 0.35 s
 and input saturation |u| <= u_m = 10, to track y_r = cos t with only y = x_1 measured. The
 controller is the observer-based adaptive NN DSC scheme with one Nussbaum gain (the paper's
-§3-§4; spec shared/spec/CONTROLLER.md §4-§6). The paper gives only k_1 = 30, k_2 = 50; every other
+§3-§4; docs/method.md, Controller). The paper gives only k_1 = 30, k_2 = 50; every other
 design value is the spec's choice (§11.1, R18), the best of a random search. The paper's claim
 ("tracked quite well") is not reproduced (spec §12): exact tracking of cos t would need |u| up to
 16.1 (R19), printed below.
 
 The parameter values are not restated here: they are the library's, ``get_example("example1")
-.defaults()`` (torch_adaptive/examples.py), printed below grouped by role from the library's
-parameter table (torch_adaptive/parameters.py: symbol, equation, meaning). To try other values,
+.defaults()`` (torch_adaptive/design/_examples.py), printed below grouped by role from the library's
+parameter table (torch_adaptive/design/_parameters.py: symbol, equation, meaning). To try other values,
 edit ``overrides`` in the Parameters block (spec names, e.g. ``{"tau": 0.05, "u_max": 1000.0}``);
 an unknown name is refused with the list of known ones.
 
@@ -27,16 +27,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from torch_adaptive import report
-from torch_adaptive.design_checks import guideline_table, observer_polynomial_check, reference_feasibility
-from torch_adaptive.examples import build_example, format_parameters, get_example, resolve_parameters
-from torch_adaptive.simulate import simulate
+from torch_adaptive.studies import _report as report
+from torch_adaptive.design._design_checks import guideline_table, observer_polynomial_check, reference_feasibility
+from torch_adaptive.design._examples import build_example, format_parameters, get_example, resolve_parameters
+from torch_adaptive.sim._simulate import simulate
 
 EXAMPLE = get_example("example1")  # plant (89), y_r = cos t, and every default value (spec §11.1)
 
 def print_parameters(params: dict, overrides: dict) -> None:
     """Every parameter, grouped by role, with the paper's symbol and equation (the library's table,
-    torch_adaptive.parameters.PARAMETERS); overridden values are marked."""
+    torch_adaptive.design._parameters.PARAMETERS); overridden values are marked."""
     print(format_parameters(EXAMPLE, params, overrides))
 
 

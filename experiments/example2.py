@@ -4,12 +4,12 @@ Two continuous stirred tank reactors in series (the paper's Fig. 6): the inlet c
 C_Ai of reactor 1 is the manipulated variable, it reaches the reactor after a transport delay
 tau = 0.18 min, and only the concentration C_A2 of reactor 2 is measured. The controller is the
 observer-based adaptive NN DSC scheme with one Nussbaum gain (the paper's §3-§4; spec
-shared/spec/CONTROLLER.md §4-§6). Values are the paper's (Table 1 and the text after (102));
+docs/method.md, Controller). Values are the paper's (Table 1 and the text after (102));
 N(zeta) = zeta^2 cos(zeta) and T = 40 min are the spec's choices (R11, R25).
 
 The parameter values are not restated here: they are the library's, ``get_example("example2")
-.defaults()`` (torch_adaptive/examples.py), printed below grouped by role from the library's
-parameter table (torch_adaptive/parameters.py: symbol, equation, meaning). To try other values,
+.defaults()`` (torch_adaptive/design/_examples.py), printed below grouped by role from the library's
+parameter table (torch_adaptive/design/_parameters.py: symbol, equation, meaning). To try other values,
 edit ``overrides`` in the Parameters block (spec names, e.g. ``{"sigma_s1": 0.0}``, the leak-free
 W_s1 law of spec §12); an unknown name is refused with the list of known ones.
 
@@ -26,16 +26,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from torch_adaptive import report
-from torch_adaptive.design_checks import guideline_table, observer_polynomial_check, reference_feasibility
-from torch_adaptive.examples import build_example, format_parameters, get_example, resolve_parameters
-from torch_adaptive.simulate import simulate
+from torch_adaptive.studies import _report as report
+from torch_adaptive.design._design_checks import guideline_table, observer_polynomial_check, reference_feasibility
+from torch_adaptive.design._examples import build_example, format_parameters, get_example, resolve_parameters
+from torch_adaptive.sim._simulate import simulate
 
 EXAMPLE = get_example("example2")  # CSTRs (100)-(102), y_r = 1.15, and every default value (spec §11.2)
 
 def print_parameters(params: dict, overrides: dict) -> None:
     """Every parameter, grouped by role, with the paper's symbol and equation (the library's table,
-    torch_adaptive.parameters.PARAMETERS); overridden values are marked."""
+    torch_adaptive.design._parameters.PARAMETERS); overridden values are marked."""
     print(format_parameters(EXAMPLE, params, overrides))
 
 

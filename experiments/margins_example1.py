@@ -1,7 +1,7 @@
 """Margin map of Example 1: where the paper's design works, over (input delay x actuator limit).
 
 Example 1 of the paper (eq. (89), y_r = cos t, tau = 0.35 s, |u| <= 10) is not reproduced with the
-paper's design (spec shared/spec/CONTROLLER.md §12): the integral term I(t) of (26) compensates the
+paper's design (docs/method.md, Findings): the integral term I(t) of (26) compensates the
 delay only in the last (observer) loop, so the outer loop carries the full delay tau and goes
 unstable once its gain g' N(zeta) (C_1 + 5) exceeds about 1/tau, while the Nussbaum tuning law (40)
 keeps integrating the error the saturated actuator cannot remove. §12 predicts that the method
@@ -11,9 +11,9 @@ keeps integrating the error the saturated actuator cannot remove. §12 predicts 
 
 This script measures that boundary. Each cell (s, u) of the grid runs a population of plants
 (plant 0 nominal; the others with random signs of g_1 and G_2, +-20 % plant constants and
-tau in [0.5, 1.5] x nominal, torch_adaptive.studies.population) with every delay scaled,
+tau in [0.5, 1.5] x nominal, torch_adaptive.design._population) with every delay scaled,
 tau_b -> s tau_b, and the actuator limit set to |u| <= u. Every cell and plant of every variant is
-one row of one chunked, resumable sweep (torch_adaptive.studies.sweep): a rerun into the same
+one row of one chunked, resumable sweep (torch_adaptive.studies._sweep): a rerun into the same
 --out reuses the finished chunks. The design values are the library's
 (``get_example("example1").defaults()``); change one through ``overrides`` in the Parameters block.
 
@@ -36,8 +36,9 @@ import json
 import time
 from pathlib import Path
 
-from torch_adaptive.examples import get_example, resolve_parameters
-from torch_adaptive.studies.margins import (
+from torch_adaptive.design._examples import get_example, resolve_parameters
+from torch_adaptive.design._variants import VARIANTS
+from torch_adaptive.studies._margins import (
     DEFAULT_GRIDS,
     DEFAULT_PLANTS,
     MarginGrid,
@@ -47,9 +48,8 @@ from torch_adaptive.studies.margins import (
     summarize_cells,
     write_margins,
 )
-from torch_adaptive.studies.summary import mark_not_applicable, wilson_interval
-from torch_adaptive.studies.sweep import StudyRun, default_run, open_executor, run_sweep
-from torch_adaptive.variants import VARIANTS
+from torch_adaptive.studies._summary import mark_not_applicable, wilson_interval
+from torch_adaptive.studies._sweep import StudyRun, default_run, open_executor, run_sweep
 
 EXAMPLE = "example1"
 SMALL_DELAY = 0.05  # s: spec §12, "tracks for tau <= ~0.05 without active saturation"

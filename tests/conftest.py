@@ -49,8 +49,8 @@ def short_horizon(example: str, variant: str) -> float:
 @cache
 def cached_run(example: str, variant: str, t_end: float, dt: float, path: str = "fused"):
     """One library run of ``example`` under ``variant``, recorded every step (memoised)."""
-    from torch_adaptive.examples import build_example
-    from torch_adaptive.simulate import simulate
+    from torch_adaptive.design._examples import build_example
+    from torch_adaptive.sim._simulate import simulate
 
     loop = build_example(example, variant)
     record = tuple(name for name in RECORD_ALL if name in available_signals(loop))
@@ -124,8 +124,8 @@ class FeatureMajor(torch.nn.Module):
 
 
 def linear_dde(**kwargs):
-    """torch_adaptive.dde.LinearDDE(**kwargs) usable on every simulate() path."""
-    from torch_adaptive.dde import LinearDDE
+    """torch_adaptive.systems._dde.LinearDDE(**kwargs) usable on every simulate() path."""
+    from torch_adaptive.systems._dde import LinearDDE
 
     return FeatureMajor(LinearDDE(**kwargs))
 
@@ -136,14 +136,14 @@ def linear_dde(**kwargs):
 class SignalSystem(torch.nn.Module):
     """y' = rate * y (y(0) = y0), no use of the delayed input; signals = fn(t, y, k) with k = t / dt.
 
-    Implements the delay-system protocol of :func:`torch_adaptive.simulate.simulate`: ``batch``,
+    Implements the delay-system protocol of :func:`torch_adaptive.sim._simulate.simulate`: ``batch``,
     ``delay``, ``history``, ``pack()``, ``commit()``, ``evaluate(t, state, u_delayed)`` and
     ``pushed_signal(signals)``. ``signals(t, y, k)`` returns the dictionary of signals (each (B,)).
     """
 
     def __init__(self, signals, rate=-1.0, y0=1.0, batch: int = 1, dt: float = 1e-2, delay: float = 0.5):
         super().__init__()
-        from torch_adaptive.delay import ConstantDelay
+        from torch_adaptive.systems._delays import ConstantDelay
 
         self.batch, self.history, self.dt = batch, 0.0, dt
         self.delay = ConstantDelay(delay, batch)

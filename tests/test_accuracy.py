@@ -1,4 +1,4 @@
-"""Accuracy as a parameter (torch_adaptive.accuracy, ``--accuracy`` / ``--record-every`` on the commands).
+"""Accuracy as a parameter (torch_adaptive.studies._accuracy, ``--accuracy`` / ``--record-every`` on the commands).
 
 Runs are short: Example 2 at T = 4 or 1 min with a coarse ladder, Example 1 at T = 0.5 s.
 """
@@ -13,8 +13,12 @@ import pandas as pd
 import pytest
 import torch
 
-from torch_adaptive import accuracy
-from torch_adaptive.accuracy import (
+from torch_adaptive.studies import _accuracy as accuracy
+from torch_adaptive.cli import main
+from torch_adaptive.design._config import load_config
+from torch_adaptive.design._examples import build_example
+from torch_adaptive.sim._simulate import simulate
+from torch_adaptive.studies._accuracy import (
     ABSOLUTE_FLOOR,
     NICE_STEPS,
     PROBED_METRICS,
@@ -27,15 +31,11 @@ from torch_adaptive.accuracy import (
     relative_changes,
     step_rules,
 )
-from torch_adaptive.cli import main
-from torch_adaptive.config import load_config
-from torch_adaptive.examples import build_example
-from torch_adaptive.simulate import simulate
 
 # Example 2, T = 4 min, T_tr = 1 min (the quick studies' transient): three rungs, 0.05 / 0.025 / 0.01
 T2, TR2, LADDER2 = 4.0, 1.0, (0.05, 0.025, 0.01)
 # dt against dt/4 is at most (1 + 2^-p) <= 1.5 times dt against dt/2 for a scheme of order p >= 1
-# (m(dt) - m(0) ~ C dt^p, module docstring of torch_adaptive.accuracy)
+# (m(dt) - m(0) ~ C dt^p, module docstring of torch_adaptive.studies._accuracy)
 FINER_RUN_FACTOR = 1.5
 
 
@@ -346,13 +346,13 @@ def test_search_stops_when_rel_is_out_of_reach(monkeypatch):
 def test_reproduce_plans_its_studies_at_the_chosen_steps(tmp_path):
     """reproduce: one probe an example (the examples' report shares it where its horizons agree), the
     studies planned at the chosen dt, the index naming each step and its error (nothing simulated)."""
-    from torch_adaptive.accuracy import StepChoice
     from torch_adaptive.commands.reproduce import FULL, QUICK, Step, plan_studies, step_requests, write_index
+    from torch_adaptive.studies._accuracy import StepChoice
 
     full = step_requests(FULL, seed=0, accuracy=1e-3, quick=False)
     assert set(full) == {("study", "example1"), ("study", "example2")}  # the report's T and T_tr are the studies'
     # tau >= dt for every plant of the ablation and of every margin-map cell (delays scaled by each tau scale)
-    scales = 5  # the default margin grid's delay scales (torch_adaptive.studies.margins.DEFAULT_GRIDS)
+    scales = 5  # the default margin grid's delay scales (torch_adaptive.studies._margins.DEFAULT_GRIDS)
     assert len(full[("study", "example2")]["delays"]) == FULL.plants + scales * FULL.margin_plants
     assert full[("study", "example2")]["t_end"] == 40.0
     delays1 = full[("study", "example1")]["delays"]  # per-plant draws: the maps' 16 plants are the first 16

@@ -9,7 +9,7 @@ import torch
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from torch_adaptive.actuator import Saturation, as_limits, saturate
+from torch_adaptive.control._actuator import Saturation, as_limits, saturate
 
 finite = st.floats(-1e6, 1e6, allow_nan=False)
 

@@ -11,14 +11,15 @@ import numpy as np
 import pytest
 import torch
 
-from torch_adaptive.actuator import Saturation
-from torch_adaptive.closed_loop import ClosedLoop
-from torch_adaptive.dde import LinearDDE
-from torch_adaptive.delay import ConstantDelay, DelayLine, check_delay_on_grid
-from torch_adaptive.examples import build_example
-from torch_adaptive.plants import ChainBenchmarkPlant, CSTRPlant, Example1Plant
-from torch_adaptive.rbf import GridRBF
-from torch_adaptive.simulate import simulate
+from torch_adaptive.control._actuator import Saturation
+from torch_adaptive.control._closed_loop import ClosedLoop
+from torch_adaptive.control._rbf import GridRBF
+from torch_adaptive.design._examples import build_example
+from torch_adaptive.sim._history import DelayLine, check_delay_on_grid
+from torch_adaptive.sim._simulate import simulate
+from torch_adaptive.systems._dde import LinearDDE
+from torch_adaptive.systems._delays import ConstantDelay
+from torch_adaptive.systems._plants import ChainBenchmarkPlant, CSTRPlant, Example1Plant
 
 F64 = torch.float64
 
@@ -259,7 +260,7 @@ def test_simulate_transient_must_be_finite_and_nonnegative(transient):
 
 
 def test_simulate_refuses_what_is_not_a_delay_system():
-    """The simulator's protocol (torch_adaptive.protocols.DelaySystem) checked before any work, naming it."""
+    """The simulator's protocol (torch_adaptive.base._protocols.DelaySystem) checked before any work, naming it."""
     class Half:  # pack and evaluate only: no commit, pushed_signal, batch, delay, history
         def pack(self):
             return torch.zeros(1, 1, dtype=F64)
@@ -269,7 +270,7 @@ def test_simulate_refuses_what_is_not_a_delay_system():
 
     with pytest.raises(TypeError, match=r"^system: expected a delay system .*DelaySystem\), got Half"):
         simulate(Half(), 0.01, 2e-3)
-    from torch_adaptive.protocols import DelaySystem, HasDiscontinuities, WarmStartable
+    from torch_adaptive.base._protocols import DelaySystem, HasDiscontinuities, WarmStartable
 
     loop, dde = build(), LinearDDE()
     assert isinstance(loop, DelaySystem) and isinstance(dde, DelaySystem)

@@ -8,11 +8,11 @@ import math
 import pytest
 import torch
 
-from torch_adaptive.dde import LinearDDE
-from torch_adaptive.delay import TimeVaryingDelay
-from torch_adaptive.examples import build_example
-from torch_adaptive.simulate import simulate
-from torch_adaptive.variants import Design
+from torch_adaptive.design._examples import build_example
+from torch_adaptive.design._variants import Design
+from torch_adaptive.sim._simulate import simulate
+from torch_adaptive.systems._dde import LinearDDE
+from torch_adaptive.systems._delays import TimeVaryingDelay
 
 F64 = torch.float64
 
@@ -154,7 +154,7 @@ def test_time_varying_delay_beyond_queue_in_closed_loop():
 
 
 def test_unknown_plant_keyword_is_a_type_error():
-    from torch_adaptive.plants import CSTRPlant
+    from torch_adaptive.systems._plants import CSTRPlant
 
     with pytest.raises(TypeError, match="colour"):
         CSTRPlant(batch=1, x0=[1.0, 2.0], colour=3.0, **CSTRPlant.nominal)

@@ -1,4 +1,4 @@
-"""The scipy baseline (torch_adaptive.baseline_scipy) against the library and against itself.
+"""The scipy baseline (torch_adaptive.benchmarks._baseline_scipy) against the library and against itself.
 
 * its right-hand side equals ClosedLoop.evaluate at random states (both examples, saturated or not);
 * at rtol 1e-10 it follows the library's fine fixed-step Example 2 run (before the load step at t = 20,
@@ -17,7 +17,7 @@ import torch
 pytest.importorskip("scipy")
 
 from torch_adaptive import build_example, simulate  # noqa: E402
-from torch_adaptive.baseline_scipy import Model, solve_ivp_example2, solve_plant  # noqa: E402
+from torch_adaptive.benchmarks._baseline_scipy import Model, solve_ivp_example2, solve_plant  # noqa: E402
 
 
 def _to_library(model: Model, loop, state: np.ndarray) -> torch.Tensor:

@@ -217,7 +217,7 @@ def test_experiment_scripts_run_headless(tmp_path, script, horizon):
 # ----------------------------------------------------------------------------------- reproduction
 def test_reproduction_report_quick(tmp_path, monkeypatch):
     """The report's structure, with the horizons cut further (the quick mode itself takes ~20 s)."""
-    from torch_adaptive import reproduction
+    from torch_adaptive.studies import _reproduction as reproduction
 
     runs = {}
     for name in ("run_example2_study", "run_example1"):

@@ -63,10 +63,10 @@ def helps() -> dict[str, str]:
 
 # ----------------------------------------------------------------------------------- help text
 def test_plain_text_strips_rest_markup():
-    text = ("``torch-adaptive bench``: see :func:`~torch_adaptive.bench.run_benchmarks`, :mod:`torch_adaptive.accuracy`"
-            ", :py:class:`x.Y` and :ref:`the spec <spec-7>`; ``<out>/b.md``")
-    assert plain_text(text) == ("torch-adaptive bench: see run_benchmarks, torch_adaptive.accuracy, x.Y and the "
-                                "spec; <out>/b.md")
+    text = ("``torch-adaptive bench``: see :func:`~torch_adaptive.benchmarks._bench.run_benchmarks`, "
+            ":mod:`torch_adaptive.studies._accuracy`, :py:class:`x.Y` and :ref:`the spec <spec-7>`; ``<out>/b.md``")
+    assert plain_text(text) == ("torch-adaptive bench: see run_benchmarks, torch_adaptive.studies._accuracy, x.Y "
+                                "and the spec; <out>/b.md")
     assert plain_text("spec §8 (a), T/4, 'proposed'") == "spec §8 (a), T/4, 'proposed'"
 
 
@@ -78,7 +78,7 @@ def test_no_rest_markup_in_any_help(helps):
 
 
 def test_variant_help_lists_the_registry(helps):
-    from torch_adaptive.variants import VARIANTS
+    from torch_adaptive.design._variants import VARIANTS
 
     for name in VARIANTS:
         assert re.search(rf"\b{re.escape(name)}\b", helps["simulate"]), name
@@ -86,7 +86,7 @@ def test_variant_help_lists_the_registry(helps):
 
 @pytest.mark.parametrize("command", ["simulate", "check", "tune", "ablate"])
 def test_set_help_lists_the_parameter_names(helps, command):
-    from torch_adaptive.examples import get_example
+    from torch_adaptive.design._examples import get_example
 
     words = set(re.split(r"[\s;,:]+", helps[command]))
     for example in ("example1", "example2"):
@@ -238,7 +238,7 @@ def test_check_still_reports_a_bad_design(capsys):
 
 @pytest.mark.parametrize("layout", ["file", "under_a_file"])
 def test_bench_out_problems_before_any_work(tmp_path, capsys, monkeypatch, layout):
-    import torch_adaptive.bench as bench
+    import torch_adaptive.benchmarks._bench as bench
 
     monkeypatch.setattr(bench, "run_benchmarks", lambda *a, **k: pytest.fail("the benchmarks started"))
     (tmp_path / "a_file").write_text("x")
@@ -249,7 +249,7 @@ def test_bench_out_problems_before_any_work(tmp_path, capsys, monkeypatch, layou
 
 def test_bench_checks_out_without_creating_it(tmp_path, capsys, monkeypatch):
     """The check creates nothing: a run refused later leaves no empty folder behind."""
-    import torch_adaptive.bench as bench
+    import torch_adaptive.benchmarks._bench as bench
 
     def refuse(out_dir, **kwargs):
         raise ValueError("refused by the test")

@@ -1,4 +1,4 @@
-"""Configuration files, --set parsing, parameter resolution and run manifests (torch_adaptive.config)."""
+"""Configuration files, --set parsing, parameter resolution and run manifests (torch_adaptive.design._config)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import json
 
 import pytest
 
-from torch_adaptive.config import as_layout, load_config, parse_set, write_manifest
-from torch_adaptive.examples import get_example
-from torch_adaptive.examples import resolve_config as resolve
+from torch_adaptive.design._config import as_layout, load_config, parse_set, write_manifest
+from torch_adaptive.design._examples import get_example
+from torch_adaptive.design._examples import resolve_config as resolve
 
 
 def test_parse_set_floats_and_strings():

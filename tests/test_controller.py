@@ -12,9 +12,9 @@ import pytest
 import torch
 from conftest import DT, cached_run
 
-from torch_adaptive.controller import Measurements
-from torch_adaptive.examples import build_example, get_example, resolve_parameters
-from torch_adaptive.simulate import simulate
+from torch_adaptive.control._controller import Measurements
+from torch_adaptive.design._examples import build_example, get_example, resolve_parameters
+from torch_adaptive.sim._simulate import simulate
 
 F64 = torch.float64
 

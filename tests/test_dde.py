@@ -13,7 +13,7 @@ import torch
 from conftest import linear_dde, method_of_steps
 from scipy.integrate import solve_ivp
 
-from torch_adaptive.simulate import simulate
+from torch_adaptive.sim._simulate import simulate
 
 
 def run(dde, t_end, dt, path="fused"):

@@ -9,8 +9,9 @@ import pytest
 import torch
 from conftest import linear_dde
 
-from torch_adaptive.delay import ConstantDelay, DelayLine, TimeVaryingDelay, check_delay_on_grid
-from torch_adaptive.simulate import simulate
+from torch_adaptive.sim._history import DelayLine, check_delay_on_grid
+from torch_adaptive.sim._simulate import simulate
+from torch_adaptive.systems._delays import ConstantDelay, TimeVaryingDelay
 
 F64 = torch.float64
 

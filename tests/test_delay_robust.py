@@ -1,4 +1,4 @@
-"""The delay-robust step 1 (docs/delay_robust_design.md, torch_adaptive/delay_robust.py), against
+"""The delay-robust step 1 (docs/delay_robust_design.md, torch_adaptive/control/_delay_robust.py), against
 independent checks: a hand computation of one evaluation of the new law, the freeze rule and the clipped
 gain on hand-made cases, the exact reduction to ``proposed`` with every new part off, the unsaturated case
 where the freeze rule never acts, and the small-delay limit, where the new step 1 approaches the paper's
@@ -12,11 +12,11 @@ from dataclasses import replace
 import pytest
 import torch
 
-from torch_adaptive.controller import Measurements
-from torch_adaptive.delay_robust import FREEZE_RULES, DelayRobustController, clipped_gain, freeze_mask
-from torch_adaptive.examples import build_example
-from torch_adaptive.simulate import simulate
-from torch_adaptive.variants import DELAY_ROBUST, DESIGNS, EXTENSIONS, VARIANTS, design_of
+from torch_adaptive.control._controller import Measurements
+from torch_adaptive.control._delay_robust import FREEZE_RULES, DelayRobustController, clipped_gain, freeze_mask
+from torch_adaptive.design._examples import build_example
+from torch_adaptive.design._variants import DELAY_ROBUST, DESIGNS, EXTENSIONS, VARIANTS, design_of
+from torch_adaptive.sim._simulate import simulate
 
 F64 = torch.float64
 DT = 5e-3

@@ -1,11 +1,11 @@
-"""Design checks of the paper's procedure (steps 1-4 after eq. (88)): torch_adaptive.design_checks."""
+"""Design checks of the paper's procedure (steps 1-4 after eq. (88)): torch_adaptive.design._design_checks."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from torch_adaptive.design_checks import (
+from torch_adaptive.design._design_checks import (
     RK4_REAL_AXIS_LIMIT,
     exact_tracking_input_example1,
     guideline_table,
@@ -18,7 +18,7 @@ from torch_adaptive.design_checks import (
     run_design_checks,
     step_size_table,
 )
-from torch_adaptive.examples import resolve_config as resolve
+from torch_adaptive.design._examples import resolve_config as resolve
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from torch_adaptive.examples import get_example
+from torch_adaptive.design._examples import get_example
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 SCRIPTS = {"example1": "example1.py", "example2": "example2.py", "margins_example1": "margins_example1.py"}

@@ -1,4 +1,4 @@
-"""An observer gain for which inequality (76) holds: torch_adaptive.design_checks.feasible_observer_gain.
+"""An observer gain for which inequality (76) holds: torch_adaptive.design._design_checks.feasible_observer_gain.
 
 Independent checks: the first-order case in closed form, the 2x2 closed-form singular value against an SVD,
 the known Example 1 figures through the existing riccati_lmi_check with the P it returns checked against
@@ -14,7 +14,7 @@ import re
 import numpy as np
 import pytest
 
-from torch_adaptive.design_checks import (
+from torch_adaptive.design._design_checks import (
     _hinf_norm,
     _resolvent_peak,
     feasible_observer_gain,
@@ -22,7 +22,7 @@ from torch_adaptive.design_checks import (
     riccati_lmi_check,
     run_design_checks,
 )
-from torch_adaptive.examples import resolve_config as resolve
+from torch_adaptive.design._examples import resolve_config as resolve
 
 EX1 = dict(u_m=10.0, g_bar=0.3)  # c = 34, gbar' sqrt(c)/2 = 0.8746
 EX2 = dict(u_m=20.0, g_bar=0.4)  # c = 64, gbar' sqrt(c)/2 = 1.6

@@ -21,8 +21,8 @@ import pandas as pd
 import pytest
 
 from torch_adaptive.cli import main
-from torch_adaptive.studies import summary
-from torch_adaptive.studies.sweep import default_run, read_csv_exact, run_sweep
+from torch_adaptive.studies import _summary as summary
+from torch_adaptive.studies._sweep import default_run, read_csv_exact, run_sweep
 
 # Wilson bounds computed by hand from (p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n), z = 1.96;
 # 4 decimals, so compared at abs = 5e-5
@@ -205,8 +205,8 @@ def test_tuned_comparison_shares_carry_wilson_intervals_and_na():
 
 def test_tuning_ranked_table_marks_na(tmp_path):
     """collect_tuning / write_tuning: zeta_2 of proposed is NaN in ranked.csv, "n/a" in ranked.md."""
-    from torch_adaptive.studies.sweep import SweepOutcome
-    from torch_adaptive.studies.tuning import collect_tuning, plan_tuning, write_tuning
+    from torch_adaptive.studies._sweep import SweepOutcome
+    from torch_adaptive.studies._tuning import collect_tuning, plan_tuning, write_tuning
 
     plan = plan_tuning("example2", "proposed", 3, tmp_path, run=default_run("example2", t_end=1.0))
 
@@ -228,7 +228,7 @@ def test_tuning_ranked_table_marks_na(tmp_path):
 
 # ----------------------------------------------------------------------------------------------- figures
 def test_boxplots_say_na_not_all_diverged(tmp_path, monkeypatch):
-    from torch_adaptive.studies import figures
+    from torch_adaptive.studies import _figures as figures
 
     saved = {}
 
@@ -254,7 +254,7 @@ def test_ablation_per_plant_marks_na(tmp_path):
     import time
 
     from torch_adaptive.commands.ablate import finish_ablation
-    from torch_adaptive.studies.ablation import plan_ablation
+    from torch_adaptive.studies._ablation import plan_ablation
 
     plan = plan_ablation("example2", tmp_path, variants=["proposed", "multi_nussbaum"], n_plants=2, seed=0,
                          run=default_run("example2", t_end=0.5), chunk_size=2)
@@ -274,7 +274,7 @@ def test_ablation_per_plant_marks_na(tmp_path):
 
 
 def test_ablate_checks_out_before_any_work(tmp_path, capsys, monkeypatch):
-    import torch_adaptive.accuracy as accuracy
+    import torch_adaptive.studies._accuracy as accuracy
 
     def no_work(*args, **kwargs):
         raise AssertionError("the work started before --out was checked")

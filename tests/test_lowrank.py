@@ -1,4 +1,4 @@
-"""The low-rank W_S step (torch_adaptive.lowrank): exact algebra, agreement with the dense reference, freezing."""
+"""The low-rank W_S step (control._lowrank): exact algebra, agreement with the dense reference, freezing."""
 
 import importlib
 
@@ -6,10 +6,10 @@ import pytest
 import torch
 
 from torch_adaptive import build_example, simulate
-from torch_adaptive.lowrank import LowRankRate, LowRankStage, coefficient_rate, contract, materialise, outer
-from torch_adaptive.rbf import GridRBF, separable_grid_basis
+from torch_adaptive.control._lowrank import LowRankRate, LowRankStage, coefficient_rate, contract, materialise, outer
+from torch_adaptive.control._rbf import GridRBF, separable_grid_basis
 
-sim = importlib.import_module("torch_adaptive.simulate")  # the module (the package exports the function)
+sim = importlib.import_module("torch_adaptive.sim._simulate")  # the module (the package exports the function)
 
 F64 = torch.float64
 TOL = 1e-12

@@ -1,4 +1,4 @@
-"""Margin maps (torch_adaptive.studies.margins, ``torch-adaptive margins``): grid, rows, cells, summaries.
+"""Margin maps (torch_adaptive.studies._margins, ``torch-adaptive margins``): grid, rows, cells, summaries.
 
 Runs are tiny: Example 1 at T = 0.2 s, Example 2 at T = 0.4 min, 2 plants a cell.
 """
@@ -12,9 +12,10 @@ import pandas as pd
 import pytest
 import torch
 
-from torch_adaptive.examples import build_example, get_example
-from torch_adaptive.simulate import simulate
-from torch_adaptive.studies.margins import (
+from torch_adaptive.design._examples import build_example, get_example
+from torch_adaptive.design._population import sample_population
+from torch_adaptive.sim._simulate import simulate
+from torch_adaptive.studies._margins import (
     MarginGrid,
     collect_margins,
     parse_axis,
@@ -22,8 +23,7 @@ from torch_adaptive.studies.margins import (
     summarize_cells,
     write_margins,
 )
-from torch_adaptive.studies.population import sample_population
-from torch_adaptive.studies.sweep import SerialExecutor, StudyRun, run_sweep
+from torch_adaptive.studies._sweep import SerialExecutor, StudyRun, run_sweep
 
 
 @pytest.mark.parametrize("text, expected", [("1:100:3", (1.0, 10.0, 100.0)), ("0.5:8:5", (0.5, 1.0, 2.0, 4.0, 8.0)),

@@ -16,7 +16,7 @@ import pytest
 import torch
 from conftest import SignalSystem, rk4_factor
 
-from torch_adaptive.simulate import simulate
+from torch_adaptive.sim._simulate import simulate
 
 DT = 0.01
 T = 2.0
@@ -192,7 +192,7 @@ def test_metrics_of_absent_signals_are_absent():
 def test_windows_are_measured_from_the_run_start():
     """A warm-started second run (the clock at the first run's end) takes its transient and late window from its
     own start (issue 9, item 9): its rms_z1 is the trapezoid rms of its own recorded z_1 over [t_0 + T_tr, t_0 + T]."""
-    from torch_adaptive.examples import build_example
+    from torch_adaptive.design._examples import build_example
 
     loop = build_example("example2")
     simulate(loop, 0.2, 2e-3, path="fused", record_every=None)

@@ -10,7 +10,7 @@ import torch
 from hypothesis import given
 from hypothesis import strategies as st
 
-from torch_adaptive.nussbaum import NUSSBAUM_FUNCTIONS, nussbaum_function
+from torch_adaptive.control._nussbaum import NUSSBAUM_FUNCTIONS, nussbaum_function
 
 NAMES = ("z2cos", "z2sin", "expcos")
 BY_HAND = {

@@ -1,4 +1,4 @@
-"""The typed parameter model (torch_adaptive.parameters) and the designs' parts (torch_adaptive.variants).
+"""The typed parameter model (design._parameters) and the designs' parts (design._variants).
 
 Issue 9: one mapping to and from the spec's names, records validated once at the boundary, and a Design whose
 parts declare what they read, integrate and provide. The declarations are checked against the modules the
@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 import torch
 
-from torch_adaptive.examples import EXAMPLE_RECORD, build_example, get_example, record_for, resolve_config
-from torch_adaptive.parameters import PARAMETERS, Parameters, RunSettings, roles, spec_index
-from torch_adaptive.simulate import simulate
-from torch_adaptive.studies.summary import not_applicable
-from torch_adaptive.studies.tuning import design_parameters
-from torch_adaptive.variants import DESIGNS, PARTS, Design, design_of
+from torch_adaptive.design._examples import EXAMPLE_RECORD, build_example, get_example, record_for, resolve_config
+from torch_adaptive.design._parameters import PARAMETERS, Parameters, RunSettings, roles, spec_index
+from torch_adaptive.design._variants import DESIGNS, PARTS, Design, design_of
+from torch_adaptive.sim._simulate import simulate
+from torch_adaptive.studies._summary import not_applicable
+from torch_adaptive.studies._tuning import design_parameters
 
 EXAMPLES = ("example1", "example2", "chain2", "chain3", "chain4", "chain5")
 
@@ -220,7 +220,7 @@ def test_parameters_of_another_example_are_refused_before_building():
 
 
 def test_the_design_tables_refuse_a_misspelt_spec_name():
-    from torch_adaptive.design_checks import guideline_table
+    from torch_adaptive.design._design_checks import guideline_table
 
     table = dict(get_example("example2").defaults(), sigam=1.0)
     with pytest.raises(ValueError, match=r"^sigam: unknown parameter \(did you mean sigma\?\)"):

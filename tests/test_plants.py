@@ -9,7 +9,7 @@ import pytest
 import torch
 from scipy.optimize import brentq
 
-from torch_adaptive.plants import ChainBenchmarkPlant, CSTRPlant, Example1Plant
+from torch_adaptive.systems._plants import ChainBenchmarkPlant, CSTRPlant, Example1Plant
 
 F64 = torch.float64
 

@@ -11,7 +11,7 @@ import torch
 from hypothesis import given
 from hypothesis import strategies as st
 
-from torch_adaptive.rbf import (
+from torch_adaptive.control._rbf import (
     GridRBF,
     RBFApproximator,
     gaussian_basis,
@@ -169,7 +169,7 @@ def test_wrong_input_shape_rejected():
 
 def test_centered_rbf_arbitrary_centers_by_hand():
     """CenteredRBF on 3 arbitrary centers in R^2 against exp(-||z - mu||^2 / w^2) written out."""
-    from torch_adaptive.rbf import CenteredRBF, RBFApproximator
+    from torch_adaptive.control._rbf import CenteredRBF, RBFApproximator
 
     centers = torch.tensor([[0.0, 1.0], [2.0, -1.0], [-0.5, 0.25]], dtype=torch.float64)
     rbf = CenteredRBF(centers, width=1.5)

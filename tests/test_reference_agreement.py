@@ -18,9 +18,9 @@ from conftest import DT, cached_reference, cached_run, short_horizon
 from reference.spec_reference import VARIANTS as REFERENCE_VARIANTS
 from reference.spec_reference import simulate_reference
 
-from torch_adaptive.examples import build_example
-from torch_adaptive.simulate import simulate
-from torch_adaptive.variants import VARIANTS
+from torch_adaptive.design._examples import build_example
+from torch_adaptive.design._variants import VARIANTS
+from torch_adaptive.sim._simulate import simulate
 
 # library signal -> reference key
 PAIRS = {"y": "y", "u": "u", "zeta": "zeta", "lambda": "lambda", "v": "v", "x_hat": "xhat", "zn": "z2",

@@ -17,10 +17,10 @@ import pytest
 
 from torch_adaptive.cli import main
 from torch_adaptive.commands.tune import resolve_transient
-from torch_adaptive.config import TABLE_KEYS, check_layout, load_config, recorded_path
-from torch_adaptive.examples import resolve_config as resolve
-from torch_adaptive.studies.ablation import check_delays, plan_ablation, population_delays
-from torch_adaptive.studies.sweep import default_run, read_csv_exact, study_transient
+from torch_adaptive.design._config import TABLE_KEYS, check_layout, load_config, recorded_path
+from torch_adaptive.design._examples import resolve_config as resolve
+from torch_adaptive.studies._ablation import check_delays, plan_ablation, population_delays
+from torch_adaptive.studies._sweep import default_run, read_csv_exact, study_transient
 
 REPO = Path(__file__).resolve().parents[1]
 T_SHORT = "0.2"  # Example 2: 100 steps of dt = 2e-3 min; the example's T_tr = 10 min is >= T
@@ -45,8 +45,9 @@ def no_work(monkeypatch):
         raise AssertionError("the work started before the check")
 
     # by module (the package's ``simulate`` attribute is the function, not the module)
-    for module, name in (("torch_adaptive.simulate", "simulate"), ("torch_adaptive.accuracy", "choose_step"),
-                         ("torch_adaptive.studies.sweep", "run_sweep")):
+    for module, name in (("torch_adaptive.sim._simulate", "simulate"),
+                         ("torch_adaptive.studies._accuracy", "choose_step"),
+                         ("torch_adaptive.studies._sweep", "run_sweep")):
         monkeypatch.setattr(importlib.import_module(module), name, work)
 
 
@@ -101,7 +102,7 @@ def test_unknown_parameter_in_the_file_has_a_did_you_mean():
 
 def test_every_config_the_library_writes_or_ships_is_accepted():
     """The strict check knows every table and key the commands write (study records included)."""
-    from torch_adaptive.studies.tuning import best_config, plan_tuning
+    from torch_adaptive.studies._tuning import best_config, plan_tuning
 
     for path in glob.glob(str(REPO / "experiments" / "*.toml")) + glob.glob(str(REPO / "reports" / "**" / "*.toml"),
                                                                           recursive=True):
@@ -189,8 +190,8 @@ def test_tune_best_toml_reproduces_the_candidates_score(tmp_path, capsys):
     assert pd.read_csv(sim / "example2_metrics.csv", dtype={"rms_z1": str})["rms_z1"].iloc[0] == f"{score:.10g}"
     # ... and bit for bit: the setup simulate resolves from best.toml gives the candidate's score exactly
     from torch_adaptive.commands.simulate import resolve_simulation
-    from torch_adaptive.examples import build_example
-    from torch_adaptive.simulate import simulate
+    from torch_adaptive.design._examples import build_example
+    from torch_adaptive.sim._simulate import simulate
 
     args = argparse.Namespace(example=None, config=str(best), sets=[], variant=None, dt=None, T=None,
                               record_every=None, accuracy=None, plants=None, transient=None)

@@ -11,9 +11,9 @@ import torch
 from conftest import linear_dde, rk4_factor
 from scipy.integrate import solve_ivp
 
-from torch_adaptive.delay import ConstantDelay
-from torch_adaptive.examples import build_example
-from torch_adaptive.simulate import simulate
+from torch_adaptive.design._examples import build_example
+from torch_adaptive.sim._simulate import simulate
+from torch_adaptive.systems._delays import ConstantDelay
 
 F64 = torch.float64
 
@@ -98,7 +98,7 @@ def test_no_delay_linear_system_against_solve_ivp(path):
 def test_plain_protocol_system_on_every_path(path):
     """simulate() integrates 'anything with the same five members' (its docstring): the library's own
     LinearDDE, y' = -y(t - 1), y = 1 before 0, gives 1 - t on [0, 1] exactly (history constant)."""
-    from torch_adaptive.dde import LinearDDE
+    from torch_adaptive.systems._dde import LinearDDE
 
     r = simulate(LinearDDE(a=0.0, b=-1.0, delay=1.0, history=1.0), 1.0, 0.01, record_every=0.01, path=path)
     assert np.allclose(r.series["y"][:, 0].numpy(), 1 - r.t.numpy(), rtol=0, atol=1e-13)

@@ -9,8 +9,8 @@ import pytest
 import torch
 from conftest import SignalSystem
 
-from torch_adaptive.examples import build_example
-from torch_adaptive.simulate import simulate
+from torch_adaptive.design._examples import build_example
+from torch_adaptive.sim._simulate import simulate
 
 T_STEP = 1.0  # Example 2's load step moved to t = 1 min, so that a short run crosses it
 
@@ -120,7 +120,7 @@ def test_workers_bad_input():
 
 def test_auto_workers_stay_one_for_short_or_small_runs():
     """workers="auto" forks only for long batched compiled runs (>= 128 plants, >= ~30 s)."""
-    from torch_adaptive.parallel import default_workers
+    from torch_adaptive.sim._parallel import default_workers
 
     assert default_workers(64, 1e3) == 1 and default_workers(1024, 5.0) == 1
     assert default_workers(1024, 100.0) == min(2, len(__import__("os").sched_getaffinity(0)))

@@ -12,14 +12,15 @@ import pandas as pd
 import pytest
 
 from torch_adaptive.cli import main
-from torch_adaptive.config import load_config
-from torch_adaptive.examples import build_example, get_example
-from torch_adaptive.examples import resolve_config as resolve
-from torch_adaptive.simulate import simulate
-from torch_adaptive.studies.ablation import collect_ablation, plan_ablation
-from torch_adaptive.studies.population import POPULATIONS, sample_population
-from torch_adaptive.studies.sweep import default_run, read_csv_exact, run_sweep, study_transient
-from torch_adaptive.studies.tuning import (
+from torch_adaptive.design._config import load_config
+from torch_adaptive.design._examples import build_example, get_example
+from torch_adaptive.design._examples import resolve_config as resolve
+from torch_adaptive.design._population import POPULATIONS, sample_population
+from torch_adaptive.design._variants import VARIANTS
+from torch_adaptive.sim._simulate import simulate
+from torch_adaptive.studies._ablation import collect_ablation, plan_ablation
+from torch_adaptive.studies._sweep import default_run, read_csv_exact, run_sweep, study_transient
+from torch_adaptive.studies._tuning import (
     SEARCH_SPACE,
     design_parameters,
     draw_candidates,
@@ -27,7 +28,6 @@ from torch_adaptive.studies.tuning import (
     rank_candidates,
     unit_samples,
 )
-from torch_adaptive.variants import VARIANTS
 
 RUN2 = default_run("example2", t_end=1.0)
 RUN1 = default_run("example1", t_end=0.5)
@@ -233,7 +233,7 @@ def test_experiment_configs(example):
     import argparse
 
     from torch_adaptive.commands.tune import resolve_study, study_table
-    from torch_adaptive.studies.tuning import plan_tuning
+    from torch_adaptive.studies._tuning import plan_tuning
 
     root = Path(__file__).resolve().parents[1] / "experiments"
     args = argparse.Namespace(example=None, config=str(root / f"ablation_{example}.toml"), sets=[], T=None, dt=None)
@@ -257,11 +257,11 @@ def test_reproduce_index(tmp_path):
     (tmp_path / "a").mkdir()
     (tmp_path / "a" / "t.md").write_text("x")
     steps = [Step("examples", entries=[(tmp_path / "a" / "t.md", "a table")]),
-             Step("benchmarks", status="skipped", note="torch_adaptive.bench is not installed")]
+             Step("benchmarks", status="skipped", note="torch_adaptive.benchmarks._bench is not installed")]
     index = write_index(tmp_path, steps, QUICK, quick=True, seed=0, wall_s=12.0)
     text = index.read_text()
     assert "- [a/t.md](a/t.md): a table" in text
-    assert "| benchmarks | skipped (torch_adaptive.bench is not installed) |" in text
+    assert "| benchmarks | skipped (torch_adaptive.benchmarks._bench is not installed) |" in text
     assert "--quick" in text
 
 

@@ -1,4 +1,4 @@
-"""Summary statistics of the studies (torch_adaptive.studies.summary) against hand-computed values."""
+"""Summary statistics of the studies (torch_adaptive.studies._summary) against hand-computed values."""
 
 from __future__ import annotations
 
@@ -8,14 +8,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from torch_adaptive.studies.summary import (
+from torch_adaptive.studies._summary import (
     cvar_worst,
     format_summary,
     summarize_population,
     tuned_comparison,
     write_tables,
 )
-from torch_adaptive.studies.sweep import read_csv_exact
+from torch_adaptive.studies._sweep import read_csv_exact
 
 
 def _table():

@@ -1,4 +1,4 @@
-"""The chunked sweep (torch_adaptive.studies.sweep): chunking and executor invariance, kill and resume,
+"""The chunked sweep (torch_adaptive.studies._sweep): chunking and executor invariance, kill and resume,
 failing chunks, diverging plants. Studies are tiny: Example 2, T = 1 min at dt = 1e-2 (100 steps),
 Example 1, T = 0.5 s (500 steps)."""
 
@@ -16,8 +16,8 @@ import pandas as pd
 import pytest
 
 from torch_adaptive.commands.ablate import finish_ablation
-from torch_adaptive.studies.ablation import collect_ablation, plan_ablation
-from torch_adaptive.studies.sweep import (
+from torch_adaptive.studies._ablation import collect_ablation, plan_ablation
+from torch_adaptive.studies._sweep import (
     ChunkTask,
     SerialExecutor,
     default_run,
@@ -76,8 +76,8 @@ KILL_SCRIPT = textwrap.dedent("""
     import sys, time
     import torch
     torch.set_num_threads(1)
-    from torch_adaptive.studies.ablation import plan_ablation
-    from torch_adaptive.studies.sweep import default_run, run_sweep, simulate_chunk
+    from torch_adaptive.studies._ablation import plan_ablation
+    from torch_adaptive.studies._sweep import default_run, run_sweep, simulate_chunk
 
     out, log = sys.argv[1], sys.argv[2]
 

@@ -1,4 +1,4 @@
-"""Caches that check themselves, forward-mode AD on thread pools, Ctrl-C (torch_adaptive.studies.sweep; issue 9,
+"""Caches that check themselves, forward-mode AD on thread pools, Ctrl-C (torch_adaptive.studies._sweep; issue 9,
 items 1-3 and 10). Most tests use a fake ``compute`` (a frame per chunk in microseconds); the end-to-end ones run
 Example 2 for T = 0.5 min at dt = 1e-2 (50 steps)."""
 
@@ -16,9 +16,9 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-import torch_adaptive.studies.sweep as sweep
-from torch_adaptive.studies.ablation import collect_ablation, nominal_trajectories, plan_ablation
-from torch_adaptive.studies.sweep import (
+import torch_adaptive.studies._sweep as sweep
+from torch_adaptive.studies._ablation import collect_ablation, nominal_trajectories, plan_ablation
+from torch_adaptive.studies._sweep import (
     ChunkIntegrityWarning,
     ChunkTask,
     code_identity,

@@ -9,9 +9,9 @@ import pytest
 import torch
 from conftest import DT, cached_run, short_horizon
 
-from torch_adaptive.examples import build_example
-from torch_adaptive.simulate import simulate
-from torch_adaptive.variants import ROW_LABELS, VARIANTS
+from torch_adaptive.design._examples import build_example
+from torch_adaptive.design._variants import ROW_LABELS, VARIANTS
+from torch_adaptive.sim._simulate import simulate
 
 F64 = torch.float64
 SPEC_VARIANTS = ("proposed", "no_dsc", "multi_nussbaum", "nussbaum_last_step", "no_delay_comp", "no_sat_comp",

@@ -1,4 +1,4 @@
-"""Verdicts on the paper's claims (torch_adaptive.verdicts): synthetic study files, numbers checked by hand."""
+"""Verdicts on the paper's claims (torch_adaptive.studies._verdicts): synthetic study files, numbers checked by hand."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from torch_adaptive.studies.summary import tuned_comparison
-from torch_adaptive.verdicts import SECTION, comparison_stats, search_seeds, verdict_lines, write_verdicts
+from torch_adaptive.studies._summary import tuned_comparison
+from torch_adaptive.studies._verdicts import SECTION, comparison_stats, search_seeds, verdict_lines, write_verdicts
 
 Z = 1.959963984540054
 

@@ -1,4 +1,4 @@
-"""The work-precision benchmark (torch_adaptive.workprecision): the error measure, equal-error interpolation,
+"""The work-precision benchmark (benchmarks._workprecision): the error measure, equal-error interpolation,
 and a tiny end-to-end run of the library curve. No timing assertions."""
 
 import math
@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from torch_adaptive import workprecision as wp
-from torch_adaptive.bench import check_out_dir
+from torch_adaptive.benchmarks import _workprecision as wp
+from torch_adaptive.benchmarks._bench import check_out_dir
 
 
 def _metrics(*rows):

@@ -155,7 +155,7 @@ def build_parser(modules: list[str] | None = None, *, commands: Collection[str] 
     except Exception:  # noqa: BLE001 - not installed as a distribution
         package_version = "unknown"
     parser = CommandLineParser(prog=PROG, description="Observer-based adaptive NN control with one Nussbaum "
-                               "gain, DSC, input delay and saturation (spec: shared/spec/CONTROLLER.md).")
+                               "gain, DSC, input delay and saturation (the method: docs/method.md).")
     parser.add_argument("--version", action="version", version=f"{PROG} {package_version}")
     parser.add_argument("--traceback", action="store_true", help="show the traceback of an error")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=CommandLineParser)

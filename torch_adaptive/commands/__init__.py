@@ -6,7 +6,7 @@ This package holds what several commands need: argument types, the common ``--se
 ``--config`` / run options (``--dt``, ``--T``, ``--record-every``, ``--accuracy``), and
 :func:`resolve_run`, which validates them all before any work (every problem is a ``ValueError``
 naming the value; the CLI prints it and exits with status 2). :func:`choose_run_step` then runs the
-accuracy probe of ``--accuracy REL`` (:mod:`torch_adaptive.accuracy`).
+accuracy probe of ``--accuracy REL`` (:mod:`torch_adaptive.studies._accuracy`).
 
 Building a parser imports no torch: the help that lists names read from a registry (variants,
 parameters) is completed when it is shown (:func:`complete_help`), and a command imports the rest
@@ -59,7 +59,7 @@ def nonnegative_float(text: str) -> float:
 
 def relative_error(text: str) -> float:
     """argparse type: a relative error REL in (0, 1)."""
-    from ..accuracy import check_rel
+    from ..studies._accuracy import check_rel
 
     try:
         value = float(text)
@@ -73,7 +73,7 @@ def relative_error(text: str) -> float:
 
 def add_accuracy_argument(parser: argparse.ArgumentParser, *, default: float | None) -> None:
     """``--accuracy REL``: choose the largest grid-compatible step whose metrics change by at most REL."""
-    from ..accuracy import NICE_STEPS, PROBE_PLANTS
+    from ..studies._accuracy import NICE_STEPS, PROBE_PLANTS
 
     ladder = ", ".join(f"{dt:g}" for dt in NICE_STEPS)
     when = (f"default {default:g}; with --dt the error at that step is estimated and reported" if default else
@@ -113,9 +113,9 @@ def required_unless(action: argparse.Action, condition: str) -> argparse.Action:
 
 
 def variant_names() -> str:
-    """The valid ``--variant`` names, from the registry (:data:`~torch_adaptive.variants.DESIGNS`: the variants of
-    spec §8, then the extensions)."""
-    from ..variants import DESIGNS
+    """The valid ``--variant`` names, from the registry (:data:`~torch_adaptive.design._variants.DESIGNS`: the
+    variants of spec §8, then the extensions)."""
+    from ..design._variants import DESIGNS
 
     return "one of: " + ", ".join(DESIGNS)
 
@@ -123,7 +123,7 @@ def variant_names() -> str:
 def parameter_names() -> str:
     """The valid ``--set`` names of the examples (their parameter tables): the shared ones, then each
     example's own (plant parameters)."""
-    from ..examples import get_example
+    from ..design._examples import get_example
 
     tables = {name: list(get_example(name).defaults()) for name in EXAMPLE_NAMES}
     shared = [name for name in tables[EXAMPLE_NAMES[0]] if all(name in table for table in tables.values())]
@@ -170,7 +170,7 @@ class RunSetup:
         accuracy: REL of ``--accuracy`` (or ``[accuracy] rel`` of the config); None: no probe.
         dt_given: whether dt came from ``--dt`` or the config (else the example's, or the probe's choice).
         record_every_given: a recording interval from ``--record-every`` or the config (None: derived from dt).
-        step: the probe's :class:`~torch_adaptive.accuracy.StepChoice` once :meth:`with_step` applied it.
+        step: the probe's :class:`~torch_adaptive.studies._accuracy.StepChoice` once :meth:`with_step` applied it.
     """
 
     example: str
@@ -190,15 +190,15 @@ class RunSetup:
     step: object = None
 
     def with_step(self, step) -> RunSetup:
-        """This setup at the step a :class:`~torch_adaptive.accuracy.StepChoice` gives (record_every derived
+        """This setup at the step a :class:`~torch_adaptive.studies._accuracy.StepChoice` gives (record_every derived
         from it unless given)."""
-        from ..accuracy import default_record_every
+        from ..studies._accuracy import default_record_every
 
         record_every = self.record_every_given or default_record_every(step.dt, DEFAULT_RECORD_EVERY)
         return replace(self, dt=step.dt, steps=round(self.T / step.dt), record_every=record_every, step=step)
 
     def layout(self) -> dict:
-        """The resolved configuration in the TOML layout (for :func:`~torch_adaptive.config.write_manifest`);
+        """The resolved configuration in the TOML layout (for :func:`~torch_adaptive.design._config.write_manifest`);
         with a probe, its ``[accuracy]`` record (``rel`` makes a replay estimate the error again)."""
         layout = {"example": self.example, "variant": self.variant,
                   "run": {"T": self.T, "dt": self.dt, "record_every": self.record_every, "plants": self.plants},
@@ -228,9 +228,9 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
         ValueError: naming the offending value (unknown example or variant, unreadable config, malformed
             or unknown --set, bad horizon/step/plant count/recording interval/accuracy).
     """
-    from ..config import load_config, parse_set
-    from ..examples import resolve_config as resolve
-    from ..variants import DESIGNS
+    from ..design._config import load_config, parse_set
+    from ..design._examples import resolve_config as resolve
+    from ..design._variants import DESIGNS
 
     config = load_config(args.config) if getattr(args, "config", None) else {}
     sets = parse_set(getattr(args, "sets", None) or [])
@@ -247,7 +247,7 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
     if variant not in DESIGNS:
         raise ValueError(f"--variant {variant!r}: unknown variant; expected one of {list(DESIGNS)}")
     params = resolve(example, config, sets)
-    from ..examples import get_example
+    from ..design._examples import get_example
 
     spec = get_example(example)
     run_table = config.get("run", {})
@@ -267,7 +267,7 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
     transient = spec.transient if transient is None else float(transient)
     accuracy = accuracy_request(args, config)
     if accuracy is not None:
-        from ..accuracy import check_request
+        from ..studies._accuracy import check_request
 
         check_request(example, params, T, transient, accuracy, dt=dt if dt_given else None,
                       record_every=record_given)
@@ -276,7 +276,7 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
     setup = RunSetup(example, variant, params, T, dt, 0.0, round(T / dt), plants, transient, config, sets,
                      accuracy=accuracy, dt_given=dt_given, record_every_given=record_given)
     if accuracy is not None and not dt_given:  # checked against the candidates; derived again from the choice
-        from ..accuracy import default_record_every
+        from ..studies._accuracy import default_record_every
 
         return replace(setup, record_every=record_given or default_record_every(dt, DEFAULT_RECORD_EVERY))
     return replace(setup, record_every=_record_interval(record_given, dt))
@@ -284,7 +284,7 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
 
 def _record_interval(given: float | None, dt: float) -> float:
     """A given recording interval (checked: a multiple of dt), else the smallest multiple of dt >= 0.05."""
-    from ..accuracy import default_record_every, is_multiple
+    from ..studies._accuracy import default_record_every, is_multiple
 
     if given is None:
         return default_record_every(dt, DEFAULT_RECORD_EVERY)
@@ -295,7 +295,7 @@ def _record_interval(given: float | None, dt: float) -> float:
 
 def accuracy_request(args: argparse.Namespace, config: dict, default: float | None = None) -> float | None:
     """REL: ``--accuracy``, else ``[accuracy] rel`` of the config, else ``default`` (checked)."""
-    from ..accuracy import check_rel
+    from ..studies._accuracy import check_rel
 
     rel = getattr(args, "accuracy", None)
     if rel is None:
@@ -314,8 +314,8 @@ def choose_run_step(setup: RunSetup, *, log=print) -> RunSetup:
     """
     if setup.accuracy is None:
         return setup
-    from ..accuracy import choose_step
-    from ..examples import get_example
+    from ..design._examples import get_example
+    from ..studies._accuracy import choose_step
 
     choice = choose_step(setup.example, setup.variant, setup.params, setup.T, setup.transient, setup.accuracy,
                          dt=setup.dt if setup.dt_given else None, record_every=setup.record_every_given,

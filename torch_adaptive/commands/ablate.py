@@ -5,13 +5,13 @@
                           [--executor {process,thread,serial,dask}] [--workers W] [--T T] [--dt DT]
                           [--accuracy REL] [--record-every DT] --out DIR
 
-Population (``torch_adaptive.studies.population``): plant 0 is the nominal plant; plants 1..N-1
+Population (``torch_adaptive.design._population``): plant 0 is the nominal plant; plants 1..N-1
 have their plant parameters scaled by U(0.8, 1.2), random initial states, tau in [0.5, 1.5] x
 nominal, and on Example 1 random signs of g1 and b2 (unknown control directions).
 Defaults: N = 64, seed 0, T = the example's (20 s / 40 min), transient = the example's (T/4 for
 short horizons), dt = the largest grid-compatible step whose metrics (``proposed``, or the first
 variant, on plant 0 and 3 population plants) change by at most REL = ``--accuracy`` (default 1e-3)
-between dt and dt/2, tau >= dt for every plant (``torch_adaptive.accuracy``); where none does, 1e-3 s
+between dt and dt/2, tau >= dt for every plant (``torch_adaptive.studies._accuracy``); where none does, 1e-3 s
 (Example 1) / 1e-2 min (Example 2, spec §7). ``--dt`` overrides the choice; its error is still
 estimated. The step and its error are in the summary's caption and the manifest.
 
@@ -89,9 +89,9 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Validate everything, run the sweep, write tables, figures and the manifest; 0, or 1 if a chunk failed."""
-    from ..studies.ablation import DEFAULT_PLANTS, plan_ablation, population_delays, probe_variant
-    from ..studies.tuning import load_tuned
-    from ..variants import VARIANTS
+    from ..design._variants import VARIANTS
+    from ..studies._ablation import DEFAULT_PLANTS, plan_ablation, population_delays, probe_variant
+    from ..studies._tuning import load_tuned
 
     check_output_dir(args.out, "--out")  # before any work: an unwritable --out must not fail every chunk
     setup = resolve_study(args, EXAMPLES)
@@ -140,7 +140,7 @@ def study_seeds(seeds) -> list[int] | None:
 
 def execute_ablation(plan, executor_kind: str, workers: int | None, *, command=None, progress: bool = True) -> int:
     """Run a planned ablation on a fresh executor and write its outputs; return the exit status."""
-    from ..studies.sweep import open_executor, run_sweep
+    from ..studies._sweep import open_executor, run_sweep
 
     started = time.perf_counter()
     with open_executor(executor_kind, workers) as executor:
@@ -155,7 +155,7 @@ def execute_seed_study(plans, out: Path, executor_kind: str, workers: int | None
     Returns:
         0, or 1 if a chunk of any seed failed.
     """
-    from ..studies.sweep import open_executor, run_sweep
+    from ..studies._sweep import open_executor, run_sweep
 
     started = time.perf_counter()
     tasks = [task for plan in plans for task in plan.all_tasks]
@@ -191,9 +191,9 @@ def write_seed_variability(plans, outcome, out: Path) -> list[tuple[Path, str]]:
 
     A seed whose chunks all failed is left out of the table (and named in its caption).
     """
-    from ..studies.ablation import collect_ablation
-    from ..studies.summary import seed_variability, summarize_population, write_tables
-    from ..variants import ROW_LABELS
+    from ..design._variants import ROW_LABELS
+    from ..studies._ablation import collect_ablation
+    from ..studies._summary import seed_variability, summarize_population, write_tables
 
     summaries, missing = {}, []
     for plan in plans:
@@ -225,9 +225,9 @@ def finish_ablation(plan, outcome, started: float, *, command=None, quiet: bool 
     Returns:
         (0, or 1 if a chunk failed; [(path, description)] of the files written).
     """
-    from ..config import write_manifest
-    from ..studies.ablation import collect_ablation, write_ablation
-    from ..studies.summary import mark_not_applicable
+    from ..design._config import write_manifest
+    from ..studies._ablation import collect_ablation, write_ablation
+    from ..studies._summary import mark_not_applicable
 
     frame = mark_not_applicable(collect_ablation(plan, outcome))  # n/a metrics: NaN, never 0 (spec §8(c), §9)
     written = write_ablation(plan, frame)

@@ -5,7 +5,7 @@
 Work-precision diagrams of both examples (error of the reported metrics against a tight reference vs
 wall seconds per plant: the library at B = 1024 and B = 1, scipy one plant at a time, the numpy
 implementation), the targets of the Speed issue, W2 throughput, memory and the explosion of complexity
-(:mod:`torch_adaptive.bench`). ``--quick`` (CI): the same code path on tiny sizes, under 2 minutes.
+(:mod:`torch_adaptive.benchmarks._bench`). ``--quick`` (CI): the same code path on tiny sizes, under 2 minutes.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ def register(subparsers) -> None:
 def run(args) -> int:
     """Check ``--out`` (a ValueError naming it), run the benchmarks, print the report's path; return 0."""
     check_output_dir(args.out)  # before any work (and before importing torch); creates nothing
-    from ..bench import run_benchmarks
+    from ..benchmarks._bench import run_benchmarks
 
     path = run_benchmarks(args.out, quick=args.quick, progress=True)
     print(f"wrote {path}")

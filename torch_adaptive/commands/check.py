@@ -7,7 +7,7 @@ Step 1 (observer polynomial Hurwitz), step 2 (inequality (76) has P > 0, and an 
 which it has one, if any), step 3 (the networks),
 step 4 (the guideline inequalities), the RK4 step against the filters and the observer poles, and
 the input that exact tracking of the reference needs. The logic is in
-:mod:`torch_adaptive.design_checks`; this module only prints. Exit status 0 (with ``--strict``: 1
+:mod:`torch_adaptive.design._design_checks`; this module only prints. Exit status 0 (with ``--strict``: 1
 if step 1, 2 or 4 fails).
 """
 
@@ -66,7 +66,7 @@ def _polynomial(gains) -> str:
 
 
 def format_report(report) -> str:
-    """The printed form of a :class:`~torch_adaptive.design_checks.DesignReport`."""
+    """The printed form of a :class:`~torch_adaptive.design._design_checks.DesignReport`."""
     lines = []
     obs, lmi = report.observer, report.lmi
     lines.append(f"Design checks for {report.example} (design procedure after eq. (88) of the paper)")
@@ -138,7 +138,7 @@ def format_report(report) -> str:
 
 
 def format_feasible_gain(found) -> list[str]:
-    """The lines for a :class:`~torch_adaptive.design_checks.FeasibleGain` (under step 2)."""
+    """The lines for a :class:`~torch_adaptive.design._design_checks.FeasibleGain` (under step 2)."""
     if not found.feasible:
         return [f"  no observer gain satisfies (76): {found.reason}"]
     k = ", ".join(f"{v:.4g}" for v in found.observer_gain)
@@ -168,15 +168,15 @@ def check_limits(actuator) -> None:
     refused.
 
     Args:
-        actuator: the :class:`~torch_adaptive.parameters.ActuatorParameters` of the run.
+        actuator: the :class:`~torch_adaptive.design._parameters.ActuatorParameters` of the run.
 
     Raises:
         ValueError: naming the parameter.
     """
     import torch
 
-    from ..actuator import as_limits
-    from ..delay import ConstantDelay
+    from ..control._actuator import as_limits
+    from ..systems._delays import ConstantDelay
 
     as_limits(actuator.u_min, actuator.u_max, 1, torch.float64)  # (2)
     ConstantDelay(actuator.delay, 1, torch.float64)  # tau > 0
@@ -184,8 +184,8 @@ def check_limits(actuator) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Resolve the parameters, run the checks, print them."""
-    from ..design_checks import run_design_checks
-    from ..examples import get_example
+    from ..design._design_checks import run_design_checks
+    from ..design._examples import get_example
 
     setup = resolve_run(args)
     params = get_example(setup.example).parameters(setup.params)  # validated once, here

@@ -71,7 +71,7 @@ def register(subparsers) -> None:
 
 def plan_from_args(args: argparse.Namespace):
     """(setup, plan settings) validated from the arguments, before any work."""
-    from ..studies.margins import DEFAULT_GRIDS, DEFAULT_PLANTS, MarginGrid, parse_axis, plan_margins
+    from ..studies._margins import DEFAULT_GRIDS, DEFAULT_PLANTS, MarginGrid, parse_axis, plan_margins
     from .tune import resolve_study
 
     check_output_dir(args.out, "--out")
@@ -106,7 +106,7 @@ def _axis_of(table: dict, key: str, config) -> tuple[float, ...] | None:
 
 def run(args: argparse.Namespace) -> int:
     """Validate, choose the step, run the sweep, write the map; 0, or 1 if a chunk failed."""
-    from ..studies.margins import plan_margins
+    from ..studies._margins import plan_margins
 
     setup, settings, plan = plan_from_args(args)
     delays = plan.rows["tau"].tolist()
@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
 def execute_margins(plan, executor_kind: str, workers: int | None, *, command=None, figures: bool = True,
                     progress: bool = True) -> int:
     """Run a planned margin map on a fresh executor and write it; return the exit status."""
-    from ..studies.sweep import open_executor, run_sweep
+    from ..studies._sweep import open_executor, run_sweep
 
     started = time.perf_counter()
     with open_executor(executor_kind, workers) as executor:
@@ -133,9 +133,9 @@ def execute_margins(plan, executor_kind: str, workers: int | None, *, command=No
 def finish_margins(plan, outcome, started: float, *, command=None, figures: bool = True,
                    quiet: bool = False) -> tuple[int, list]:
     """Write the map and the manifest of a finished sweep; (exit status, [(path, description)])."""
-    from ..config import write_manifest
-    from ..studies.margins import collect_margins, write_margins
-    from ..studies.summary import mark_not_applicable
+    from ..design._config import write_manifest
+    from ..studies._margins import collect_margins, write_margins
+    from ..studies._summary import mark_not_applicable
 
     frame = collect_margins(plan, outcome)
     if len(frame):

@@ -5,7 +5,7 @@
 
 Steps (each with a progress bar; a step that fails is reported and the others still run):
 
-0. the step of each example (``torch_adaptive.accuracy.choose_step``, the probes on the executor): the
+0. the step of each example (``torch_adaptive.studies._accuracy.choose_step``, the probes on the executor): the
    largest grid-compatible step whose error bound (twice the largest relative change of the reported
    metrics of ``proposed`` on plant 0 and 7 population plants between dt and dt/2) is at most
    REL = ``--accuracy`` (default 1e-3), tau >= dt for every plant of the studies and maps; where none
@@ -13,7 +13,7 @@ Steps (each with a progress bar; a step that fails is reported and the others st
    else the study's default step, with a warning. The studies use it, and every table's caption says
    the step and its numerical error (the examples' report runs a non-converging example at the spec's
    step);
-1. the paper's examples (``torch_adaptive.reproduction.write_reproduction_report``: reproduction.md);
+1. the paper's examples (``torch_adaptive.studies._reproduction.write_reproduction_report``: reproduction.md);
 2. the studies, all chunks in one sweep on one executor: the ablations of every variant of spec §8
    on both examples over a random population (``ablation/<example>/``), and the paired design
    searches of ``proposed`` and ``multi_nussbaum`` on both examples with their comparison table
@@ -22,8 +22,8 @@ Steps (each with a progress bar; a step that fails is reported and the others st
    searches are repeated with two more seeds (``tuning/<example>/seed_<s>/``), and on Example 1 the
    delay-robust design is searched too; then the best set of the paper's and of the delay-robust design
    run on the Example 1 population (``ablation/example1_tuned/``);
-3. the verdicts on the paper's claims, appended to reproduction.md (``torch_adaptive.verdicts``);
-4. the benchmarks (``torch_adaptive.bench.run_benchmarks``), skipped with a message if that module
+3. the verdicts on the paper's claims, appended to reproduction.md (``torch_adaptive.studies._verdicts``);
+4. the benchmarks (``torch_adaptive.benchmarks._bench.run_benchmarks``), skipped with a message if that module
    is not installed.
 
 Full mode: 64 plants a population, 256 candidates a design (3 search seeds), 16 plants a margin-map
@@ -79,7 +79,7 @@ MARGIN_DESIGNS = ("delay_robust",)  # margin-map designs besides proposed, where
 
 def register(subparsers) -> None:
     """Add the ``reproduce`` parser."""
-    from ..studies.sweep import EXECUTORS
+    from ..studies._sweep import EXECUTORS
 
     parser = subparsers.add_parser("reproduce", help="run every study and write the reports folder with its index",
                                    description=__doc__.split("\n\n")[0],
@@ -110,8 +110,8 @@ def run(args: argparse.Namespace) -> int:
     """Run every step, write ``<out>/README.md``; return 0, or 1 if a step failed."""
     out = Path(args.out)
     settings = QUICK if args.quick else FULL
-    from ..accuracy import DEFAULT_REL
-    from ..studies.sweep import default_workers
+    from ..studies._accuracy import DEFAULT_REL
+    from ..studies._sweep import default_workers
 
     workers = args.workers or default_workers()
     accuracy = args.accuracy or DEFAULT_REL
@@ -145,7 +145,7 @@ def _write_timing(out: Path, wall_s: float, steps: list, *, quick: bool) -> Path
     """``<out>/reproduce_timing.json``: this run's wall time and each step's (read by a later ``bench``)."""
     import json
 
-    from ..config import git_revision
+    from ..design._config import git_revision
 
     path = out / "reproduce_timing.json"
     record = {"wall_s": wall_s, "quick": quick, "git": git_revision(),
@@ -171,16 +171,16 @@ def step_requests(settings: ReproduceSettings, *, seed: int, accuracy: float, qu
     """The step probes of a reproduce run, validated (nothing is simulated).
 
     Returns:
-        (``"study"``, example) -> keyword arguments of :func:`~torch_adaptive.accuracy.choose_step` for the
+        (``"study"``, example) -> keyword arguments of :func:`~torch_adaptive.studies._accuracy.choose_step` for the
         studies (the ablation's population delays included), and (``"report"``, example) -> those of the
         examples' report where its horizon or transient differs from the studies' (quick mode).
     """
-    from ..accuracy import check_request
-    from ..examples import get_example
-    from ..reproduction import report_horizons
-    from ..studies.ablation import population_delays
-    from ..studies.margins import DEFAULT_GRIDS, parse_axis
-    from ..studies.sweep import STUDY_DT, study_transient
+    from ..design._examples import get_example
+    from ..studies._ablation import population_delays
+    from ..studies._accuracy import check_request
+    from ..studies._margins import DEFAULT_GRIDS, parse_axis
+    from ..studies._reproduction import report_horizons
+    from ..studies._sweep import STUDY_DT, study_transient
 
     requests = {}
     report = report_horizons(quick)
@@ -206,10 +206,11 @@ def step_requests(settings: ReproduceSettings, *, seed: int, accuracy: float, qu
 
 
 def _choose_step_quietly(kwargs: dict):
-    """:func:`~torch_adaptive.accuracy.choose_step` for an executor (its fallback warning is reported by the caller)."""
+    """:func:`~torch_adaptive.studies._accuracy.choose_step` for an executor (its fallback warning is reported by the
+    caller)."""
     import warnings
 
-    from ..accuracy import AccuracyWarning, choose_step
+    from ..studies._accuracy import AccuracyWarning, choose_step
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", AccuracyWarning)
@@ -218,7 +219,7 @@ def _choose_step_quietly(kwargs: dict):
 
 def choose_steps(requests: dict, executor_kind: str, workers: int) -> tuple[dict, Step]:
     """Step 0: every probe of :func:`step_requests`, in parallel on an executor; (key -> StepChoice, the Step)."""
-    from ..studies.sweep import open_executor
+    from ..studies._sweep import open_executor
 
     step = Step("step choice (numerical accuracy)")
     started = time.perf_counter()
@@ -242,12 +243,12 @@ def choose_steps(requests: dict, executor_kind: str, workers: int) -> tuple[dict
 
 
 def reproduction_step(out: Path, quick: bool, *, accuracy: float | None = None, steps: dict | None = None) -> Step:
-    """Step 1: the examples (``torch_adaptive.reproduction``), at the chosen steps."""
+    """Step 1: the examples (``torch_adaptive.studies._reproduction``), at the chosen steps."""
     step = Step("examples (reproduction.md)")
     since = time.time()
     started = time.perf_counter()
     try:
-        from ..reproduction import write_reproduction_report
+        from ..studies._reproduction import write_reproduction_report
 
         result = write_reproduction_report(out, quick=quick, progress=True, accuracy=accuracy, steps=steps)
     except Exception as err:  # noqa: BLE001 - a failing step is reported, the others still run
@@ -270,7 +271,7 @@ def reproduction_step(out: Path, quick: bool, *, accuracy: float | None = None, 
 
 def _example_caption(path: Path) -> str | None:
     """The caption of a paper figure written by the examples step (``<example>_<figure id>.png``)."""
-    from ..report import figure_captions
+    from ..studies._report import figure_captions
 
     example, _, figure_id = path.stem.partition("_")
     if path.suffix != ".png" or example not in EXAMPLES:
@@ -292,11 +293,11 @@ def _as_paths(result) -> list:
 
 
 def verdicts_step(out: Path) -> Step:
-    """Step 2b: the verdicts on the paper's claims, appended to reproduction.md (``torch_adaptive.verdicts``)."""
+    """Step 2b: the verdicts on the paper's claims, appended to reproduction.md (``studies._verdicts``)."""
     step = Step("verdicts on the paper's claims (reproduction.md)")
     started = time.perf_counter()
     try:
-        from ..verdicts import write_verdicts
+        from ..studies._verdicts import write_verdicts
 
         path = write_verdicts(out)
         step.entries.append((path, "the verdict on each claim of the paper, with its evidence and caveats "
@@ -309,7 +310,7 @@ def verdicts_step(out: Path) -> Step:
 
 
 def bench_step(out: Path, quick: bool, run_started: float | None = None) -> Step:
-    """Step 3: the benchmarks (``torch_adaptive.bench``); skipped if that module is missing.
+    """Step 3: the benchmarks (``torch_adaptive.benchmarks._bench``); skipped if that module is missing.
 
     ``run_started``: the run's ``time.perf_counter()`` at its start, so that the benchmarks' "full reproduce"
     row reports this run (up to the benchmark report, which is written last but for the index).
@@ -318,12 +319,12 @@ def bench_step(out: Path, quick: bool, run_started: float | None = None) -> Step
     since = time.time()
     started = time.perf_counter()
     try:
-        from ..bench import run_benchmarks
+        from ..benchmarks._bench import run_benchmarks
     except ModuleNotFoundError as err:
-        if err.name not in ("torch_adaptive.bench",):
+        if err.name not in ("torch_adaptive.benchmarks._bench",):
             raise
-        step.status, step.note = "skipped", "torch_adaptive.bench is not installed"
-        print("reproduce: benchmarks skipped (torch_adaptive.bench is not installed)", file=sys.stderr)
+        step.status, step.note = "skipped", "torch_adaptive.benchmarks._bench is not installed"
+        print("reproduce: benchmarks skipped (torch_adaptive.benchmarks._bench is not installed)", file=sys.stderr)
         return step
     bench_dir = out  # reports/benchmarks.md (the Speed issue and the README point there)
     try:
@@ -367,10 +368,10 @@ def plan_studies(out: Path, settings: ReproduceSettings, *, seed: int, workers: 
     Args:
         steps: (``"study"``, example) -> the StepChoice of its studies (None: the study's default step).
     """
-    from ..studies.ablation import plan_ablation
-    from ..studies.margins import DEFAULT_GRIDS, MarginGrid, parse_axis, plan_margins
-    from ..studies.sweep import default_run, run_with_step
-    from ..studies.tuning import plan_tuning
+    from ..studies._ablation import plan_ablation
+    from ..studies._margins import DEFAULT_GRIDS, MarginGrid, parse_axis, plan_margins
+    from ..studies._sweep import default_run, run_with_step
+    from ..studies._tuning import plan_tuning
 
     plans = StudyPlans()
     for example in EXAMPLES:
@@ -400,7 +401,7 @@ def plan_studies(out: Path, settings: ReproduceSettings, *, seed: int, workers: 
 
 def robust_designs(example: str) -> tuple[str, ...]:
     """The delay-robust designs searched beside the paper's on ``example`` (Example 1, where registered)."""
-    from ..variants import DESIGNS
+    from ..design._variants import DESIGNS
 
     return tuple(name for name in MARGIN_DESIGNS if name in DESIGNS) if example == "example1" else ()
 
@@ -412,9 +413,9 @@ def tuned_population_step(out: Path, plans: StudyPlans, settings: ReproduceSetti
     The best set of each design's search (``tuning/example1/<design>/best.toml``) runs on the ablation's
     population (same plants, seed and step): ``ablation/example1_tuned/``, one more sweep.
     """
-    from ..studies.ablation import plan_ablation
-    from ..studies.sweep import open_executor, run_sweep
-    from ..studies.tuning import load_tuned
+    from ..studies._ablation import plan_ablation
+    from ..studies._sweep import open_executor, run_sweep
+    from ..studies._tuning import load_tuned
     from .ablate import finish_ablation
 
     step = Step("tuned designs on the example1 population")
@@ -445,7 +446,7 @@ def margin_variants(example: str) -> list[str]:
 
 def studies_step(plans: StudyPlans, executor_kind: str, workers: int, *, command=None) -> list[Step]:
     """Step 2: run every chunk in one sweep, then write each study's outputs and the comparisons."""
-    from ..studies.sweep import open_executor, read_csv_exact, run_sweep
+    from ..studies._sweep import open_executor, read_csv_exact, run_sweep
     from .ablate import finish_ablation
     from .margins import finish_margins
     from .tune import finish_tuning
@@ -505,8 +506,8 @@ def plans_root(designs: dict) -> Path:
 
 def write_comparison(example: str, ranked: dict, plans: dict, out_dir: Path) -> list:
     """The tuned comparison table (md/csv/tex) and the scatter figure of one example."""
-    from ..studies.figures import tuning_scatter
-    from ..studies.summary import tuned_comparison, write_tables
+    from ..studies._figures import tuning_scatter
+    from ..studies._summary import tuned_comparison, write_tables
 
     numeric, display = tuned_comparison(ranked)
     plan = next(iter(plans.values()))
@@ -530,8 +531,8 @@ def write_index(out: Path, steps: list[Step], settings: ReproduceSettings, *, qu
     Args:
         choices: example -> the StepChoice of its studies (None: the studies' default steps, not estimated).
     """
-    from ..examples import get_example
-    from ..studies.sweep import STUDY_DT
+    from ..design._examples import get_example
+    from ..studies._sweep import STUDY_DT
 
     mode = "quick (CI: small populations, short horizons)" if quick else "full"
     horizons = ", ".join(f"{ex} T = {settings.horizons.get(ex) or get_example(ex).t_end:g}" for ex in EXAMPLES)
@@ -540,7 +541,7 @@ def write_index(out: Path, steps: list[Step], settings: ReproduceSettings, *, qu
         step_text = ("steps: " + ", ".join(f"{ex} dt = {c.dt:g}" for ex, c in choices.items())
                      + f", each the largest grid-compatible step whose error bound (twice the largest relative "
                        f"change of a reported metric between dt and dt/2) is at most {rel:g} "
-                       "(`torch_adaptive.accuracy`); where none is, the largest step of a measured error floor "
+                       "(`studies._accuracy`); where none is, the largest step of a measured error floor "
                        "(the metrics stop converging: Example 1 is chaotic), else the study's default step; "
                        "each table's caption states its numerical error")
     else:
@@ -550,7 +551,7 @@ def write_index(out: Path, steps: list[Step], settings: ReproduceSettings, *, qu
         "# torch_adaptive: reproduced results",
         "",
         f"Generated by `torch-adaptive reproduce{' --quick' if quick else ''}` ({mode}; seed {seed}) in "
-        f"{wall_s / 60:.1f} min. Spec: `shared/spec/CONTROLLER.md`; paper: `shared/paper/`.",
+        f"{wall_s / 60:.1f} min. The method and the paper's reference: [docs/method.md](../docs/method.md).",
         "",
         f"Studies: populations of {settings.plants} plants (plant 0 nominal; plant parameters +-20 %, random "
         "initial states, tau in [0.5, 1.5] x nominal, random signs of g1 and b2 on Example 1) under every variant "

@@ -11,7 +11,7 @@ h_hat, I), ``DIR/<example>_metrics.csv`` (spec §9, one row a plant), ``DIR/mani
 
 The step is the example's (spec §7) unless ``--dt`` or ``--accuracy REL`` is given: the latter chooses
 the largest grid-compatible step whose metrics change by at most REL between dt and dt/2
-(``torch_adaptive.accuracy``; with ``--dt`` too, that step's error is estimated); the choice and the
+(``torch_adaptive.studies._accuracy``; with ``--dt`` too, that step's error is estimated); the choice and the
 error go into the manifest and config.toml, so ``simulate --config DIR/config.toml`` repeats the run.
 
 The metrics are taken after T_tr: ``--transient``, else the config's ``[run] transient`` (recorded with
@@ -73,7 +73,7 @@ def resolve_simulation(args: argparse.Namespace) -> tuple[RunSetup, str]:
     Raises:
         ValueError: as ``resolve_run``, or for a T_tr >= T.
     """
-    from ..examples import get_example
+    from ..design._examples import get_example
     from .tune import resolve_transient
 
     given = getattr(args, "transient", None)
@@ -95,20 +95,20 @@ def run(args: argparse.Namespace) -> int:
     """Validate everything, simulate, write the outputs; return 0."""
     setup, transient_note = resolve_simulation(args)
     out = check_output_dir(args.out, "--out")
-    from ..config import recorded_path
+    from ..design._config import recorded_path
 
     path = recorded_path(setup.config) or "auto"
 
-    from ..examples import build_example, get_example, record_for
+    from ..design._examples import build_example, get_example, record_for
 
     system = build_example(setup.example, setup.variant, batch=setup.plants, overrides=setup.params)
     if path == "compiled" and not system.compilable:
         raise ValueError(f"--config {args.config}: path 'compiled' is not available for {setup.variant} "
                          "(it cannot be traced by torch.compile); use 'fused' or 'auto'")
     # --- all inputs valid: the work starts here
-    from .. import report
-    from ..config import write_manifest
-    from ..simulate import simulate
+    from ..design._config import write_manifest
+    from ..sim._simulate import simulate
+    from ..studies import _report as report
 
     setup = choose_run_step(setup)  # the accuracy probe (nothing without --accuracy)
     progress = getattr(args, "progress", True) and setup.steps >= PROGRESS_MIN_STEPS
@@ -149,7 +149,7 @@ def run_layout(setup: RunSetup, path: str) -> dict:
     """The run's configuration for config.toml and the manifest: ``setup.layout()`` with the numbers it leaves
     out, ``[run] transient`` (T_tr) and ``[run] path`` (the simulator path taken: fused and compiled differ in
     the last bits), so that ``simulate --config`` reproduces the metrics bit for bit."""
-    from ..parameters import RunSettings
+    from ..design._parameters import RunSettings
 
     layout = setup.layout()
     run = RunSettings(T=setup.T, dt=setup.dt, transient=float(setup.transient), record_every=setup.record_every,

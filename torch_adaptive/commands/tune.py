@@ -15,7 +15,7 @@ the transient, diverged runs ranked last.
 
 Step: the largest grid-compatible step whose metrics (candidate 0, the example's set, on plant 0 and
 3 population plants) change by at most REL = ``--accuracy`` (default 1e-3) between dt and dt/2
-(``torch_adaptive.accuracy``); ``--dt`` overrides the choice and its error is still estimated. The
+(``torch_adaptive.studies._accuracy``); ``--dt`` overrides the choice and its error is still estimated. The
 step and the error are in the ranked table's caption and the manifest.
 
 The objective's T_tr is ``--transient``, else the config's, else the example's T_tr or T/4 where that leaves
@@ -54,7 +54,7 @@ EXAMPLES = ("example1", "example2")
 
 def add_sweep_arguments(parser: argparse.ArgumentParser, *, default_chunk: int | None) -> None:
     """``--chunk-size``, ``--executor`` and ``--workers`` (shared by ablate and tune)."""
-    from ..studies.sweep import EXECUTORS
+    from ..studies._sweep import EXECUTORS
 
     chunk_help = f"rows a chunk (default {default_chunk})" if default_chunk else \
         "rows a chunk (default: N / workers, at most 128)"
@@ -93,17 +93,17 @@ class StudySetup:
         Args:
             overrides: the probed design (spec name -> value). delays: tau of every plant of the study.
         """
-        from ..accuracy import check_request
+        from ..studies._accuracy import check_request
 
         check_request(self.example, overrides, self.run.t_end, self.run.transient, self.accuracy,
                       dt=self.dt_given, record_every=self.record_every_given, delays=delays)
 
     def choose_step(self, variant: str, overrides: dict, delays=(), *, log=print):
-        """The probe (:func:`~torch_adaptive.accuracy.choose_step`): the study's StepChoice, falling back to
-        an error floor's largest step, else the study's default step (:data:`~torch_adaptive.studies.sweep.STUDY_DT`),
+        """The probe (:func:`~torch_adaptive.studies._accuracy.choose_step`): the study's StepChoice, falling back to
+        an error floor's largest step, else the study's default step (:data:`~torch_adaptive.studies._sweep.STUDY_DT`),
         where none meets REL."""
-        from ..accuracy import choose_step
-        from ..studies.sweep import STUDY_DT
+        from ..studies._accuracy import choose_step
+        from ..studies._sweep import STUDY_DT
 
         return choose_step(self.example, variant, overrides, self.run.t_end, self.run.transient, self.accuracy,
                            dt=self.dt_given, record_every=self.record_every_given, delays=delays,
@@ -111,8 +111,8 @@ class StudySetup:
                            out_of_reach_stops=False)  # a study's probe costs far less than the study: find a floor
 
     def run_at(self, step):
-        """The study's :class:`~torch_adaptive.studies.sweep.StudyRun` at a StepChoice's dt."""
-        from ..studies.sweep import run_with_step
+        """The study's :class:`~torch_adaptive.studies._sweep.StudyRun` at a StepChoice's dt."""
+        from ..studies._sweep import run_with_step
 
         return run_with_step(self.run, step.dt, self.record_every_given)
 
@@ -122,10 +122,10 @@ def resolve_transient(config: dict, t_end: float, spec_transient: float, given: 
     """T_tr of a run of horizon T (flag > configuration > the studies' rule), and how it was chosen.
 
     1. ``given`` (``--transient``);
-    2. the configuration's recorded T_tr (:func:`~torch_adaptive.config.recorded_transient`) where it was
+    2. the configuration's recorded T_tr (:func:`~torch_adaptive.design._config.recorded_transient`) where it was
        recorded for this horizon (the file's ``[run] T`` is T, or absent): a file records T_tr together with
        its T, and a horizon changed on the command line takes the rule instead;
-    3. :func:`~torch_adaptive.studies.sweep.study_transient`: the example's T_tr, or T / 4 where that leaves
+    3. :func:`~torch_adaptive.studies._sweep.study_transient`: the example's T_tr, or T / 4 where that leaves
        less than half of T (the rule of ``ablate`` and ``tune``).
 
     Returns:
@@ -136,8 +136,8 @@ def resolve_transient(config: dict, t_end: float, spec_transient: float, given: 
         ValueError: if T_tr >= T (no sample after the transient: every metric after it would be NaN), naming
             where it came from; or a recorded T_tr that is not a finite number >= 0.
     """
-    from ..config import recorded_transient
-    from ..studies.sweep import study_transient
+    from ..design._config import recorded_transient
+    from ..studies._sweep import study_transient
 
     t_end = float(t_end)
     recorded = recorded_transient(config, source)
@@ -171,7 +171,7 @@ def resolve_study(args: argparse.Namespace, examples=EXAMPLES) -> StudySetup:
 
     T_tr is :func:`resolve_transient`'s (``--transient`` where the command has it, else the
     config's ``[run] transient`` or study record recorded for this T, else the example's T_tr or T/4); the
-    simulator path is the config's (:func:`~torch_adaptive.config.recorded_path`), else ``"fused"``.
+    simulator path is the config's (:func:`~torch_adaptive.design._config.recorded_path`), else ``"fused"``.
 
     The step of the returned run is provisional (the given one, else the study's default, else the finest
     candidate compatible with the grid); the probe that chooses it runs later (:meth:`StudySetup.choose_step`).
@@ -179,10 +179,10 @@ def resolve_study(args: argparse.Namespace, examples=EXAMPLES) -> StudySetup:
     Raises:
         ValueError: naming the offending value.
     """
-    from ..config import load_config, parse_set
-    from ..examples import get_example
-    from ..examples import resolve_config as resolve
-    from ..studies.sweep import default_run
+    from ..design._config import load_config, parse_set
+    from ..design._examples import get_example
+    from ..design._examples import resolve_config as resolve
+    from ..studies._sweep import default_run
 
     config = load_config(args.config) if getattr(args, "config", None) else {}
     sets = parse_set(getattr(args, "sets", None) or [])
@@ -204,9 +204,9 @@ def resolve_study(args: argparse.Namespace, examples=EXAMPLES) -> StudySetup:
     for name, value in (("T", t_end), ("dt", dt), ("record_every", record_every)):
         if value is not None and (isinstance(value, bool) or not float(value) > 0 or not math.isfinite(value)):
             raise ValueError(f"--{name.replace('_', '-')} {value!r}: expected a finite number > 0")
-    from ..accuracy import DEFAULT_REL, check_request
-    from ..config import recorded_path
-    from ..studies.sweep import STUDY_DT, run_with_step
+    from ..design._config import recorded_path
+    from ..studies._accuracy import DEFAULT_REL, check_request
+    from ..studies._sweep import STUDY_DT, run_with_step
 
     accuracy = accuracy_request(args, config, default=DEFAULT_REL)
     spec = get_example(example)
@@ -232,7 +232,8 @@ STUDY_KEYS = {"ablation": {"variants": list, "seed": int}, "tune": {"samples": i
 def study_table(config: dict, name: str, path) -> dict:
     """The study options of a configuration file: ``[ablation]`` (variants, seed) or ``[tune]``
     (samples, seed, method); the other keys of the table are the record the commands write
-    (:data:`~torch_adaptive.config.TABLE_KEYS`; :func:`~torch_adaptive.config.load_config` refuses unknown ones).
+    (:data:`~torch_adaptive.design._config.TABLE_KEYS`; :func:`~torch_adaptive.design._config.load_config` refuses
+    unknown ones).
 
     Raises:
         ValueError: naming the file, if the table or a known key has the wrong type.
@@ -281,9 +282,9 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Validate, search, write the ranked table and best.toml; 0, or 1 if a chunk failed."""
-    from ..studies.sweep import default_workers
-    from ..studies.tuning import plan_tuning
-    from ..variants import DESIGNS
+    from ..design._variants import DESIGNS
+    from ..studies._sweep import default_workers
+    from ..studies._tuning import plan_tuning
 
     setup = resolve_study(args)
     out = check_output_dir(args.out, "--out")
@@ -305,7 +306,7 @@ def run(args: argparse.Namespace) -> int:
                 run=setup.run, chunk_size=args.chunk_size, workers=workers)  # validates
     setup.check_step(setup.overrides)
     # --- every input is valid: the work starts here
-    from ..studies.sweep import open_executor, run_sweep
+    from ..studies._sweep import open_executor, run_sweep
 
     step = setup.choose_step(variant, setup.overrides)  # probed on candidate 0, the example's set
     plan = plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method,
@@ -324,8 +325,8 @@ def finish_tuning(plan, outcome, started: float, *, command=None, quiet: bool = 
     Returns:
         (0, or 1 if a chunk failed; [(path, description)] of the files written).
     """
-    from ..config import write_manifest
-    from ..studies.tuning import collect_tuning, write_tuning
+    from ..design._config import write_manifest
+    from ..studies._tuning import collect_tuning, write_tuning
 
     failures = outcome.write_failures(plan.out_dir / "failures.txt")
     if not outcome.frames:

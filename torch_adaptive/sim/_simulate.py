@@ -1,0 +1,775 @@
+"""The batched simulator: fixed-grid Runge-Kutta with the tensor delay queue (spec §7).
+
+``simulate(system, t_end, dt)`` integrates any *delay system* (a
+:class:`~torch_adaptive.control._closed_loop.ClosedLoop`, or anything with the same five members:
+``batch``, ``delay``, ``history``, ``pack()``/``commit()``, ``evaluate(t, state, u_delayed)`` and
+``pushed_signal(signals)``) for B plants at once. Optional capabilities a system declares:
+``supports_feature_major`` (``evaluate(..., feature_major=True)``: state and derivative (N, B)),
+``supports_monitor_signals`` (``monitor_signals=False`` skips recording-only signals at stages 2-4),
+``supports_step_start`` (``t_hold=``: known discontinuities, below) and ``discontinuities()``.
+
+Scheme (normative, spec §7): at each grid point t_k = k dt the system is evaluated at (t_k, y_k)
+and the saturated control u(t_k) is pushed into the queue; the stages of step k then read
+u(s - tau(s)) by linear interpolation (so tau >= dt is required). Known discontinuities (Example 2's
+load step) are evaluated at the step's start t_k at every stage of the step (``discontinuity=
+"step_start"``, normative since 2026-12-15; the jump must be a grid point), or at the stage time
+(``"stage"``, the earlier scheme). Three paths implement it:
+
+* ``path="torchdiffeq"``: the reference: ``torchdiffeq.odeint`` with a fixed grid, the queue pushed
+  from its ``callback_step`` hook (which re-evaluates the system at t_k: one extra evaluation a step);
+* ``path="fused"``: the same tableau in a loop of our own that reuses the stage-1 evaluation; one
+  pure function does a whole step (stages, queue push, metrics, divergence check);
+* ``path="compiled"``: that step through ``torch.compile`` (one compiled step a call, cached on disk;
+  or, with :data:`COMPILED_LOOP` = ``"while_loop"``, many steps a call, not cacheable); it falls back to
+  ``"fused"`` with a warning where the compiler toolchain is missing.
+
+After each step a plant whose state is non-finite or exceeds ``divergence_bound`` is frozen at
+its last finite state (its derivative is masked to exactly 0) and flagged with its divergence time;
+no batch reduction mixes plants, so its neighbours are unaffected.
+
+Threads: the step is a long chain of small per-plant operations, which intra-op threads slow down
+(measured: 2 threads on the compiled path ran 60x slower than 1 at B = 64 with other work on the
+machine), so ``simulate`` runs with one intra-op thread unless told otherwise (``threads=``);
+parallelism comes from processes (``workers=``, the studies' process pools).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import sys
+import time
+import warnings
+from dataclasses import dataclass
+
+import torch
+import torchdiffeq
+from torch import Tensor
+
+from ..base._protocols import DelaySystem, HasDiscontinuities, LowRankCapable, WarmStartable
+from ..control._lowrank import LowRankStage, coefficient_rate, materialise
+from ._history import DelayLine, check_delay_on_grid, read_queue
+from ._metrics import METRIC_SIGNALS, MetricWindows, OnlineMetrics, metric_result, metric_state, metric_update
+from ._results import SimResult
+
+SOLVERS = ("rk4", "euler", "midpoint")
+PATHS = ("torchdiffeq", "fused", "compiled", "auto")
+DISCONTINUITY_RULES = ("step_start", "stage")
+DEFAULT_RECORD = ("y", "y_ref", "v", "u", "x", "x_hat", "zeta", "nussbaum", "lambda", "z1", "zeta2", "h_hat", "I")
+# "auto" compiles when the eager loop would take longer than a warm compile (~5-10 s): measured eager cost of
+# W2 ~3 ms a step at B = 1 plus ~33 us a plant-step
+EAGER_STEP_S, EAGER_PLANT_STEP_S, AUTO_COMPILE_ABOVE_S = 3e-3, 3.3e-5, 12.0
+COMPILED_PLANT_STEP_S = 4e-6  # measured cost of a W2 plant-step, compiled path (one thread, B = 1024, low-rank W_S)
+MIN_QUEUE_SLOTS = 128  # the queue's length is a power of two, at least this (queue_slots)
+CHUNK_STEPS = 200  # about this many steps per compiled call
+RECORD_ROWS = 8  # at most this many recorded grid points per compiled call
+COMPILE_OPTIONS = {"cpp_wrapper": True}
+COMPILED_LOOP = "python"  # "python": one compiled step a call (cacheable); "while_loop": n a call
+DEFAULT_RECORD_EVERY = 0.05  # record_every="auto": the smallest multiple of dt at least this long
+PROGRESS_MIN_STEPS = 2000  # progress=None shows a bar on runs at least this long, on a terminal
+# the fused/compiled step carries the states a system declares in ``lowrank_states()`` (sigma-modified networks
+# on separable bases, e.g. W_S (74)) in low rank (torch_adaptive.control._lowrank); False: every state dense
+LOWRANK_NETWORKS = True
+STAGES = {"euler": 1, "midpoint": 2, "rk4": 4}
+
+
+def _grid(t_end: float, dt: float, dtype: torch.dtype, device, t_start: float = 0.0) -> tuple[int, Tensor]:
+    if not (isinstance(dt, (int, float)) and dt > 0 and math.isfinite(dt)):
+        raise ValueError(f"dt: expected a positive finite step, got {dt!r}")
+    if not (isinstance(t_end, (int, float)) and t_end > 0 and math.isfinite(t_end)):
+        raise ValueError(f"t_end: expected a positive finite horizon, got {t_end!r}")
+    steps = round(t_end / dt)
+    if steps < 1 or abs(steps * dt - t_end) > 1e-9 * max(1.0, t_end):
+        raise ValueError(f"t_end: expected a whole number of steps dt={dt}, got t_end={t_end} ({t_end / dt} steps)")
+    return steps, t_start + torch.arange(steps + 1, dtype=dtype, device=device) * dt  # t_k = t_0 + k dt
+
+
+def queue_slots(max_delay: float, dt: float) -> int:
+    """Slots of the run's delay queue: the fewest that serve the delay, rounded up to a power of two (>= 128),
+    so that runs at different steps share one compiled step (its shapes)."""
+    needed = int(math.ceil(max_delay / dt)) + 3
+    return max(MIN_QUEUE_SLOTS, 1 << (needed - 1).bit_length())
+
+
+def check_discontinuities(system, dt: float, t_start: float, t_end: float) -> None:
+    """Spec §7: a known discontinuity inside the run must be a grid point (t_s - t_0 = whole steps of dt)."""
+    jumps = system.discontinuities() if isinstance(system, HasDiscontinuities) else None
+    if jumps is None:
+        return
+    for t_s in sorted({float(v) for v in torch.as_tensor(jumps).flatten()}):
+        if not t_start < t_s <= t_start + t_end:
+            continue
+        position = (t_s - t_start) / dt
+        if abs(position - round(position)) > 1e-9 * max(1.0, position):
+            raise ValueError(
+                f"dt: the known discontinuity at t_s = {t_s:g} (a load step) is not a grid point of dt = {dt:g} "
+                f"(t_s/dt = {position:.6g}); choose a dt that divides t_s (spec §7), or discontinuity='stage'")
+
+
+def _diverged(state: Tensor, bound: float) -> Tensor:
+    """(B,) True where a state entry is non-finite or |entry| > bound (NaN compares False), (B, N) state."""
+    return ~(state.abs() <= bound).all(dim=1)
+
+
+def _rk_step(f, method: str, t0: Tensor, t1: Tensor, y0: Tensor, k1: Tensor) -> Tensor:
+    """One step of the tableau torchdiffeq uses for ``method`` (rk4: the 3/8 rule), given k1 = f(t0, y0)."""
+    dt = t1 - t0
+    if method == "euler":
+        return y0 + dt * k1
+    if method == "midpoint":
+        half = 0.5 * dt
+        return y0 + dt * f(t0 + half, y0 + k1 * half)
+    k2 = f(t0 + dt * (1 / 3), y0 + dt * k1 * (1 / 3))
+    k3 = f(t0 + dt * (2 / 3), y0 + dt * (k2 - k1 * (1 / 3)))
+    k4 = f(t1, y0 + dt * (k1 - k2 + k3))
+    return y0 + (k1 + 3 * (k2 + k3) + k4) * dt * 0.125
+
+
+def _stage_kwargs(system) -> dict:
+    """Keyword arguments for stage-only evaluations (signals unused): skip the monitoring signals."""
+    return {"monitor_signals": False} if getattr(system, "supports_monitor_signals", False) else {}
+
+
+def _hold_kwargs(system, discontinuity: str, t_hold: Tensor) -> dict:
+    """``t_hold`` (the step's start) for systems with known discontinuities (spec §7)."""
+    if discontinuity == "step_start" and getattr(system, "supports_step_start", False):
+        return {"t_hold": t_hold}
+    return {}
+
+
+@contextlib.contextmanager
+def intra_op_threads(threads: int | None):
+    """Run a block with ``threads`` intra-op threads (None: leave torch's setting), restoring it after."""
+    if threads is None:
+        yield
+        return
+    if not (isinstance(threads, int) and threads >= 1):
+        raise ValueError(f"threads: expected an integer >= 1 or None, got {threads!r}")
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+# ---------------------------------------------------------------------------------------- the step
+@dataclass(frozen=True)
+class StepConfig:
+    """The static constants of a run's step (with the system and the shapes: the compiled step's cache key).
+
+    The step dt, the clock t_0 and the metric windows are tensors passed at run time, and the queue's
+    length is rounded up (:func:`queue_slots`), so runs of other steps, horizons, transients or warm
+    starts reuse one compiled step.
+    """
+
+    method: str
+    bound: float
+    discontinuity: str
+    present: tuple[str, ...]  # metric signals the system produces
+    record: tuple[str, ...]  # signals recorded (in the order of the packed record rows)
+    capacity: int  # queue slots L
+    lowrank: bool = False  # carry the system's lowrank_states() in low rank (LOWRANK_NETWORKS)
+
+
+@dataclass(frozen=True)
+class _LowRankRows:
+    """One low-rank state of the fused step: its rows [start, start + size) of the (N, B) state."""
+
+    name: str
+    start: int
+    size: int
+    leak: Tensor  # sigma, (B,)
+    weights_ref: float  # W^0
+
+
+def _lowrank_rows(system, cfg: StepConfig) -> list[_LowRankRows]:
+    """The low-rank states of the system (in state order), [] when off or not supported (feature-major only)."""
+    if not (cfg.lowrank and isinstance(system, LowRankCapable) and system.supports_feature_major):
+        return []
+    declared = system.lowrank_states()
+    out, start = [], 0
+    for name, size in system.state_layout():
+        if name in declared:
+            _, leak, weights_ref = declared[name]
+            out.append(_LowRankRows(name, start, size, leak, float(weights_ref)))
+        start += size
+    return out
+
+
+def _make_step(system, queue: DelayLine, cfg: StepConfig):
+    """One whole Runge-Kutta step as a pure function of tensors (also the body of the compiled loop).
+
+    ``step(k, t_start, windows, state_fm, samples, count, active, t_div, metrics) -> (state_fm, samples, count,
+    active, t_div, metrics, signals)``: stage 1 at t_k (its u(t_k) is the ``pending`` sample of the later stages' queue
+    reads), the metrics at t_k, the stages, the queue push of u(t_k), and the divergence check of the new
+    state (a plant that diverges is frozen at its state at t_k and flagged at t_{k+1}). The state is
+    feature-major, (N, B): every per-plant signal is a contiguous row, so compiled loops vectorise along
+    the plants.
+    """
+    history, rows = queue.history, queue._rows
+    capacity = cfg.capacity
+    stage_kwargs = _stage_kwargs(system)
+    feature_major = getattr(system, "supports_feature_major", False)
+
+    def evaluate(t: Tensor, state_fm: Tensor, u_delayed: Tensor, t_hold: Tensor, stage: bool):
+        kwargs = dict(_hold_kwargs(system, cfg.discontinuity, t_hold), **(stage_kwargs if stage else {}))
+        if feature_major:
+            return system.evaluate(t, state_fm, u_delayed, feature_major=True, **kwargs)
+        d, signals = system.evaluate(t, state_fm.t(), u_delayed, **kwargs)  # a plain system: (B, N) views
+        return d.t(), signals
+
+    lowrank = _lowrank_rows(system, cfg)
+    if lowrank:
+        return _make_lowrank_step(system, queue, cfg, lowrank)
+
+    def step(k: Tensor, t_start: Tensor, windows: MetricWindows, state_fm: Tensor, samples: Tensor, count: Tensor,
+             active: Tensor, t_div: Tensor, metrics: dict[str, Tensor]):
+        dt = windows.dt  # the step, a float or a 0-d tensor
+        steps_done = k.to(state_fm.dtype)
+        t0 = t_start + steps_done * dt  # t_k = t_0 + k dt, 0-d (the grid's formula)
+        t1 = t_start + (steps_done + 1) * dt
+
+        def read(t: Tensor, pending: Tensor | None) -> Tensor:
+            return read_queue(samples, count, history, rows, dt, t - system.delay(t), pending)  # u(t - tau)
+
+        d0, signals = evaluate(t0, state_fm, read(t0, None), t0, stage=False)
+        pending = system.pushed_signal(signals)  # u(t_k), pushed after the step
+        metrics = metric_update(metrics, {n: signals[n] for n in cfg.present}, steps_done * dt, active,
+                                windows)  # at t_k - t_0
+
+        def f(t: Tensor, y: Tensor) -> Tensor:
+            d, _ = evaluate(t, y, read(t, pending), t0, stage=True)
+            return torch.where(active[None, :], d, torch.zeros_like(d))
+
+        k1 = torch.where(active[None, :], d0, torch.zeros_like(d0))
+        new_state = _rk_step(f, cfg.method, t0, t1, state_fm, k1)
+        slot = torch.remainder(count, capacity).reshape(1)
+        samples = samples.index_copy(1, slot, pending[:, None])  # push u(t_k) (spec §7)
+        newly = _diverged(new_state.t(), cfg.bound) & active  # freeze at the state at t_k, flag at t_{k+1}
+        new_state = torch.where(newly[None, :], state_fm, new_state)
+        t_div = torch.where(newly, t1.expand_as(t_div), t_div)
+        return new_state, samples, count + 1, active & ~newly, t_div, metrics, signals
+
+    return step
+
+
+def _make_lowrank_step(system, queue: DelayLine, cfg: StepConfig, lowrank: list[_LowRankRows]):
+    """:func:`_make_step` with the ``lowrank`` states out of the dense Runge-Kutta combination (lowrank.py).
+
+    The tableau runs on the other rows plus, per low-rank state, the J + 1 coefficient rows (c, beta_1..beta_J)
+    of W_stage = W_k + c (W_k - W^0) + sum_j beta_j S_j (J: the method's stages), which start at 0 each step;
+    stage j's regressor factors are kept, and W_{k+1} is materialised once from the end coefficients. Same
+    interface, queue scheme, metrics, divergence check and freezing as the dense step (a frozen plant's
+    coefficients stay exactly 0, so its weights stay bit for bit).
+    """
+    history, rows = queue.history, queue._rows
+    capacity = cfg.capacity
+    stage_kwargs = _stage_kwargs(system)
+    slots = STAGES[cfg.method]
+    total = sum(size for _, size in system.state_layout())
+    dense_slices, start = [], 0  # (start, stop) of the rows carried dense, in state order
+    for block in lowrank:
+        if block.start > start:
+            dense_slices.append((start, block.start))
+        start = block.start + block.size
+    if total > start:
+        dense_slices.append((start, total))
+    dense_rows = sum(stop - begin for begin, stop in dense_slices)
+
+    def step(k: Tensor, t_start: Tensor, windows: MetricWindows, state_fm: Tensor, samples: Tensor, count: Tensor,
+             active: Tensor, t_div: Tensor, metrics: dict[str, Tensor]):
+        dt = windows.dt  # the step, a float or a 0-d tensor
+        steps_done = k.to(state_fm.dtype)
+        t0 = t_start + steps_done * dt  # t_k = t_0 + k dt, 0-d (the grid's formula)
+        t1 = t_start + (steps_done + 1) * dt
+        bases = [state_fm[b.start:b.start + b.size] for b in lowrank]  # W_k, (r, B) each
+        factors: list[list[list[Tensor]]] = [[] for _ in lowrank]  # per state, per stage: the basis factors
+
+        def read(t: Tensor, pending: Tensor | None) -> Tensor:
+            return read_queue(samples, count, history, rows, dt, t - system.delay(t), pending)  # u(t - tau)
+
+        def evaluate(t: Tensor, y: Tensor, u_delayed: Tensor, stage: bool):
+            index = len(factors[0])  # 0-based stage of this evaluation
+            coefficients = [y[dense_rows + i * (slots + 1):dense_rows + (i + 1) * (slots + 1)]
+                            for i in range(len(lowrank))]  # (1 + J, B) each
+            stages = {
+                b.name: LowRankStage(bases[i], b.weights_ref, None if index == 0 else coefficients[i][0],
+                                     [(coefficients[i][1 + j], factors[i][j]) for j in range(index)])
+                for i, b in enumerate(lowrank)}
+            kwargs = dict(_hold_kwargs(system, cfg.discontinuity, t0), **(stage_kwargs if stage else {}))
+            d, signals, rates = system.evaluate(t, y[:dense_rows], u_delayed, feature_major=True, lowrank=stages,
+                                                **kwargs)
+            parts = [d]
+            for i, b in enumerate(lowrank):
+                rate = rates[b.name]
+                factors[i].append(rate.factors)
+                parts.append(coefficient_rate(rate, coefficients[i], b.leak, index))  # (74) on (c, beta)
+            return torch.cat(parts, dim=0), signals
+
+        y0 = torch.cat([state_fm[begin:stop] for begin, stop in dense_slices]
+                       + [state_fm.new_zeros(slots + 1, state_fm.shape[1]) for _ in lowrank], dim=0)
+        d0, signals = evaluate(t0, y0, read(t0, None), stage=False)
+        pending = system.pushed_signal(signals)  # u(t_k), pushed after the step
+        metrics = metric_update(metrics, {n: signals[n] for n in cfg.present}, steps_done * dt, active,
+                                windows)  # at t_k - t_0
+
+        def f(t: Tensor, y: Tensor) -> Tensor:
+            d, _ = evaluate(t, y, read(t, pending), stage=True)
+            return torch.where(active[None, :], d, torch.zeros_like(d))
+
+        k1 = torch.where(active[None, :], d0, torch.zeros_like(d0))
+        y1 = _rk_step(f, cfg.method, t0, t1, y0, k1)
+        parts, offset, position = [], 0, 0
+        for i, b in enumerate(lowrank):  # reassemble the (N, B) state in state order
+            while offset < len(dense_slices) and dense_slices[offset][0] < b.start:
+                begin, stop = dense_slices[offset]
+                parts.append(y1[position:position + stop - begin])
+                position += stop - begin
+                offset += 1
+            end = y1[dense_rows + i * (slots + 1):dense_rows + (i + 1) * (slots + 1)]  # (c, beta_1..beta_J)
+            parts.append(materialise(bases[i], b.weights_ref, end, factors[i]))  # W_{k+1}
+        for begin, stop in dense_slices[offset:]:
+            parts.append(y1[position:position + stop - begin])
+            position += stop - begin
+        new_state = torch.cat(parts, dim=0)
+        slot = torch.remainder(count, capacity).reshape(1)
+        samples = samples.index_copy(1, slot, pending[:, None])  # push u(t_k) (spec §7)
+        # as _diverged (NaN propagates through amax and fails the comparison), one reduction cheaper when compiled
+        newly = ~(new_state.abs().amax(dim=0) <= cfg.bound) & active  # freeze at the state at t_k, flag at t_{k+1}
+        new_state = torch.where(newly[None, :], state_fm, new_state)
+        t_div = torch.where(newly, t1.expand_as(t_div), t_div)
+        return new_state, samples, count + 1, active & ~newly, t_div, metrics, signals
+
+    return step
+
+
+def _pack_record(signals: dict[str, Tensor], names: tuple[str, ...]) -> Tensor:
+    """Recorded signals as one (W, B) block: a (B,) signal is one row, a (B, n) signal n rows."""
+    rows = [signals[n][None, :] if signals[n].ndim == 1 else signals[n].t() for n in names]
+    return torch.cat(rows, dim=0)
+
+
+def _unpack_record(block: Tensor, shapes: dict[str, tuple]) -> dict[str, Tensor]:
+    """Inverse of :func:`_pack_record` for (T, W, B) blocks: name -> (T, B) or (T, B, n)."""
+    out, start = {}, 0
+    for name, shape in shapes.items():
+        width = 1 if len(shape) == 1 else shape[1]
+        part = block[:, start:start + width]
+        out[name] = part[:, 0] if len(shape) == 1 else part.transpose(1, 2)
+        start += width
+    return out
+
+
+def _compiled_chunk(system, step, cfg: StepConfig, rows: int, metric_keys: tuple[str, ...], shapes: tuple):
+    """Many steps per call of a ``torch.compile``'d step (cached on the system).
+
+    ``run(n, k0, stride, dt, t_start, transient, late_start, state_fm, samples, count, active, t_div, rec,
+    *metrics)`` runs steps k0 .. k0 + n - 1 and writes the packed stage-1 signals of every step k with
+    k % stride == 0 into row (k - k0) // stride of a (rows + 1, W, B) block like ``rec`` (the last row is
+    scratch): the caller picks n so that at most ``rows`` such steps fall in one call.
+
+    :data:`COMPILED_LOOP` ``"python"`` (default): one compiled step a call, driven from Python (~0.1-0.3 ms of
+    overhead a step; the compiled graph goes into inductor's on-disk FX graph cache, so a new process
+    compiles in seconds). ``"while_loop"``: the n steps inside the compiled graph (no per-step overhead, but
+    inductor does not cache graphs with a while_loop: every process compiles from scratch, ~1-2 min).
+    """
+    cache = system.__dict__.setdefault("_compiled_chunks", {})
+    key = (cfg, rows, metric_keys, shapes, COMPILED_LOOP)
+    if key in cache:
+        return cache[key]
+    if COMPILED_LOOP == "while_loop":
+        cache[key] = _while_loop_chunk(step, cfg, rows, metric_keys)
+        return cache[key]
+
+    def one(k, dt, t_start, transient, late_start, state_fm, samples, count, active, t_div, *metric_values):
+        windows = MetricWindows(dt, transient, late_start, cfg.present)
+        metrics = dict(zip(metric_keys, metric_values))
+        state_fm, samples, count, active, t_div, metrics, signals = step(
+            k, t_start, windows, state_fm, samples, count, active, t_div, metrics)
+        return (state_fm, samples, count, active, t_div, _pack_record(signals, cfg.record),
+                *(metrics[key] for key in metric_keys))
+
+    compiled = torch.compile(one, fullgraph=True, dynamic=False, options=COMPILE_OPTIONS)
+    calls = [0]
+
+    def run(n, k0, stride, dt, t_start, transient, late_start, state_fm, samples, count, active, t_div, rec,
+            *metric_values):
+        first, every, total = int(k0), int(stride), int(n)
+        out_rec = torch.empty_like(rec)
+        carried = [state_fm, samples, count, active, t_div, *metric_values]
+
+        def advance(i: int) -> None:
+            out = compiled(torch.tensor(first + i), dt, t_start, transient, late_start, *carried)
+            carried[:5], row, carried[5:] = out[:5], out[5], out[6:]
+            calls[0] += 1
+            if (first + i) % every == 0:
+                out_rec[i // every] = row
+
+        i = 0
+        while i < total and calls[0] < 2:  # the first (guarded, compiling) calls
+            advance(i)
+            i += 1
+        # from then on every call has the same shapes, strides, dtypes and closure: skip the guards
+        with torch.compiler.set_stance(skip_guard_eval_unsafe=True):
+            for j in range(i, total):
+                advance(j)
+        return (n, n, *carried[:5], out_rec, *carried[5:])
+
+    cache[key] = run
+    return run
+
+
+def _while_loop_chunk(step, cfg: StepConfig, rows: int, metric_keys: tuple[str, ...]):
+    """:func:`_compiled_chunk`'s ``run`` as one compiled ``while_loop`` over the steps."""
+    from torch._higher_order_ops.while_loop import while_loop
+
+    def run(n, k0, stride, dt, t_start, transient, late_start, state_fm, samples, count, active, t_div, rec,
+            *metric_values):
+        windows = MetricWindows(dt, transient, late_start, cfg.present)
+
+        def body(i, n, state_fm, samples, count, active, t_div, rec, *metric_values):
+            k = k0 + i
+            metrics = dict(zip(metric_keys, metric_values))
+            state_fm, samples, count, active, t_div, metrics, signals = step(
+                k, t_start, windows, state_fm, samples, count, active, t_div, metrics)
+            row = torch.where(torch.remainder(k, stride) == 0, torch.div(i, stride, rounding_mode="floor"),
+                              torch.full_like(i, rows)).reshape(1)
+            rec = rec.index_copy(0, row, _pack_record(signals, cfg.record)[None])
+            return (i + 1, n.clone(), state_fm, samples, count, active, t_div, rec,
+                    *(metrics[key] for key in metric_keys))
+
+        def cond(i, n, *rest):
+            return i < n
+
+        i = torch.zeros_like(n)
+        return while_loop(cond, body, (i, n, state_fm, samples, count, active, t_div, rec, *metric_values))
+
+    return torch.compile(run, fullgraph=True, dynamic=False, options=COMPILE_OPTIONS)
+
+
+def _resolve_workers(workers, system, path: str, steps: int) -> int:
+    if workers == "auto":
+        from ._parallel import default_workers
+
+        if path != "compiled" or not isinstance(system, torch.nn.Module):
+            return 1
+        return default_workers(system.batch, steps * system.batch * COMPILED_PLANT_STEP_S)
+    if not (isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1):
+        raise ValueError(f"workers: expected an integer >= 1 or 'auto', got {workers!r}")
+    if workers > system.batch:
+        raise ValueError(f"workers: {workers} processes for {system.batch} plants; expected at most one a plant")
+    return workers
+
+
+def _auto_path(system, steps: int) -> str:
+    if not getattr(system, "compilable", True):
+        return "fused"
+    eager_s = steps * (EAGER_STEP_S + EAGER_PLANT_STEP_S * system.batch)
+    return "compiled" if eager_s > AUTO_COMPILE_ABOVE_S else "fused"
+
+
+class _Progress:
+    def __init__(self, steps: int, show: bool) -> None:
+        self.bar = None
+        if show:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=steps, desc="simulate", unit="step", mininterval=0.5)
+
+    def advance(self, n: int) -> None:
+        if self.bar is not None:
+            self.bar.update(n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str = "auto",
+             record_every: float | str | None = "auto", record: tuple[str, ...] | None = None,
+             transient: float = 0.0, divergence_bound: float = 1e6, progress: bool | None = None,
+             commit: bool = True, discontinuity: str = "step_start", threads: int | None = 1,
+             workers: int | str = "auto") -> SimResult:
+    """Integrate B delay systems on [t_0, t_0 + t_end] with a fixed step.
+
+    Args:
+        system: a :class:`~torch_adaptive.control._closed_loop.ClosedLoop` (or the same protocol).
+        t_end: the horizon T, a whole number of steps; the run covers [t_0, t_0 + T], where t_0 is the
+            system's committed clock (0 after building or ``reset()``; after a committed run, its end:
+            a second call continues the trajectory, delay history included). Metric windows (transient,
+            late window) are measured from t_0.
+        dt: the step.
+        method: ``"rk4"`` (torchdiffeq's 3/8 rule), ``"euler"`` or ``"midpoint"``.
+        path: ``"auto"`` (default: ``"compiled"`` where the eager loop would take longer than a compile,
+            else ``"fused"``), ``"fused"`` (our own loop, eager), ``"compiled"`` (the fused step through
+            ``torch.compile``, many steps a call; the first call of a shape compiles, ~30-60 s, later calls
+            and processes reuse the on-disk cache, ~5-10 s) or ``"torchdiffeq"`` (the reference).
+        record_every: recording interval (a multiple of dt); ``"auto"`` (default): the smallest multiple of dt
+            that is >= 0.05 time units; None records the start and end only.
+        record: names of the signals to record (None: those of ``DEFAULT_RECORD`` the system has).
+        transient: T_tr of the metrics (spec §9).
+        divergence_bound: a plant with max |state| above this is frozen and flagged (spec §7: 1e6).
+        progress: a progress bar; None (default): on for runs of at least 2,000 steps when stderr is a
+            terminal.
+        commit: write the final state back into the modules' buffers (a later call warm-starts).
+        discontinuity: ``"step_start"`` (spec §7 since 2026-12-15: piecewise-constant disturbances held at
+            the step's start; their jump times must be grid points) or ``"stage"`` (the earlier scheme).
+        threads: intra-op threads during the run (default 1, see the module docstring; None: torch's).
+        workers: processes the plants are split over (:mod:`torch_adaptive.sim._parallel`); ``"auto"``: two on a
+            machine with two or more cores for compiled runs of >= 128 plants expected to take >= 30 s, else 1.
+
+    Returns:
+        A :class:`~torch_adaptive.sim._results.SimResult`.
+    """
+    if method not in SOLVERS:
+        raise ValueError(f"method: unknown solver {method!r}; expected one of {SOLVERS}")
+    if not isinstance(system, DelaySystem):
+        raise TypeError(f"system: expected a delay system (batch, delay, history, pack(), commit(), evaluate(), "
+                        f"pushed_signal(): torch_adaptive.base._protocols.DelaySystem), got {type(system).__name__}")
+    if path not in PATHS:
+        raise ValueError(f"path: unknown path {path!r}; expected one of {PATHS}")
+    if discontinuity not in DISCONTINUITY_RULES:
+        raise ValueError(f"discontinuity: expected one of {DISCONTINUITY_RULES}, got {discontinuity!r}")
+    if not divergence_bound > 0:
+        raise ValueError(f"divergence_bound: expected > 0, got {divergence_bound!r}")
+    if isinstance(transient, bool) or not (isinstance(transient, (int, float)) and transient >= 0
+                                           and math.isfinite(transient)):
+        raise ValueError(f"transient: expected a finite T_tr >= 0, got {transient!r}")
+    state0 = system.pack()
+    dtype, device = state0.dtype, state0.device
+    t_start = float(system.clock) if isinstance(system, WarmStartable) else 0.0
+    steps, grid = _grid(t_end, dt, dtype, device, t_start)
+    if record_every is None:
+        stride = steps
+    elif record_every == "auto":
+        stride = max(1, math.ceil(DEFAULT_RECORD_EVERY / dt - 1e-9))
+    else:
+        stride = round(record_every / dt)
+        if stride < 1 or abs(stride * dt - record_every) > 1e-9 * max(1.0, record_every):
+            raise ValueError(f"record_every: expected a positive multiple of dt={dt}, got {record_every!r}")
+    if discontinuity == "step_start":
+        check_discontinuities(system, dt, t_start, t_end)
+    if path == "auto":
+        path = _auto_path(system, steps)
+    elif path == "compiled" and not getattr(system, "compilable", True):
+        raise ValueError("path: 'compiled' is not available for this system (no_dsc's nested forward-mode AD "
+                         "cannot be traced by torch.compile); use 'fused' or 'auto'")
+    queue = DelayLine(system.batch, dt, system.delay.max_delay, system.history, dtype=dtype, device=device,
+                      capacity=queue_slots(system.delay.max_delay, dt))
+    check_delay_on_grid(system.delay, grid, dt, queue.capacity)
+    workers = _resolve_workers(workers, system, path, steps)
+    if workers > 1:  # every input is valid: split the plants over processes
+        from ._parallel import simulate_in_processes
+
+        kwargs = dict(t_end=t_end, dt=dt, method=method, path=path, record_every=record_every, record=record,
+                      transient=transient, divergence_bound=divergence_bound, commit=commit,
+                      discontinuity=discontinuity, threads=1 if threads is None else threads)
+        return simulate_in_processes(system, workers, kwargs)
+    if isinstance(system, WarmStartable):
+        system.restore_input_history(queue)  # a warm start continues the delay history
+    if progress is None:
+        progress = steps >= PROGRESS_MIN_STEPS and sys.stderr.isatty()
+    bar = _Progress(steps, progress)
+    started = time.perf_counter()
+    with torch.no_grad(), intra_op_threads(threads):
+        if path == "torchdiffeq":
+            run = _run_torchdiffeq(system, queue, grid, steps, stride, record, transient, t_end, dt, method,
+                                   divergence_bound, discontinuity, state0, bar)
+        else:
+            run = _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt, method,
+                             divergence_bound, discontinuity, state0, bar, compiled=path == "compiled")
+            path = run.pop("path")
+    bar.close()
+    wall = time.perf_counter() - started
+    state = run["state"]
+    if commit:
+        system.commit(state)
+        if isinstance(system, WarmStartable):
+            system.store_input_history(queue, t_start + steps * dt)
+    return SimResult(
+        t=run["t"], series=run["series"], metrics=run["metrics"], bounded=run["active"].clone(),
+        t_div=run["t_div"], final_state=state,
+        info=dict(dt=dt, t_end=t_end, steps=steps, method=method, path=path, wall_s=wall, batch=system.batch,
+                  dtype=str(dtype).replace("torch.", ""), discontinuity=discontinuity,
+                  threads=torch.get_num_threads() if threads is None else threads,
+                  rhs_evaluations=steps * {"rk4": 4, "midpoint": 2, "euler": 1}[method]),
+    )
+
+
+def _record_times(steps: int, stride: int) -> list[int]:
+    """Grid indices recorded: every ``stride``-th step and the last grid point."""
+    ks = list(range(0, steps + 1, stride))
+    return ks if ks[-1] == steps else ks + [steps]
+
+
+def _final_point(system, queue: DelayLine, t_last: Tensor, state: Tensor, discontinuity: str):
+    """Stage-1 signals at the last grid point t_K (no step follows, no push)."""
+    kwargs = _hold_kwargs(system, discontinuity, t_last)
+    _, signals = system.evaluate(t_last, state, queue.read(t_last - system.delay(t_last)), **kwargs)
+    return signals
+
+
+def _record_names(record, signals) -> tuple[str, ...]:
+    names = tuple(n for n in DEFAULT_RECORD if n in signals) if record is None else tuple(record)
+    missing = [n for n in names if n not in signals]
+    if missing:
+        raise ValueError(f"record: unknown signal(s) {missing}; this system produces {sorted(signals)}")
+    return names
+
+
+def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt, method, bound, discontinuity,
+               state0, bar, compiled: bool) -> dict:
+    """The fused loop: one pure step function, eager or compiled (many steps a call)."""
+    dtype, device, batch = state0.dtype, state0.device, state0.shape[0]
+    probe_signals = _final_point(system, queue, grid[0], state0, discontinuity)  # names and shapes only
+    names = _record_names(record, probe_signals)
+    shapes = {n: tuple(probe_signals[n].shape) for n in names}
+    present = tuple(n for n in METRIC_SIGNALS if n in probe_signals)
+    windows = MetricWindows(dt, float(transient), 0.75 * t_end, present)
+    cfg = StepConfig(method, float(bound), discontinuity, present, names, queue.capacity,
+                     lowrank=bool(LOWRANK_NETWORKS))
+    step = _make_step(system, queue, cfg)
+    t_start = grid[0]
+    # feature-major (N, B), row-major strides even for B = 1 (.contiguous() would keep the (1, N) strides)
+    state_fm = torch.empty(state0.shape[::-1], dtype=dtype, device=device).copy_(state0.t())
+    active = ~_diverged(state0, bound)
+    t_div = torch.where(active, torch.full((batch,), math.nan, dtype=dtype, device=device), t_start.expand(batch))
+    metrics = metric_state(batch, windows, dtype, device)
+    samples, count = queue.samples.clone(), queue.count.clone()
+    blocks: list[Tensor] = []  # recorded (rows, W, B) blocks, in time order
+    path, k = "fused", 0
+    runner = None
+    if compiled:
+        keys = tuple(metrics)
+        runner = _compiled_chunk(system, step, cfg, RECORD_ROWS, keys,
+                                 (tuple(state_fm.shape), tuple(samples.shape)))
+        width = sum(1 if len(shape) == 1 else shape[1] for shape in shapes.values())
+        rec = torch.zeros(RECORD_ROWS + 1, width, batch, dtype=dtype, device=device)
+        # steps a call: a multiple of the stride holding at most RECORD_ROWS recorded steps, or (sparse
+        # recording) at most one stride
+        chunk = stride * max(1, min(RECORD_ROWS, CHUNK_STEPS // stride)) if stride <= CHUNK_STEPS else CHUNK_STEPS
+        scalars = dict(stride=torch.tensor(stride), dt=torch.tensor(float(dt), dtype=dtype), t_start=t_start,
+                       transient=torch.tensor(float(transient), dtype=dtype),
+                       late_start=torch.tensor(0.75 * t_end, dtype=dtype))
+        path = "compiled"
+        while k < steps:
+            n = min(chunk, steps - k)
+            try:
+                out = runner(torch.tensor(n), torch.tensor(k), scalars["stride"], scalars["dt"], scalars["t_start"],
+                             scalars["transient"], scalars["late_start"], state_fm, samples, count, active, t_div,
+                             rec, *(metrics[key] for key in keys))
+            except Exception as err:
+                if k > 0 or not _is_toolchain_error(err):
+                    raise
+                warnings.warn(f"simulate: the compiled path could not be built ({type(err).__name__}: "
+                              f"{str(err)[:300]}); using the eager fused path", stacklevel=3)
+                runner, path = None, "fused"
+                break
+            _, _, state_fm, samples, count, active, t_div, rec_out, *values = out
+            metrics = dict(zip(keys, values))
+            recorded = sum(1 for j in range(k, k + n) if j % stride == 0)
+            blocks.append(rec_out[:recorded].clone())
+            k += n
+            bar.advance(n)
+    if runner is None:
+        rows = []
+        for j in range(k, steps):
+            state_fm, samples, count, active, t_div, metrics, signals = step(
+                torch.tensor(j), t_start, windows, state_fm, samples, count, active, t_div, metrics)
+            if j % stride == 0:
+                rows.append(_pack_record(signals, names))
+            if j % 200 == 0:
+                bar.advance(min(200, steps - j))
+        if rows:
+            blocks.append(torch.stack(rows))
+    queue.samples.copy_(samples)
+    queue.count.copy_(count)
+    state = state_fm.t().clone()
+    # the last grid point t_K = T: evaluate and account (no push)
+    signals = _final_point(system, queue, grid[-1], state, discontinuity)
+    metrics = metric_update(metrics, {n: signals[n] for n in present}, torch.tensor(steps * dt, dtype=dtype),
+                            active, windows)
+    ks = _record_times(steps, stride)  # every stride-th grid point from the loop, and t_K
+    series = _unpack_record(torch.cat(blocks + [_pack_record(signals, names)[None]], dim=0), shapes)
+    return dict(state=state, t=grid[ks].clone(), series=series, active=active, t_div=t_div,
+                metrics=metric_result(metrics, windows, active, t_div), path=path)
+
+
+def _is_toolchain_error(err: Exception) -> bool:
+    """Errors of building compiled code (no C++ compiler, failed build), as opposed to a bug in the model."""
+    text = f"{type(err).__name__} {err}".lower()
+    return any(word in text for word in ("compiler", "invalid_cxx", "cppcompileerror", "inductorerror", "g++",
+                                         "c++", "no such file", "calledprocesserror"))
+
+
+class _TorchdiffeqFunc(torch.nn.Module):
+    """The right-hand side for torchdiffeq, with ``callback_step`` pushing the delay queue."""
+
+    def __init__(self, system, queue: DelayLine, discontinuity: str, active: Tensor) -> None:
+        super().__init__()
+        self.system, self.queue, self.discontinuity, self.active = system, queue, discontinuity, active
+        self.stage_kwargs = _stage_kwargs(system)
+        self.t_hold: Tensor | None = None  # the current step's start (set by callback_step)
+        self.on_step = None
+
+    def forward(self, t: Tensor, state: Tensor) -> Tensor:
+        u_delayed = self.queue.read(t - self.system.delay(t))  # u(t - tau(t)), spec §7
+        kwargs = dict(self.stage_kwargs, **_hold_kwargs(self.system, self.discontinuity, self.t_hold))
+        dstate, _ = self.system.evaluate(t, state, u_delayed, **kwargs)
+        return torch.where(self.active[:, None], dstate, torch.zeros_like(dstate))
+
+    def callback_step(self, t0: Tensor, y0: Tensor, dt: Tensor) -> None:
+        self.t_hold = t0
+        self.on_step(t0, y0)
+
+
+def _run_torchdiffeq(system, queue, grid, steps, stride, record, transient, t_end, dt, method, bound,
+                     discontinuity, state0, bar) -> dict:
+    """The reference path: torchdiffeq's fixed-grid solver, the queue pushed from ``callback_step``."""
+    batch, dtype = state0.shape[0], state0.dtype
+    metrics = OnlineMetrics(batch, dt, t_end, transient, dtype, state0.device)
+    active = ~_diverged(state0, bound)
+    t_div = torch.where(active, torch.full((batch,), math.nan, dtype=dtype), grid[0].expand(batch))
+    func = _TorchdiffeqFunc(system, queue, discontinuity, active)
+    series: dict[str, list[Tensor]] = {}
+    names: list[tuple[str, ...]] = []
+    progress = {"k": 0, "last_good": state0.clone()}
+
+    def observe(k: int, signals: dict[str, Tensor]) -> None:
+        if not names:
+            names.append(_record_names(record, signals))
+        metrics.update(k * dt, signals, func.active)
+        if k % stride == 0 or k == steps:
+            for n in names[0]:
+                series.setdefault(n, []).append(signals[n].clone())
+
+    def on_step(t0: Tensor, y0: Tensor) -> None:
+        k = progress["k"]
+        newly = _diverged(y0, bound) & func.active
+        if bool(newly.any()):  # freeze at the last finite state (in place: torchdiffeq continues from y0)
+            y0[newly] = progress["last_good"][newly]
+            t_div[newly] = grid[k]
+            func.active = func.active & ~newly
+        progress["last_good"] = y0.clone()
+        _, signals = system.evaluate(t0, y0, queue.read(t0 - system.delay(t0)),
+                                     **_hold_kwargs(system, discontinuity, t0))
+        observe(k, signals)
+        queue.push(system.pushed_signal(signals))
+        progress["k"] = k + 1
+        if k % 200 == 0:
+            bar.advance(min(200, steps - k))
+
+    func.on_step = on_step
+    solution = torchdiffeq.odeint(func, state0, grid[[0, -1]], method=method,
+                                  options={"grid_constructor": lambda f, y0, t: grid})
+    state = solution[-1].clone()
+    newly = _diverged(state, bound) & func.active
+    if bool(newly.any()):
+        state[newly] = progress["last_good"][newly]
+        t_div[newly] = grid[-1]
+        func.active = func.active & ~newly
+    observe(steps, _final_point(system, queue, grid[-1], state, discontinuity))
+    ks = _record_times(steps, stride)
+    return dict(state=state, t=grid[ks].clone(), series={n: torch.stack(v) for n, v in series.items()},
+                active=func.active, t_div=t_div, metrics=metrics.result(func.active, t_div))
