@@ -26,10 +26,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from torch_adaptive.studies import _report as report
 from torch_adaptive.design._design_checks import guideline_table, observer_polynomial_check, reference_feasibility
 from torch_adaptive.design._examples import build_example, format_parameters, get_example, resolve_parameters
 from torch_adaptive.sim._simulate import simulate
+from torch_adaptive.studies import _report as report
 
 EXAMPLE = get_example("example2")  # CSTRs (100)-(102), y_r = 1.15, and every default value (spec §11.2)
 
