@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pandas as pd
@@ -101,7 +102,8 @@ def test_not_applicable_metrics_are_nan_and_read_na(tmp_path):
     assert cells.loc["proposed", "n_sign_N2 among bounded"] == "n/a"
     paths = summary.write_tables(s.reset_index(), display, tmp_path / "summary", caption="c")
     md, tex = paths["md"].read_text(), paths["tex"].read_text()
-    assert "0 ± 0" not in md and "n/a" in md and "n/a" in tex
+    zero = re.compile(r"(?<![\d.])0(?:\.0+)? ± 0(?:\.0+)?(?![\d.])")  # a zero mean and std, at any resolution
+    assert not zero.search(md) and zero.search("| 0.000 ± 0.000 (n = 3) |") and "n/a" in md and "n/a" in tex
     back = read_csv_exact(paths["csv"]).set_index("variant")
     assert math.isnan(back.loc["multi_nussbaum", "peak_obs_err_mean"])  # NaN in the CSV, not 0
 
@@ -140,7 +142,7 @@ def test_cvar_counts_the_diverged_plants_as_inf():
     display = summary.format_summary(s.reset_index(), metrics=("rms_z1",)).set_index("variant")
     assert display.loc["survivors", "CVaR10 rms_z1, all plants"] == "inf (8 of 10 failed)"
     assert display.loc["robust", "CVaR10 rms_z1, all plants"] == "0.39 (n = 10)"
-    assert display.loc["survivors", "rms_z1 among bounded"] == "0.1 ± 0 (n = 2)"  # a survivor statistic
+    assert display.loc["survivors", "rms_z1 among bounded"] == "0.1000 ± 0.0000 (n = 2)"  # a survivor statistic
 
 
 def test_cvar_with_a_bounded_plant_without_value():

@@ -92,7 +92,7 @@ def test_format_and_write_tables(tmp_path):
     row_a = display.iloc[0]
     assert row_a["row"] == "a" and row_a["bounded"] == "4/5"
     assert row_a["failure rate [95 % CI]"] == "20 % [3.6, 62.4]"  # Wilson: k = 1, n = 5
-    assert row_a["rms_z1 among bounded"].startswith("0.3 ± 0.2") and row_a["rms_z1 among bounded"].endswith("(n = 4)")
+    assert row_a["rms_z1 among bounded"] == "0.3000 ± 0.2160 (n = 4)"  # std sqrt(0.14 / 3) = 0.21602
     assert display.iloc[2]["rms_z1 among bounded"] == "- (n = 0)"  # all diverged
     assert row_a["CVaR10 rms_z1, all plants"] == "inf (1 of 5 failed)"
     paths = write_tables(s, display, tmp_path / "summary", caption="a caption with 10 % and rms_z1")

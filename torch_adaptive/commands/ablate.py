@@ -191,9 +191,9 @@ def write_seed_variability(plans, outcome, out: Path) -> list[tuple[Path, str]]:
 
     A seed whose chunks all failed is left out of the table (and named in its caption).
     """
-    from ..design._variants import ROW_LABELS
     from ..studies._ablation import collect_ablation
-    from ..studies._summary import seed_variability, summarize_population, write_tables
+    from ..studies._summary import MAIN_METRICS, seed_variability, summarize_population, write_tables
+    from ..studies._table_text import TABLE_LABELS, table_notes
 
     summaries, missing = {}, []
     for plan in plans:
@@ -204,7 +204,7 @@ def write_seed_variability(plans, outcome, out: Path) -> list[tuple[Path, str]]:
             missing.append(plan.seed)
     if not summaries:
         return []
-    numeric, display = seed_variability(summaries, labels=ROW_LABELS)
+    numeric, display = seed_variability(summaries, labels=TABLE_LABELS)
     first = plans[0]
     caption = (f"Population variability on {first.example}: the ablation summary for {len(summaries)} populations "
                f"of {len(first.population)} plants each (seeds {', '.join(str(s) for s in summaries)}; each in "
@@ -214,7 +214,8 @@ def write_seed_variability(plans, outcome, out: Path) -> list[tuple[Path, str]]:
                "all plants (a diverged plant counted as +inf); the standard deviations among bounded are in the "
                "CSV; n/a: the design has no such signal"
                + (f"; seeds without any result: {missing}" if missing else ""))
-    paths = write_tables(numeric, display, out / "seed_variability", caption, step=first.step)
+    notes = table_notes(first.example, display["variant"], MAIN_METRICS, out)
+    paths = write_tables(numeric, display, out / "seed_variability", caption, step=first.step, notes=notes)
     return [(paths["md"], f"{first.example}: how much each summary statistic moves between the populations "
                           f"of seeds {list(summaries)}; .csv / .tex beside it")]
 

@@ -1,13 +1,14 @@
 """``torch-adaptive check``: print the design checks of the paper's design procedure (after eq. (88)).
 
     torch-adaptive check {example1,example2} [--set NAME=VALUE ...] [--config FILE] [--dt DT] [--Q q]
-                         [--g-bar G] [--max-pole P] [--strict]
+                         [--g-bar G] [--max-pole P] [--strict] [--out DIR]
 
 Step 1 (observer polynomial Hurwitz), step 2 (inequality (76) has P > 0, and an observer gain for
 which it has one, if any), step 3 (the networks),
 step 4 (the guideline inequalities), the RK4 step against the filters and the observer poles, and
 the input that exact tracking of the reference needs. The logic is in
-:mod:`torch_adaptive.design._design_checks`; this module only prints. Exit status 0 (with ``--strict``: 1
+:mod:`torch_adaptive.design._design_checks`; this module only prints (and with ``--out DIR`` writes the same
+report as ``DIR/check.md``, :mod:`torch_adaptive.studies._check_report`). Exit status 0 (with ``--strict``: 1
 if step 1, 2 or 4 fails).
 """
 
@@ -16,7 +17,7 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING
 
-from . import add_example_argument, add_parameter_arguments, positive_float, resolve_run
+from . import add_example_argument, add_parameter_arguments, check_output_dir, positive_float, resolve_run
 
 if TYPE_CHECKING:
     import numpy as np
@@ -39,6 +40,7 @@ def register(subparsers) -> None:
                         help="bound |p| <= P on the observer poles in the search for a gain satisfying (76) "
                              "(default: the fastest pole of the given gains)")
     parser.add_argument("--strict", action="store_true", help="exit 1 if step 1, 2 or 4 fails")
+    parser.add_argument("--out", default=None, metavar="DIR", help="also write the report as DIR/check.md")
     parser.set_defaults(func=run)
 
 
@@ -187,12 +189,17 @@ def run(args: argparse.Namespace) -> int:
     from ..design._design_checks import run_design_checks
     from ..design._examples import get_example
 
+    out = check_output_dir(args.out) if getattr(args, "out", None) is not None else None  # before any work
     setup = resolve_run(args)
     params = get_example(setup.example).parameters(setup.params)  # validated once, here
     check_limits(params.actuator)
     report = run_design_checks(setup.example, params, dt=setup.dt, q=args.q, g_bar=args.g_bar,
                                max_pole=getattr(args, "max_pole", None))
     print(format_report(report))
+    if out is not None:
+        from ..studies._check_report import write_check_markdown
+
+        print(f"wrote {write_check_markdown(report, out)}")
     if getattr(args, "strict", False) and not report.passed:
         return 1
     return 0

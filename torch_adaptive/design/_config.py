@@ -13,7 +13,7 @@ A configuration file has the layout (every part optional)::
     transient = 10.0    # T_tr of the metrics (default: the example's, or T/4 where that leaves < T/2)
     path = "compiled"   # simulator path ("auto", "fused", "compiled", "torchdiffeq"; default "auto")
 
-    [parameters]        # spec names (CONTROLLER.md §11; torch_adaptive.design._parameters.PARAMETERS)
+    [parameters]        # spec names (docs/method.md#examples; torch_adaptive.design._parameters.PARAMETERS)
     K = 45.0
     sigma = 6.8
 

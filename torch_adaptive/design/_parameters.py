@@ -1,6 +1,6 @@
 """The parameter model: typed, frozen records per component, and the one mapping to and from the spec's names.
 
-Users and files name parameters as the spec does (``K``, ``C_1``, ``pi_2``, ``gamma_S``; CONTROLLER.md §11):
+Users and files name parameters as the spec does (``K``, ``C_1``, ``pi_2``, ``gamma_S``; docs/method.md#examples):
 ``--set``, a TOML ``[parameters]`` table, the ``overrides`` of
 :func:`~torch_adaptive.design._examples.build_example` and every manifest. Inside the library a parameter set is a
 :class:`Parameters`: one frozen record per component (plant, observer, networks, gains, compensators,

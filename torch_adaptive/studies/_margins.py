@@ -30,6 +30,8 @@ DEFAULT_GRIDS = {  # example -> (tau scales, actuator limits): the paper's point
     "example2": ("0.5:8:5", "10:80:4"),  # tau 0.09..1.44 min around 0.18; u_max 10..80 mol/L around 20
 }
 DEFAULT_PLANTS = 16
+MEDIAN_DIGITS = 3  # significant digits of the median in margins.md and on the heatmap
+COLOUR_STEPS = 10  # the median colour scale spans at least this many units of the table's last digit
 DEFAULT_CHUNK = 128
 INDEX = "row"
 
@@ -238,16 +240,69 @@ def margin_table(cells, variant: str, metric: str = "rms_z1_late"):
         for _, c in group.set_index("u_limit").reindex(limits).iterrows():
             median = c[f"median_{metric}"]
             text = f"{100 * c['failure_rate']:.0f} % [{100 * c['failure_lo']:.0f}, {100 * c['failure_hi']:.0f}]"
-            text += f" · {median:.3g} (n = {int(c['n_bounded'])})" if c["n_bounded"] else " · n/a (n = 0)"
+            text += (f" · {median:.{MEDIAN_DIGITS}g} (n = {int(c['n_bounded'])})" if c["n_bounded"]
+                     else " · n/a (n = 0)")
             row[f"u ≤ {c.name:g}"] = text
         rows.append(row)
     return pd.DataFrame(rows)
 
 
-def plot_margins(cells, path: Path, *, example: str, operating_point: tuple[float, float],
-                 metric: str = "rms_z1_late") -> Path:
-    """Heatmaps of the failure rate and of the median ``metric`` (bounded plants), one row a variant,
-    log axes, the paper's operating point marked with a star."""
+def round_significant(values, digits: int = MEDIAN_DIGITS):
+    """``values`` (an array) rounded to ``digits`` significant digits, as the table prints them (NaN, inf and 0
+    kept)."""
+    import numpy as np
+
+    values = np.asarray(values, dtype=float)
+    out = values.copy()
+    ok = np.isfinite(values) & (values != 0)
+    exponent = np.floor(np.log10(np.abs(values[ok])))
+    scale = 10.0 ** (digits - 1 - exponent)
+    out[ok] = np.round(values[ok] * scale) / scale
+    return out
+
+
+def colour_range(values, digits: int = MEDIAN_DIGITS, steps: int = COLOUR_STEPS) -> tuple[float, float] | None:
+    """(vmin, vmax) of the median heatmap's colour scale, None without a finite positive value.
+
+    The values are first rounded to the table's ``digits`` (:func:`round_significant`), so that cells the table
+    shows as equal get one colour. The range then spans at least ``steps`` units of the table's last digit
+    (the resolution, one unit in the ``digits``-th digit of the largest value), widened evenly around the data
+    where it is narrower: a difference of one printed digit moves the colour by at most 1/steps of the scale.
+    The colour scale is logarithmic, so vmin stays > 0 (with ``digits`` digits every value is at least
+    10^(digits-1) resolutions, far above the widening).
+    """
+    import numpy as np
+
+    rounded = round_significant(values, digits)
+    finite = rounded[np.isfinite(rounded) & (rounded > 0)]
+    if not len(finite):
+        return None
+    lo, hi = float(finite.min()), float(finite.max())
+    resolution = 10.0 ** (math.floor(math.log10(hi)) - (digits - 1))
+    missing = steps * resolution - (hi - lo)
+    if missing > 0:
+        lo, hi = lo - missing / 2, hi + missing / 2
+    return max(lo, finite.min() / 2), hi
+
+
+def _grid_ticks(ax, axis: str, values) -> None:
+    """Ticks at the grid's own values (3 significant digits), without the log axis' minor labels (which overlap
+    on a short axis); x labels are slanted, and thinned to at most 8."""
+    from matplotlib.ticker import FixedLocator, NullFormatter, NullLocator
+
+    shown = list(values)[:: max(1, math.ceil(len(values) / 8))]
+    target = ax.xaxis if axis == "x" else ax.yaxis
+    target.set_major_locator(FixedLocator(shown))
+    target.set_minor_locator(NullLocator())
+    target.set_minor_formatter(NullFormatter())
+    if axis == "x":
+        ax.set_xticks(shown, [f"{v:.3g}" for v in shown], rotation=45, ha="right", rotation_mode="anchor")
+    else:
+        ax.set_yticks(shown, [f"{v:.3g}" for v in shown])
+
+
+def margins_figure(cells, *, example: str, operating_point: tuple[float, float], metric: str = "rms_z1_late"):
+    """The figure of :func:`plot_margins` (a matplotlib Figure; the caller closes it)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -266,13 +321,12 @@ def plot_margins(cells, path: Path, *, example: str, operating_point: tuple[floa
         return np.concatenate([[centres[0] ** 2 / mids[0]], mids, [centres[-1] ** 2 / mids[-1]]])
 
     fig, axes = plt.subplots(len(variants), 2, figsize=(10, 3.6 * len(variants)), squeeze=False)
-    medians = cells[f"median_{metric}"].to_numpy(dtype=float)
-    finite = medians[np.isfinite(medians) & (medians > 0)]
-    norm = LogNorm(vmin=finite.min(), vmax=max(finite.max(), finite.min() * 1.01)) if len(finite) else None
+    span = colour_range(cells[f"median_{metric}"].to_numpy(dtype=float))
+    norm = LogNorm(vmin=span[0], vmax=span[1]) if span else None
     for i, variant in enumerate(variants):
         part = cells[cells["variant"] == variant].set_index(["tau_scale", "u_limit"])
         fail = np.array([[part.loc[(s, u), "failure_rate"] for u in limits] for s in scales])
-        med = np.array([[part.loc[(s, u), f"median_{metric}"] for u in limits] for s in scales])
+        med = round_significant([[part.loc[(s, u), f"median_{metric}"] for u in limits] for s in scales])
         panels = ((fail, "failure rate", dict(vmin=0.0, vmax=1.0, cmap="Reds")),
                   (np.ma.masked_invalid(med), f"median {metric} (bounded plants)", dict(norm=norm, cmap="viridis")))
         for j, (values, title, style) in enumerate(panels):
@@ -280,13 +334,15 @@ def plot_margins(cells, path: Path, *, example: str, operating_point: tuple[floa
             mesh = ax.pcolormesh(edges(limits), edges(scales), values, shading="flat", **style)
             ax.set_xscale("log")
             ax.set_yscale("log")
+            _grid_ticks(ax, "x", limits)
+            _grid_ticks(ax, "y", scales)
             ax.plot([operating_point[1]], [operating_point[0]], marker="*", color="white", markersize=16,
                     markeredgecolor="black", label="paper's operating point")
             for a, s in enumerate(scales):
                 for b, u in enumerate(limits):
                     v = values[a, b]
                     missing = np.ma.is_masked(v) or not np.isfinite(v)
-                    text = "n/a" if missing else (f"{100 * v:.0f}%" if j == 0 else f"{v:.2g}")
+                    text = "n/a" if missing else (f"{100 * v:.0f}%" if j == 0 else f"{v:.{MEDIAN_DIGITS}g}")
                     shade = (v if j == 0 else norm(v)) if not missing and (j == 0 or norm is not None) else 0.0
                     dark = shade > 0.6 if j == 0 else shade < 0.5  # Reds are dark high, viridis dark low
                     ax.text(u, s * 0.8, text, ha="center", va="center", fontsize=7,
@@ -298,6 +354,18 @@ def plot_margins(cells, path: Path, *, example: str, operating_point: tuple[floa
             if i == 0 and j == 0:
                 ax.legend(loc="lower right", fontsize=7)
     fig.tight_layout()
+    return fig
+
+
+def plot_margins(cells, path: Path, *, example: str, operating_point: tuple[float, float],
+                 metric: str = "rms_z1_late") -> Path:
+    """Heatmaps of the failure rate and of the median ``metric`` (bounded plants), one row a variant,
+    log axes with the grid's values as ticks, the paper's operating point marked with a star; the medians are
+    coloured as the table rounds them, on a scale of at least :data:`COLOUR_STEPS` table digits
+    (:func:`colour_range`)."""
+    import matplotlib.pyplot as plt
+
+    fig = margins_figure(cells, example=example, operating_point=operating_point, metric=metric)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -308,6 +376,7 @@ def plot_margins(cells, path: Path, *, example: str, operating_point: tuple[floa
 def write_margins(plan: MarginPlan, frame, *, figures: bool = True) -> list[tuple[Path, str]]:
     """Write per_plant.csv, cells.csv, margins.md (a grid a variant) and margins.png; [(path, description)]."""
     from ._accuracy import with_accuracy
+    from ._table_text import method_reference, units_line
 
     out = plan.out_dir
     out.mkdir(parents=True, exist_ok=True)
@@ -321,7 +390,9 @@ def write_margins(plan: MarginPlan, frame, *, figures: bool = True) -> list[tupl
         f"{plan.run.t_end:g}, rms_z1_late over [{0.75 * plan.run.t_end:g}, {plan.run.t_end:g}]; delay tau_b -> s "
         f"tau_b, actuator {limit_text}; entry: failure rate [Wilson 95 %] · median rms_z1_late among bounded "
         f"(n bounded); the paper's operating point is s = 1, u = {point[1]:g}", plan.step)
-    lines = [f"# Margin map: {plan.example}", "", caption, ""]
+    lines = [f"# Margin map: {plan.example}", "", caption, "",
+             units_line(plan.example, ("rms_z1_late",), out) + " The variants: " + method_reference("variants", out)
+             + ".", ""]
     for variant in plan.variants:
         table = margin_table(cells, variant)
         lines += [f"## {variant}", "", table.to_markdown(index=False), ""]

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ._accuracy import with_accuracy
+from ._table_text import mean_std_text
 
 MAIN_METRICS = ("rms_z1", "rms_z1_late", "max_z1", "tv_u", "int_u2", "frac_sat", "peak_obs_err")
 CVAR_FRACTION = 0.1
@@ -225,7 +226,7 @@ def share_text(k: int, n: int) -> str:
 def _survivor_text(mean: float, std: float, n: int) -> str:
     if n == 0:
         return "- (n = 0)"
-    text = f"{_num(mean)} ± {_num(std, 2)}" if math.isfinite(std) else _num(mean)
+    text = mean_std_text(mean, std)  # one decimal place and exponent for both (studies._table_text)
     return f"{text} (n = {n})"
 
 
@@ -280,7 +281,8 @@ def population_caption(example: str, plants: int, seed, *, t_end: float, dt: flo
     return (f"Ablation on {example}, {plants} plants ({seeds}), T = {t_end:g}, dt = {dt:g}, transient "
             f"{transient:g}{' (tuned sets)' if tuned else ''}: failure rate with its Wilson 95 % interval; "
             f"mean ± std among the bounded plants (n = the plants it rests on); CVaR of rms_z1 over the worst "
-            f"10 % of all plants, a diverged plant counted as +inf; n/a: the design has no such signal")
+            f"10 % of all plants, a diverged plant counted as +inf; n/a: the design has no such signal; row: the "
+            f"design's label, explained under the table")
 
 
 def _latex_escape(text) -> str:
@@ -291,8 +293,8 @@ def _latex_escape(text) -> str:
     return text
 
 
-def to_latex(display, caption: str | None = None) -> str:
-    """A plain ``tabular`` (no pandas Styler, so no jinja2 dependency)."""
+def to_latex(display, caption: str | None = None, notes: Sequence[str] = ()) -> str:
+    """A plain ``tabular`` (no pandas Styler, so no jinja2 dependency); ``notes`` below it."""
     cols = [_latex_escape(c) for c in display.columns]
     lines = [r"\begin{table}", r"\centering"]
     if caption:
@@ -300,11 +302,14 @@ def to_latex(display, caption: str | None = None) -> str:
     lines += [r"\begin{tabular}{" + "l" * len(cols) + "}", r"\hline", " & ".join(cols) + r" \\", r"\hline"]
     for row in display.itertuples(index=False):
         lines.append(" & ".join(_latex_escape(v) for v in row) + r" \\")
-    lines += [r"\hline", r"\end{tabular}", r"\end{table}", ""]
+    lines += [r"\hline", r"\end{tabular}"]
+    lines += [r"\par\small " + _latex_escape(note) for note in notes]
+    lines += [r"\end{table}", ""]
     return "\n".join(lines)
 
 
-def write_tables(numeric, display, path_stem, caption: str | None = None, *, step=None) -> dict[str, Path]:
+def write_tables(numeric, display, path_stem, caption: str | None = None, *, step=None,
+                 notes: Sequence[str] = ()) -> dict[str, Path]:
     """Write ``<stem>.csv`` (the numeric table, full precision), ``<stem>.md`` and ``<stem>.tex`` (display).
 
     Args:
@@ -312,6 +317,7 @@ def write_tables(numeric, display, path_stem, caption: str | None = None, *, ste
         step: the :class:`~torch_adaptive.studies._accuracy.StepChoice` the table was computed at: its accuracy line
             ends the caption (.md, .tex), and the CSV gets the columns ``dt``, ``numerical_error`` (the
             estimate, at ``error_dt``) and ``error_meets_rel``.
+        notes: lines under the table (.md, .tex): what its row labels are, the metrics' units.
 
     Returns:
         suffix -> path.
@@ -323,8 +329,9 @@ def write_tables(numeric, display, path_stem, caption: str | None = None, *, ste
     if step is not None:
         numeric = numeric.assign(dt=step.dt, numerical_error=step.error, error_meets_rel=step.meets)
     numeric.to_csv(paths["csv"], index=False, float_format="%.17g")
-    paths["md"].write_text((f"{caption}\n\n" if caption else "") + display.to_markdown(index=False) + "\n")
-    paths["tex"].write_text(to_latex(display, caption))
+    paths["md"].write_text((f"{caption}\n\n" if caption else "") + display.to_markdown(index=False) + "\n"
+                           + "".join(f"\n{note}\n" for note in notes))
+    paths["tex"].write_text(to_latex(display, caption, notes))
     return paths
 
 
@@ -396,8 +403,7 @@ def seed_variability(summaries: Mapping, metrics: Sequence[str] = MAIN_METRICS, 
                 if infinite:
                     row["mean ± std"] = f"inf in {infinite} of {spread['seeds']} seeds"
                 elif spread["seeds"]:
-                    std = f" ± {_num(scale * spread['std'], 2)}" if math.isfinite(spread["std"]) else ""
-                    row["mean ± std"] = f"{_num(scale * spread['mean'])}{std}{unit}"
+                    row["mean ± std"] = mean_std_text(scale * spread["mean"], scale * spread["std"]) + unit
                 else:
                     row["mean ± std"] = "-"
                 row["[min, max]"] = (f"[{_num(scale * spread['min'])}, {_num(scale * spread['max'])}]{unit}"
