@@ -225,6 +225,7 @@ def test_tuning_ranked_table_marks_na(tmp_path):
     write_tuning(plan, ranked)
     md = (plan.out_dir / "ranked.md").read_text()
     assert "n/a" in md and "bounded 67 % [20.8, 93.9] (2/3)" in md
+    assert "Units of example2 (docs/method.md#metrics; time in min): rms_z1, tv_u in mol/L" in md
     assert read_csv_exact(plan.out_dir / "ranked.csv")["n_sign_N2"].isna().all()
 
 

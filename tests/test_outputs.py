@@ -215,3 +215,30 @@ def test_check_out_refuses_a_file_before_any_work(tmp_path, capsys):
     captured = capsys.readouterr()
     assert "--out" in captured.err and "not a folder" in captured.err
     assert "Design checks" not in captured.out  # refused before the checks ran
+
+
+def test_margin_table_headers_have_four_digits():
+    from torch_adaptive.studies._margins import margin_table
+
+    limits = parse_axis("10:80:8", "--u-max")  # 13.459, 18.1145, ...
+    table = margin_table(_cells([0.1307], limits, scales=(0.5, 1.41421)), "proposed")
+    assert list(table.columns)[:4] == ["tau scale", "u ≤ 10", "u ≤ 13.46", "u ≤ 18.11"]
+    assert list(table["tau scale"]) == ["0.5", "1.414"]
+    assert table.iloc[0, 1].endswith("· 0.131 (n = 16)")  # the median at the table's 3 digits
+
+
+def test_tuned_comparison_states_its_units(tmp_path):
+    from types import SimpleNamespace
+
+    from torch_adaptive.commands.reproduce import write_comparison
+
+    n = 4
+    ranked = {name: pd.DataFrame({"candidate": np.arange(n), "bounded": [True] * n, "rms_z1": [0.1, 0.2, 0.3, 0.4],
+                                  "tv_u": tv, "n_sign_N": [1.0] * n, "peak_zeta": [2.0] * n, "frac_sat": [0.1] * n,
+                                  "n_sign_N2": [np.nan] * n, "peak_zeta2": [np.nan] * n})
+              for name, tv in (("proposed", [1.0] * n), ("multi_nussbaum", [5.0] * n))}
+    plan = SimpleNamespace(candidates=[None] * n, seed=0, step=None,
+                           run=SimpleNamespace(transient=10.0, t_end=40.0, dt=0.04))
+    write_comparison("example2", ranked, {"proposed": plan}, tmp_path)
+    text = (tmp_path / "comparison.md").read_text()
+    assert "\nUnits of example2 (docs/method.md#metrics; time in min): rms_z1, tv_u in mol/L" in text

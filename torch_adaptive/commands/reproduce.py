@@ -508,6 +508,7 @@ def write_comparison(example: str, ranked: dict, plans: dict, out_dir: Path) -> 
     """The tuned comparison table (md/csv/tex) and the scatter figure of one example."""
     from ..studies._figures import tuning_scatter
     from ..studies._summary import tuned_comparison, write_tables
+    from ..studies._table_text import units_line
 
     numeric, display = tuned_comparison(ranked)
     plan = next(iter(plans.values()))
@@ -515,7 +516,8 @@ def write_comparison(example: str, ranked: dict, plans: dict, out_dir: Path) -> 
                f"{plan.seed}), candidate 0 = the example's set, shared parameters with identical draws; rms_z1 for "
                f"t >= {plan.run.transient:g} (T = {plan.run.t_end:g}, dt = {plan.run.dt:g}); shares with their "
                f"Wilson 95 % intervals, statistics among bounded with their n")
-    paths = write_tables(numeric, display, out_dir / "comparison", caption, step=plan.step)
+    units = units_line(example, ("rms_z1", "tv_u", "frac_sat"), out_dir)  # docs/method.md#metrics
+    paths = write_tables(numeric, display, out_dir / "comparison", caption, step=plan.step, notes=(units,))
     scatter = tuning_scatter(ranked, out_dir / "scatter.png",
                              title=f"{example}: rms z_1 against TV of u, every bounded candidate")
     return [(paths["md"], f"{example}: proposed against multi_nussbaum, both tuned by the same search (spec §12); "

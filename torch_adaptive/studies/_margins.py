@@ -236,13 +236,13 @@ def margin_table(cells, variant: str, metric: str = "rms_z1_late"):
     limits = sorted(part["u_limit"].unique())
     rows = []
     for scale, group in part.groupby("tau_scale", sort=True):
-        row = {"tau scale": f"{scale:g}"}
+        row = {"tau scale": f"{scale:.4g}"}
         for _, c in group.set_index("u_limit").reindex(limits).iterrows():
             median = c[f"median_{metric}"]
             text = f"{100 * c['failure_rate']:.0f} % [{100 * c['failure_lo']:.0f}, {100 * c['failure_hi']:.0f}]"
             text += (f" · {median:.{MEDIAN_DIGITS}g} (n = {int(c['n_bounded'])})" if c["n_bounded"]
                      else " · n/a (n = 0)")
-            row[f"u ≤ {c.name:g}"] = text
+            row[f"u ≤ {c.name:.4g}"] = text  # 4 significant digits, as every table
         rows.append(row)
     return pd.DataFrame(rows)
 

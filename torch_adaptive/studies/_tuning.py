@@ -244,6 +244,7 @@ def write_tuning(plan: TuningPlan, ranked, *, top: int = 20) -> list[tuple[Path,
     csv_path, md_path, best_path = plan.out_dir / "ranked.csv", plan.out_dir / "ranked.md", plan.out_dir / BEST_FILE
     ranked.to_csv(csv_path, index=False, float_format="%.17g")
     from ._summary import NOT_APPLICABLE, not_applicable, share_text
+    from ._table_text import units_line
 
     shown = ranked.head(top)
     missing = [m for m in shown.columns if m in not_applicable(plan.variant)]
@@ -256,7 +257,8 @@ def write_tuning(plan: TuningPlan, ranked, *, top: int = 20) -> list[tuple[Path,
                + (f"; n/a: {plan.variant} has no signal for {', '.join(missing)}." if missing else "."))
     if plan.step is not None:
         caption += f" Step: {plan.step.caption()} (candidate 0)."
-    md_path.write_text(caption + "\n\n" + shown.to_markdown(index=False, floatfmt=".4g") + "\n")
+    units = units_line(plan.example, list(shown.columns), plan.out_dir)  # docs/method.md#metrics
+    md_path.write_text(caption + "\n\n" + shown.to_markdown(index=False, floatfmt=".4g") + f"\n\n{units}\n")
     config = best_config(plan, ranked)
     best_path.write_text(tomli_w.dumps(_toml_safe(config)))
     return [(csv_path, f"{plan.example} / {plan.variant}: every candidate ranked by rms_z1 (full precision)"),
