@@ -185,3 +185,13 @@ def test_the_outside_pattern_catches_what_it_must():
         assert _OUTSIDE.search(line), line
     for line in ("docs/method.md#variants", "shared=True", "spec §8"):
         assert not _OUTSIDE.search(line), line
+
+
+def test_every_mention_of_a_method_anchor_exists():
+    """Docstrings, messages and table writers name sections as ``docs/method.md#anchor``: each must exist."""
+    anchors = _anchors_of(ROOT / "docs" / "method.md")
+    mention = re.compile(r"docs/method\.md#([\w-]+)")
+    found = {(path.relative_to(ROOT), anchor) for path in _text_files()
+             for anchor in mention.findall(path.read_text(encoding="utf-8"))}
+    assert {anchor for _, anchor in found} >= {"variants", "metrics", "controller", "examples"}  # the writers'
+    assert [(str(path), anchor) for path, anchor in sorted(found) if anchor not in anchors] == []
