@@ -17,17 +17,17 @@ import re
 import numpy as np
 import pandas as pd
 import pytest
-from hypothesis import given
+from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from torch_adaptive.cli import main
 from torch_adaptive.studies._margins import colour_range, margins_figure, parse_axis, round_significant
 from torch_adaptive.studies._table_text import (
-    TABLE_LABELS,
     mean_std_text,
     method_reference,
     number_text,
     row_legend,
+    table_labels,
     units_line,
 )
 
@@ -46,6 +46,7 @@ from torch_adaptive.studies._table_text import (
     (9999.7, 1.0, "(1.000 ± 0.000)e+04"),  # rounds up into the next decade
     (-1e-5, 1.0, "0.000 ± 1.000"),  # no "-0.000"
     (0.0, 0.0, "0 ± 0"),
+    (0.0, 5e-324, "(0.000 ± 4.941)e-324"),  # a subnormal std: exact scaling, no overflow
     (591.7, math.nan, "591.7"),  # one value: no std
     (math.inf, math.nan, "inf"),
 ])
@@ -60,6 +61,7 @@ _EXP = re.compile(r"^\((-?\d+\.(\d+)) ± (\d+\.(\d+))\)e([+-]\d+)$")
 @given(st.floats(-1e7, 1e7, allow_nan=False), st.floats(0, 1e7, allow_nan=False))
 def test_mean_std_parses_back_at_one_place(mean, std):
     text = mean_std_text(mean, std)
+    assume((mean == 0 or abs(mean) > 1e-290) and (std == 0 or std > 1e-290))  # 10.0 ** e below is a float
     if mean == 0 and std == 0:
         assert text == "0 ± 0"
         return
@@ -87,10 +89,11 @@ def test_number_text_is_four_digits():
 def test_every_registered_design_has_a_label_and_a_note():
     from torch_adaptive.design._variants import DESIGNS
 
-    assert set(TABLE_LABELS) == set(DESIGNS)
-    assert TABLE_LABELS["delay_robust"] == "g" and TABLE_LABELS["delay_robust_hold"] == "g2"
+    labels = table_labels()
+    assert set(labels) == set(DESIGNS)
+    assert labels["delay_robust"] == "g" and labels["delay_robust_hold"] == "g2"
     legend = row_legend(DESIGNS)
-    for name, label in TABLE_LABELS.items():
+    for name, label in labels.items():
         assert f"{label} = {name} (" in legend, name
     assert "no label: mine" in row_legend(["proposed", "mine"])
 
@@ -242,3 +245,13 @@ def test_tuned_comparison_states_its_units(tmp_path):
     write_comparison("example2", ranked, {"proposed": plan}, tmp_path)
     text = (tmp_path / "comparison.md").read_text()
     assert "\nUnits of example2 (docs/method.md#metrics; time in min): rms_z1, tv_u in mol/L" in text
+
+
+def test_the_table_helpers_do_not_import_torch():
+    """studies._summary (and the number rules it uses) stays importable without torch, as before."""
+    import subprocess
+    import sys
+
+    code = ("import sys; import torch_adaptive.studies._summary, torch_adaptive.studies._table_text; "
+            "assert 'torch' not in sys.modules, 'torch imported'")
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -193,7 +193,7 @@ def write_seed_variability(plans, outcome, out: Path) -> list[tuple[Path, str]]:
     """
     from ..studies._ablation import collect_ablation
     from ..studies._summary import MAIN_METRICS, seed_variability, summarize_population, write_tables
-    from ..studies._table_text import TABLE_LABELS, table_notes
+    from ..studies._table_text import table_labels, table_notes
 
     summaries, missing = {}, []
     for plan in plans:
@@ -204,7 +204,7 @@ def write_seed_variability(plans, outcome, out: Path) -> list[tuple[Path, str]]:
             missing.append(plan.seed)
     if not summaries:
         return []
-    numeric, display = seed_variability(summaries, labels=TABLE_LABELS)
+    numeric, display = seed_variability(summaries, labels=table_labels())
     first = plans[0]
     caption = (f"Population variability on {first.example}: the ablation summary for {len(summaries)} populations "
                f"of {len(first.population)} plants each (seeds {', '.join(str(s) for s in summaries)}; each in "

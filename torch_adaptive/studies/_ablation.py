@@ -199,7 +199,7 @@ def nominal_trajectories(plan: AblationPlan, frame=None) -> dict:
 
 def write_ablation(plan: AblationPlan, frame, *, figures: bool = True) -> list[tuple[Path, str]]:
     """Write the per-plant table, the summary (md/csv/tex) and the figures; return [(path, description)]."""
-    from ._table_text import TABLE_LABELS, table_notes
+    from ._table_text import table_labels, table_notes
 
     out = plan.out_dir
     out.mkdir(parents=True, exist_ok=True)
@@ -211,7 +211,7 @@ def write_ablation(plan: AblationPlan, frame, *, figures: bool = True) -> list[t
     written.append((per_plant, f"{what}: every metric of every plant under every variant (long format)"))
     if len(frame):
         summary = summarize_population(frame)
-        display = format_summary(summary, labels=TABLE_LABELS)
+        display = format_summary(summary, labels=table_labels())
         caption = population_caption(plan.example, n, plan.seed, t_end=plan.run.t_end, dt=plan.run.dt,
                                      transient=plan.run.transient, tuned=bool(plan.tuned))
         notes = table_notes(plan.example, summary["variant"], MAIN_METRICS, out)

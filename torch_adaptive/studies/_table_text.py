@@ -7,7 +7,7 @@
   ten; trailing zeros stay (they state the resolution). So 591.7 ± 300 reads "591.7 ± 300.0",
   0.001234 ± 0.000056 reads "0.001234 ± 0.000056", 12.5 ± 0 reads "12.50 ± 0.00" and 14870 ± 11000 reads
   "(1.487 ± 1.100)e+04".
-* Row labels: :data:`TABLE_LABELS` (the variants' letters of docs/method.md#variants, the extensions' g, g2), and
+* Row labels: :func:`table_labels` (the variants' letters of docs/method.md#variants, the extensions' g, g2), and
   :func:`row_legend`, the line under a table that says what each label in it is.
 * Units: :func:`units_line`, per example, the unit of every metric a table shows (docs/method.md#metrics).
 * Links: :func:`method_reference` points at docs/method.md from wherever a table is written: a relative
@@ -20,15 +20,21 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Iterable, Sequence
+from decimal import Decimal
 from pathlib import Path
-
-from ..design._variants import EXTENSION_LABELS, ROW_LABELS
 
 DIGITS = 4  # significant digits of every number in a table
 PLAIN_RANGE = (1e-4, 1e4)  # magnitudes printed without an exponent, as %.4g does
 
-#: Every registered design's row label: the ablation letters (docs/method.md#variants) and the extensions'.
-TABLE_LABELS = {**ROW_LABELS, **EXTENSION_LABELS}
+
+
+def table_labels() -> dict[str, str]:
+    """Every registered design's row label: the ablation letters (docs/method.md#variants) and the extensions'
+    g, g2 (imported here, not at module level: the table helpers stay free of torch)."""
+    from ..design._variants import EXTENSION_LABELS, ROW_LABELS
+
+    return {**ROW_LABELS, **EXTENSION_LABELS}
+
 
 #: What each labelled design is, in one phrase (docs/method.md#variants has the equations).
 VARIANT_NOTES = {
@@ -64,11 +70,9 @@ def number_text(value, digits: int = DIGITS) -> str:
 
 
 def _exponent(value: float, digits: int) -> int:
-    """The decimal exponent of ``value`` (> 0) once rounded to ``digits`` significant digits."""
-    exponent = math.floor(math.log10(value))
-    if round(value, digits - 1 - exponent) >= 10.0 ** (exponent + 1):  # 9999.7 rounds up to 1.000e4
-        exponent += 1
-    return exponent
+    """The decimal exponent of ``value`` (> 0) once rounded to ``digits`` significant digits (9999.7 at 4
+    digits: 4, since it rounds up to 1.000e+04)."""
+    return int(f"{value:.{digits - 1}e}".partition("e")[2])
 
 
 def mean_std_text(mean: float, std: float, digits: int = DIGITS) -> str:
@@ -85,12 +89,11 @@ def mean_std_text(mean: float, std: float, digits: int = DIGITS) -> str:
     if PLAIN_RANGE[0] <= 10.0 ** exponent < PLAIN_RANGE[1]:
         mean_text, std_text = _same_place(mean, std, max(digits - 1 - exponent, 0))
         return f"{mean_text} ± {std_text}"
-    power = 10.0 ** exponent
-    mean_text, std_text = _same_place(mean / power, std / power, digits - 1)
-    return f"({mean_text} ± {std_text})e{exponent:+03d}"
+    mean_text, std_text = _same_place(Decimal(mean).scaleb(-exponent), Decimal(std).scaleb(-exponent), digits - 1)
+    return f"({mean_text} ± {std_text})e{exponent:+03d}"  # Decimal: exact scaling, also for subnormal floats
 
 
-def _same_place(mean: float, std: float, decimals: int) -> tuple[str, str]:
+def _same_place(mean, std, decimals: int) -> tuple[str, str]:
     """Both at ``decimals`` decimals (trailing zeros kept: they state the resolution)."""
     mean_text, std_text = f"{mean:.{decimals}f}", f"{std:.{decimals}f}"
     if float(mean_text) == 0.0:
@@ -118,7 +121,7 @@ def method_reference(anchor: str, folder: str | os.PathLike | None = None) -> st
 
 def row_legend(designs: Iterable[str], folder=None, labels: dict | None = None) -> str:
     """The line under a table that explains its row labels: ``a = proposed (...)``, in the table's order."""
-    labels = TABLE_LABELS if labels is None else labels
+    labels = table_labels() if labels is None else labels
     entries, unlabelled = [], []
     for design in dict.fromkeys(str(d) for d in designs):
         label = labels.get(design)
