@@ -338,3 +338,8 @@ def test_ablate_seeds_writes_each_population_and_the_variability(tmp_path, capsy
     md = (out / "seed_variability.md").read_text()
     assert "3 populations of 2 plants each (seeds 0, 1, 2" in md.splitlines()[0]
     assert "n/a" in md and (out / "seed_variability.tex").exists()
+    assert "a = proposed (" in md and "c = multi_nussbaum (" in md and "Units of example2" in md  # under it
+    from torch_adaptive.studies._table_text import mean_std_text
+
+    row = numeric.loc[("proposed", "rms_z1_mean")]
+    assert f"| {mean_std_text(row['mean'], row['std'])} " in md  # one decimal place and exponent for both
