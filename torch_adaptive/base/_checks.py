@@ -5,11 +5,13 @@ Each raises a TypeError or ValueError that names the argument as the user wrote 
 
 from __future__ import annotations
 
+import math
 import numbers
 
 import torch
 from torch import Tensor
 
+FLOAT_DTYPES = (torch.float64, torch.float32)  # the dtypes states and parameters may have
 TAU = "tau (input delay)"  # how messages name the delay: the spec's name, as --set and overrides write it
 
 
@@ -33,10 +35,37 @@ def check_float_dtype(dtype, name: str = "dtype") -> torch.dtype:
     Raises:
         TypeError: naming ``name`` otherwise (an integer or complex dtype, a string).
     """
-    if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
-        raise TypeError(f"{name}: expected a floating-point torch.dtype (torch.float64 or torch.float32), "
-                        f"got {dtype!r}")
+    if not isinstance(dtype, torch.dtype) or dtype not in FLOAT_DTYPES:  # bfloat16/float16: no float64 casts
+        raise TypeError(f"{name}: expected torch.float64 or torch.float32, got {dtype!r}")
     return dtype
+
+
+def is_complex(value) -> bool:
+    """Whether ``value`` holds complex numbers (a Python or numpy complex, a complex tensor or array): a real
+    parameter would silently lose their imaginary part in a cast."""
+    if isinstance(value, complex):
+        return True
+    if isinstance(value, Tensor):
+        return value.is_complex()
+    kind = getattr(getattr(value, "dtype", None), "kind", None)  # numpy arrays and scalars
+    return kind == "c"
+
+
+def check_transient(transient, t_end: float, name: str = "transient") -> float:
+    """T_tr of the metrics (spec §9) as a float, checked against the horizon T: a finite number with
+    0 <= T_tr < T (at T_tr >= T no sample lies after the transient and every metric after it is NaN). One rule
+    for the API (:func:`~torch_adaptive.sim._simulate.simulate`, the studies' runs) and the command line.
+
+    Raises:
+        ValueError: naming ``name`` (e.g. ``"--transient"``, ``"[run] transient"``).
+    """
+    if isinstance(transient, bool) or not isinstance(transient, numbers.Real) or not (
+            math.isfinite(transient) and transient >= 0):
+        raise ValueError(f"{name}: expected a finite T_tr >= 0, got {transient!r}")
+    if not transient < t_end:
+        raise ValueError(f"{name} {float(transient):g}: expected a transient T_tr < T = {float(t_end):g} (no sample "
+                         "after the transient: every metric after it would be NaN)")
+    return float(transient)
 
 
 def as_numeric(value, dtype: torch.dtype, name: str, expected: str = "a number", device=None) -> Tensor:
@@ -45,6 +74,8 @@ def as_numeric(value, dtype: torch.dtype, name: str, expected: str = "a number",
     if value is None or isinstance(value, (str, bytes, bool)) or (
             isinstance(value, Tensor) and value.dtype == torch.bool):
         raise TypeError(f"{name}: expected {expected}, got {value!r} ({type(value).__name__})")
+    if is_complex(value):
+        raise TypeError(f"{name}: expected {expected} (real), got a complex value {value!r}")
     try:
         return torch.as_tensor(value, dtype=dtype, device=device)
     except (TypeError, ValueError, RuntimeError) as err:

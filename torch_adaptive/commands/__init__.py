@@ -20,6 +20,8 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
+from ._common import check_count, config_source, given
+
 EXAMPLE_NAMES = ("example1", "example2")
 DEFAULT_RECORD_EVERY = 0.05  # the recording interval is the smallest multiple of dt >= this
 
@@ -215,6 +217,23 @@ def _whole_steps(T: float, dt: float, what: str) -> int:
     return steps
 
 
+def resolve_example(args: argparse.Namespace, config: dict, examples=EXAMPLE_NAMES) -> str:
+    """The example: the positional one, else the config's ``example`` (the same where both are given).
+
+    Raises:
+        ValueError: naming ``example``: none given, an unknown name (``""`` included), or two that differ.
+    """
+    example = given((args.example, "example"), (config.get("example"), "example"))[0]
+    if example is None:
+        raise ValueError(f"example: expected one of {list(examples)} (positional or 'example' in --config)")
+    if example not in examples:
+        raise ValueError(f"example: unknown example {example!r}; expected one of {list(examples)}")
+    if args.example is not None and config.get("example") is not None and config["example"] != args.example:
+        raise ValueError(f"example: {args.example!r} on the command line but {config['example']!r} in "
+                         f"--config {args.config}")
+    return example
+
+
 def resolve_run(args: argparse.Namespace) -> RunSetup:
     """Validate and resolve example, variant, parameters and run settings (flags > config > defaults).
 
@@ -234,34 +253,29 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
 
     config = load_config(args.config) if getattr(args, "config", None) else {}
     sets = parse_set(getattr(args, "sets", None) or [])
-    example = args.example or config.get("example")
-    if example is None:
-        raise ValueError(f"example: expected one of {list(EXAMPLE_NAMES)} (positional or 'example' in "
-                         "--config)")
-    if example not in EXAMPLE_NAMES:
-        raise ValueError(f"example: unknown example {example!r}; expected one of {list(EXAMPLE_NAMES)}")
-    if args.example and config.get("example") and config["example"] != args.example:
-        raise ValueError(f"example: {args.example!r} on the command line but {config['example']!r} in "
-                         f"--config {args.config}")
-    variant = getattr(args, "variant", None) or config.get("variant") or "proposed"
+    example = resolve_example(args, config, EXAMPLE_NAMES)
+    cfg = config_source(args)
+    variant, where = given((getattr(args, "variant", None), "--variant"), (config.get("variant"), f"{cfg}variant"),
+                           ("proposed", "variant"))
     if variant not in DESIGNS:
-        raise ValueError(f"--variant {variant!r}: unknown variant; expected one of {list(DESIGNS)}")
+        raise ValueError(f"{where} {variant!r}: unknown variant; expected one of {list(DESIGNS)}")
     params = resolve(example, config, sets)
     from ..design._examples import get_example
 
     spec = get_example(example)
     run_table = config.get("run", {})
     dt_given = getattr(args, "dt", None) is not None or "dt" in run_table
-    dt = getattr(args, "dt", None) or run_table.get("dt", spec.dt)
-    T = getattr(args, "T", None) or run_table.get("T", spec.t_end)
-    record_every = getattr(args, "record_every", None) or run_table.get("record_every")
-    plants = getattr(args, "plants", None) or run_table.get("plants", 1)
-    for name, value in (("dt", dt), ("T", T), ("record_every", record_every)):
+    values = {}
+    for key, flag, default in (("dt", "--dt", spec.dt), ("T", "--T", spec.t_end),
+                               ("record_every", "--record-every", None), ("plants", "--plants", 1)):
+        values[key] = given((getattr(args, key, None), flag), (run_table.get(key), f"{cfg}[run] {key}"),
+                            (default, key))
+    for key in ("dt", "T", "record_every"):
+        value, where = values[key]
         if value is not None and not (float(value) > 0 and math.isfinite(float(value))):
-            raise ValueError(f"{name}={value!r}: expected a finite number > 0")
-    if isinstance(plants, bool) or int(plants) != plants or int(plants) < 1:
-        raise ValueError(f"--plants {plants!r}: expected an integer >= 1")
-    dt, T, plants = float(dt), float(T), int(plants)
+            raise ValueError(f"{where} = {value!r}: expected a finite number > 0")
+    plants = check_count(values["plants"][0], values["plants"][1])
+    dt, T, record_every = float(values["dt"][0]), float(values["T"][0]), values["record_every"][0]
     record_given = None if record_every is None else float(record_every)
     transient = getattr(args, "transient", None)
     transient = spec.transient if transient is None else float(transient)

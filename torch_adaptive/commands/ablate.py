@@ -49,6 +49,7 @@ from . import (
     positive_int,
     variant_names,
 )
+from ._common import check_count, check_names, config_source, given
 from .tune import add_sweep_arguments, resolve_study, study_table
 
 EXAMPLES = ("example1", "example2")
@@ -95,13 +96,13 @@ def run(args: argparse.Namespace) -> int:
 
     check_output_dir(args.out, "--out")  # before any work: an unwritable --out must not fail every chunk
     setup = resolve_study(args, EXAMPLES)
-    plants = args.plants or setup.config.get("run", {}).get("plants") or DEFAULT_PLANTS
-    if isinstance(plants, bool) or int(plants) != plants or int(plants) < 1:
-        raise ValueError(f"--plants {plants!r}: expected an integer >= 1")
+    cfg = config_source(args)
+    plants = check_count(*given((args.plants, "--plants"), (setup.config.get("run", {}).get("plants"),
+                                                             f"{cfg}[run] plants"), (DEFAULT_PLANTS, "plants")))
     table = study_table(setup.config, "ablation", args.config)
-    variants = args.variants or table.get("variants") or list(VARIANTS)
-    if not all(isinstance(v, str) for v in variants):
-        raise ValueError(f"--config {args.config}: [ablation] variants must be a list of names, got {variants!r}")
+    variants, where = given((args.variants, "--variants"), (table.get("variants"), f"{cfg}[ablation] variants"),
+                            (list(VARIANTS), "variants"))
+    variants = check_names(variants, where)
     seeds = study_seeds(getattr(args, "seeds", None))
     seed = args.seed if args.seed is not None else table.get("seed", 0)
     tuned = load_tuned(args.tuned, setup.example, variants) if args.tuned else {}

@@ -35,6 +35,7 @@ from . import (
     positive_int,
     variant_names,
 )
+from ._common import check_count, check_names, config_source, given
 
 EXAMPLES = ("example1", "example2")
 
@@ -78,15 +79,23 @@ def plan_from_args(args: argparse.Namespace):
     setup = resolve_study(args, EXAMPLES)
     table = setup.config.get("margins", {})  # a config.toml written by margins repeats its map
     scales, limits = DEFAULT_GRIDS[setup.example]
-    tau_scales = parse_axis(args.tau_scale, "--tau-scale") if args.tau_scale else (
-        _axis_of(table, "tau_scales", args.config) or parse_axis(scales, "--tau-scale"))
-    u_limits = parse_axis(args.u_max, "--u-max") if args.u_max else (
-        _axis_of(table, "u_limits", args.config) or parse_axis(limits, "--u-max"))
-    seed = args.seed if args.seed is not None else table.get("seed", 0)
-    settings = dict(variants=args.variants or table.get("variants") or ["proposed"],
-                    grid=MarginGrid(tau_scales, u_limits),
-                    n_plants=args.plants or table.get("plants") or DEFAULT_PLANTS,
-                    seed=seed, base=setup.overrides, chunk_size=args.chunk_size or 128)
+    axes = {}
+    for key, text, flag, default in (("tau_scales", args.tau_scale, "--tau-scale", scales),
+                                     ("u_limits", args.u_max, "--u-max", limits)):  # flag > config > default
+        from_table = None if text is not None else _axis_of(table, key, args.config)
+        axes[key] = from_table if from_table is not None else parse_axis(default if text is None else text, flag)
+    tau_scales, u_limits = axes["tau_scales"], axes["u_limits"]
+    cfg = config_source(args)
+    seed, where = given((args.seed, "--seed"), (table.get("seed"), f"{cfg}[margins] seed"), (0, "seed"))
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ValueError(f"{where} = {seed!r}: expected an integer")
+    variants, where = given((args.variants, "--variants"), (table.get("variants"), f"{cfg}[margins] variants"),
+                            (["proposed"], "variants"))
+    n_plants = check_count(*given((args.plants, "--plants"), (table.get("plants"), f"{cfg}[margins] plants"),
+                                  (DEFAULT_PLANTS, "plants")))
+    chunk_size = check_count(*given((args.chunk_size, "--chunk-size"), (128, "chunk size")))
+    settings = dict(variants=check_names(variants, where), grid=MarginGrid(tau_scales, u_limits),
+                    n_plants=n_plants, seed=seed, base=setup.overrides, chunk_size=chunk_size)
     plan = plan_margins(setup.example, Path(args.out), run=setup.run, **settings)  # validates
     return setup, settings, plan
 

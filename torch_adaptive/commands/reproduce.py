@@ -113,8 +113,8 @@ def run(args: argparse.Namespace) -> int:
     from ..studies._accuracy import DEFAULT_REL
     from ..studies._sweep import default_workers
 
-    workers = args.workers or default_workers()
-    accuracy = args.accuracy or DEFAULT_REL
+    workers = default_workers() if args.workers is None else args.workers
+    accuracy = DEFAULT_REL if args.accuracy is None else args.accuracy
     check_output_dir(out, "--out")
     plan_studies(out, settings, seed=args.seed, workers=workers)  # validates before any work
     requests = step_requests(settings, seed=args.seed, accuracy=accuracy, quick=args.quick)  # checked too

@@ -46,8 +46,10 @@ from . import (
     positive_float,
     positive_int,
     required_unless,
+    resolve_example,
     variant_names,
 )
+from ._common import check_count, config_source, given
 
 EXAMPLES = ("example1", "example2")
 
@@ -136,6 +138,7 @@ def resolve_transient(config: dict, t_end: float, spec_transient: float, given: 
         ValueError: if T_tr >= T (no sample after the transient: every metric after it would be NaN), naming
             where it came from; or a recorded T_tr that is not a finite number >= 0.
     """
+    from ..base._checks import check_transient
     from ..design._config import recorded_transient
     from ..studies._sweep import study_transient
 
@@ -159,9 +162,7 @@ def resolve_transient(config: dict, t_end: float, spec_transient: float, given: 
         if recorded is not None:
             why.append(f"the {recorded[1]} {recorded[0]:g} of {source} was recorded for T = {float(file_horizon):g}")
         how += f" ({'; '.join(why)})"
-    if not (math.isfinite(transient) and 0 <= transient < t_end):
-        raise ValueError(f"{origin} {transient:g}: expected a transient T_tr < T = {t_end:g} (no sample after "
-                         "the transient: every metric after it would be NaN)")
+    transient = check_transient(transient, t_end, origin)  # the API's rule (simulate, default_run)
     return transient, f"T_tr = {transient:g}{how}"
 
 
@@ -186,24 +187,19 @@ def resolve_study(args: argparse.Namespace, examples=EXAMPLES) -> StudySetup:
 
     config = load_config(args.config) if getattr(args, "config", None) else {}
     sets = parse_set(getattr(args, "sets", None) or [])
-    example = args.example or config.get("example")
-    if example is None:
-        raise ValueError(f"example: expected one of {list(examples)} (positional or 'example' in --config)")
-    if example not in examples:
-        raise ValueError(f"example: unknown example {example!r}; expected one of {list(examples)}")
-    if args.example and config.get("example") and config["example"] != args.example:
-        raise ValueError(f"example: {args.example!r} on the command line but {config['example']!r} in "
-                         f"--config {args.config}")
+    example = resolve_example(args, config, examples)
     params = resolve(example, config, sets)
     defaults = get_example(example).defaults()
     overrides = {k: v for k, v in params.items() if v is not None and v != defaults[k]}
     run_table = config.get("run", {})
-    t_end = getattr(args, "T", None) or run_table.get("T")
-    dt = getattr(args, "dt", None) or run_table.get("dt")
-    record_every = getattr(args, "record_every", None) or run_table.get("record_every")
-    for name, value in (("T", t_end), ("dt", dt), ("record_every", record_every)):
+    cfg = config_source(args)
+    chosen = {key: given((getattr(args, key, None), f"--{key.replace('_', '-')}"),
+                         (run_table.get(key), f"{cfg}[run] {key}"))
+              for key in ("T", "dt", "record_every")}
+    for value, where in chosen.values():
         if value is not None and (isinstance(value, bool) or not float(value) > 0 or not math.isfinite(value)):
-            raise ValueError(f"--{name.replace('_', '-')} {value!r}: expected a finite number > 0")
+            raise ValueError(f"{where} = {value!r}: expected a finite number > 0")
+    t_end, dt, record_every = (chosen[key][0] for key in ("T", "dt", "record_every"))
     from ..design._config import recorded_path
     from ..studies._accuracy import DEFAULT_REL, check_request
     from ..studies._sweep import STUDY_DT, run_with_step
@@ -247,12 +243,6 @@ def study_table(config: dict, name: str, path) -> dict:
     return {k: table[k] for k in STUDY_KEYS[name] if k in table}
 
 
-def _check_int(value, name: str, minimum: int | None = None) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or (minimum is not None and value < minimum):
-        bound = f" >= {minimum}" if minimum is not None else ""
-        raise ValueError(f"--{name} {value!r}: expected an integer{bound}")
-
-
 def register(subparsers) -> None:
     """Add the ``tune`` parser."""
     parser = subparsers.add_parser("tune", help="batched random design search for one variant",
@@ -288,20 +278,24 @@ def run(args: argparse.Namespace) -> int:
 
     setup = resolve_study(args)
     out = check_output_dir(args.out, "--out")
-    variant = args.variant or setup.config.get("variant") or "proposed"
+    cfg = config_source(args)
+    variant, where = given((args.variant, "--variant"), (setup.config.get("variant"), f"{cfg}variant"),
+                           ("proposed", "variant"))
     if variant not in DESIGNS:
-        raise ValueError(f"--variant {variant!r}: unknown variant; expected one of {list(DESIGNS)}")
+        raise ValueError(f"{where} {variant!r}: unknown variant; expected one of {list(DESIGNS)}")
     table = study_table(setup.config, "tune", args.config)
-    samples = args.samples or table.get("samples")
+    samples, where = given((args.samples, "--samples"), (table.get("samples"), f"{cfg}[tune] samples"))
     if samples is None:
         raise ValueError("--samples: expected the number of candidate sets (or 'samples' in [tune] of --config)")
-    _check_int(samples, "samples", minimum=1)
-    seed = args.seed if args.seed is not None else table.get("seed", 0)
-    _check_int(seed, "seed")
-    method = args.method or table.get("method", "sobol")
+    check_count(samples, where, minimum=1)
+    seed, where = given((args.seed, "--seed"), (table.get("seed"), f"{cfg}[tune] seed"), (0, "seed"))
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ValueError(f"{where} = {seed!r}: expected an integer")
+    method, where = given((args.method, "--method"), (table.get("method"), f"{cfg}[tune] method"),
+                          ("sobol", "method"))
     if method not in ("sobol", "lhs"):
-        raise ValueError(f"--method {method!r}: expected 'sobol' or 'lhs'")
-    workers = args.workers or default_workers()
+        raise ValueError(f"{where} {method!r}: expected 'sobol' or 'lhs'")
+    workers = default_workers() if args.workers is None else args.workers
     plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method, base=setup.overrides,
                 run=setup.run, chunk_size=args.chunk_size, workers=workers)  # validates
     setup.check_step(setup.overrides)

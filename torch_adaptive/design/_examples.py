@@ -185,13 +185,15 @@ def resolve_parameters(example: ExampleSpec, overrides: dict | None = None) -> d
     """Defaults of the example updated by ``overrides`` (spec name -> value), as a flat table of spec names.
 
     Raises:
-        TypeError: if ``overrides`` is not a dict.
+        TypeError: if ``overrides`` is not a dict or a key is not a name (``{1: 5}``).
         ValueError: for an unknown name, with the closest known one.
     """
     if overrides is not None and not isinstance(overrides, dict):
         raise TypeError(f"overrides: expected a dict of spec name -> value, got {type(overrides).__name__}")
     params = example.defaults()
     for name, value in (overrides or {}).items():
+        if not isinstance(name, str):
+            raise TypeError(f"overrides: expected parameter names (str) as keys, got {name!r} ({type(name).__name__})")
         if name not in params:
             raise ValueError(f"{name}: unknown parameter for {example.name}{did_you_mean(name, params)}; "
                              f"expected one of {sorted(params)}")

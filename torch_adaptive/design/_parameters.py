@@ -197,12 +197,17 @@ def _label(source: str, name: str, value=None, *, with_value: bool = False) -> s
 
 
 def _numeric(value, label: str, expected: str, error: type[Exception] = TypeError):
-    """``value`` as a float64 tensor, or ``error`` naming ``label`` (strings, None, bools are not numbers)."""
+    """``value`` as a float64 tensor, or ``error`` naming ``label`` (strings, None, bools, complex numbers are not
+    numbers here)."""
     import torch
+
+    from ..base._checks import is_complex
 
     if value is None or isinstance(value, (str, bytes, bool)) or (
             isinstance(value, torch.Tensor) and value.dtype == torch.bool):
         raise error(f"{label}: expected {expected}, got {value!r} ({type(value).__name__})")
+    if is_complex(value):  # a cast to float64 would drop the imaginary part
+        raise error(f"{label}: expected {expected} (real), got a complex value {value!r}")
     try:
         return torch.as_tensor(value, dtype=torch.float64)  # float64: W0 = 0.08 is not a float32
     except (TypeError, ValueError, RuntimeError, OverflowError) as err:
@@ -386,6 +391,9 @@ class Parameters:
         known = [*index, *plant_names]
         where = f" for {example}" if example else ""
         for name in values:
+            if not isinstance(name, str):
+                raise TypeError(f"overrides: expected parameter names (str) as keys, got {name!r} "
+                                f"({type(name).__name__})")
             if name not in index and name not in plant_names:
                 raise ValueError(f"{_label(source, name)}: unknown parameter{where}{did_you_mean(name, known)}; "
                                  f"expected one of {sorted(known)}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass, field
 
 from torch import Tensor
@@ -41,10 +42,17 @@ class SimResult:
         ``plant=b``: one row per recorded time with columns ``t``, each scalar signal, and
         ``x1..xn``, ``xhat1..xhatn`` for vector signals. ``plant=None``: long format with a
         ``plant`` column, every plant stacked.
+
+        Raises:
+            ValueError: naming ``plant``, for anything but None or an integer in 0..B-1.
         """
         import pandas as pd
 
-        plants = range(self.batch) if plant is None else [plant]
+        if plant is not None and (isinstance(plant, bool) or not isinstance(plant, numbers.Integral)
+                                  or not 0 <= plant < self.batch):
+            raise ValueError(f"plant: expected None or an integer in 0..{self.batch - 1} (B = {self.batch}), "
+                             f"got {plant!r}")
+        plants = range(self.batch) if plant is None else [int(plant)]
         frames = []
         for b in plants:
             cols = {"t": self.t.cpu().numpy()}

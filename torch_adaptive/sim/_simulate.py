@@ -46,6 +46,7 @@ import torch
 import torchdiffeq
 from torch import Tensor
 
+from ..base._checks import check_transient
 from ..base._protocols import DelaySystem, HasDiscontinuities, LowRankCapable, WarmStartable
 from ..control._lowrank import LowRankStage, coefficient_rate, materialise
 from ._history import DelayLine, check_delay_on_grid, read_queue
@@ -533,13 +534,11 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         raise ValueError(f"discontinuity: expected one of {DISCONTINUITY_RULES}, got {discontinuity!r}")
     if not divergence_bound > 0:
         raise ValueError(f"divergence_bound: expected > 0, got {divergence_bound!r}")
-    if isinstance(transient, bool) or not (isinstance(transient, (int, float)) and transient >= 0
-                                           and math.isfinite(transient)):
-        raise ValueError(f"transient: expected a finite T_tr >= 0, got {transient!r}")
     state0 = system.pack()
     dtype, device = state0.dtype, state0.device
     t_start = float(system.clock) if isinstance(system, WarmStartable) else 0.0
     steps, grid = _grid(t_end, dt, dtype, device, t_start)
+    check_transient(transient, t_end)  # 0 <= T_tr < T: spec §9's windows need a sample after T_tr
     if record_every is None:
         stride = steps
     elif record_every == "auto":

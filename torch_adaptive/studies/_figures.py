@@ -122,7 +122,7 @@ def nominal_trajectory_plot(trajectories: Mapping[str, object], path, title: str
     return _save(fig, Path(path))
 
 
-def tuning_scatter(ranked: Mapping[str, object], path, title: str = "") -> Path:
+def tuning_scatter(ranked: Mapping[str, object], path, title: str | None = None) -> Path:
     """rms_z1 against the control's total variation for every bounded candidate, a colour a design."""
     fig, axes = _figure(width=6.5, height=4.5)
     ax = axes[0, 0]
@@ -139,5 +139,5 @@ def tuning_scatter(ranked: Mapping[str, object], path, title: str = "") -> Path:
         ax.legend(fontsize=8)
     ax.set_xlabel("total variation of u")
     ax.set_ylabel("rms z_1 (after the transient)")
-    ax.set_title(title or "design search: tracking against control oscillation (star: candidate 0)")
+    ax.set_title("design search: tracking against control oscillation (star: candidate 0)" if title is None else title)
     return _save(fig, Path(path))

@@ -66,7 +66,7 @@ def plot_state_estimate(data, path, index: int, *, label: str | None = None, tim
     ax.plot(df["t"], df[f"xhat{index}"], color="tab:blue", lw=1.2, ls="--", label=f"$\\hat X_{index}$ "
                                                                                   "(observer)")
     ax.set_xlabel(time_label)
-    ax.set_ylabel(label or f"x_{index}")
+    ax.set_ylabel(f"x_{index}" if label is None else label)
     ax.grid(alpha=0.3)
     ax.legend(loc="best")
     if title:
@@ -140,7 +140,7 @@ def plot_comparison(frames: Mapping[str, object], path, *, signal: str = "y", re
         axes[0].plot(df["t"], df[signal], lw=1.2, label=label)
         if rows == 2:
             axes[1].plot(df["t"], df[signal] - df[reference], lw=1.1, label=label)
-    axes[0].set_ylabel(y_label or signal)
+    axes[0].set_ylabel(signal if y_label is None else y_label)
     if rows == 2:
         axes[1].axhline(0.0, color="k", lw=0.8)
         axes[1].set_ylabel(r"$z_1 = y - y_r$")
@@ -190,7 +190,7 @@ def write_example_figures(data, out_dir, example, *, u_min: float | None = None,
     spec = _example_spec(example)
     df = as_frame(data, plant)
     out_dir = Path(out_dir)
-    prefix = prefix or spec.name
+    prefix = spec.name if prefix is None else prefix
     time_label = spec.time_label
     paths: dict[str, Path] = {}
     for figure in _figures(spec):

@@ -100,9 +100,10 @@ def default_run(example: str, t_end: float | None = None, dt: float | None = Non
     """The :class:`StudyRun` of an example: T from the spec, dt from :data:`STUDY_DT` unless given.
 
     Raises:
-        ValueError: if T is not a whole number of steps dt, or the recording interval is not a
-            multiple of dt.
+        ValueError: if T is not a whole number of steps dt, the recording interval is not a multiple of dt, or a
+            given transient is not a finite T_tr with 0 <= T_tr < T.
     """
+    from ..base._checks import check_transient
     from ..design._examples import get_example
 
     spec = get_example(example)
@@ -114,7 +115,8 @@ def default_run(example: str, t_end: float | None = None, dt: float | None = Non
     if steps < 1 or abs(steps * dt - t_end) > 1e-9 * max(1.0, t_end):
         raise ValueError(f"T={t_end:g}: expected a whole number of steps dt={dt:g} ({t_end / dt:g} steps)")
     record_every = default_record_every(dt)  # the smallest multiple of dt >= 0.05
-    transient = study_transient(spec.transient, t_end) if transient is None else float(transient)
+    # the example's T_tr takes the T/4 rule; a T_tr the caller gives is used as it is, or refused (T_tr >= T)
+    transient = study_transient(spec.transient, t_end) if transient is None else check_transient(transient, t_end)
     return StudyRun(t_end=t_end, dt=dt, transient=transient, record_every=record_every, path=path)
 
 
