@@ -26,10 +26,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from torch_adaptive.studies import _report as report
 from torch_adaptive.design._design_checks import guideline_table, observer_polynomial_check, reference_feasibility
 from torch_adaptive.design._examples import build_example, format_parameters, get_example, resolve_parameters
 from torch_adaptive.sim._simulate import simulate
+from torch_adaptive.studies import _report as report
+from torch_adaptive.studies._sweep import study_transient  # the example's T_tr, or T/4 at short T
 
 EXAMPLE = get_example("example2")  # CSTRs (100)-(102), y_r = 1.15, and every default value (spec §11.2)
 
@@ -83,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
 
     # ------------------------------------------------------------------ Run
     loop = build_example(EXAMPLE, "proposed", batch=1, overrides=overrides)
-    result = simulate(loop, args.T, args.dt, record_every=0.05, transient=min(EXAMPLE.transient, args.T),
+    result = simulate(loop, args.T, args.dt, record_every=0.05, transient=study_transient(EXAMPLE.transient, args.T),
                       progress=True, record=("y", "y_ref", "v", "u", "x", "x_hat", "zeta", "nussbaum", "lambda",
                                              "z1", "h_hat", "I"))
 

@@ -253,8 +253,8 @@ def test_ablation_per_plant_marks_na(tmp_path):
     """finish_ablation (what ``ablate`` and ``reproduce`` call): per_plant.csv and summary.md of multi_nussbaum."""
     import time
 
-    from torch_adaptive.commands.ablate import finish_ablation
     from torch_adaptive.studies._ablation import plan_ablation
+    from torch_adaptive.studies._pipeline import finish_ablation
 
     plan = plan_ablation("example2", tmp_path, variants=["proposed", "multi_nussbaum"], n_plants=2, seed=0,
                          run=default_run("example2", t_end=0.5), chunk_size=2)

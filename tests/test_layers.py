@@ -112,6 +112,40 @@ def test_an_upward_import_is_caught(tmp_path):
     assert len(bad) == 1 and "control/_nussbaum.py" in bad[0] and "sim._simulate" in bad[0]
 
 
+SHARED_COMMAND_HELPERS = ("__init__", "_common")  # commands/: what every command may import
+
+
+def command_cross_imports(package: Path = PACKAGE) -> list[str]:
+    """Every import, by a module of commands/, of a command module (``commands/<name>.py`` other than the shared
+    helpers): a command's logic that another needs belongs to a lower floor (studies/) or to the helpers."""
+    folder = package / "commands"
+    commands = {p.stem for p in folder.glob("*.py")} - set(SHARED_COMMAND_HELPERS)
+    bad = []
+    for path in sorted(folder.glob("*.py")):
+        for line, target in _imports(path, package):
+            parts = target.split(".")
+            if len(parts) >= 3 and parts[1] == "commands" and parts[2] in commands and parts[2] != path.stem:
+                bad.append(f"{path.relative_to(package.parent)}:{line} imports {'.'.join(parts[:3])}")
+    return bad
+
+
+def test_commands_do_not_import_each_other():
+    assert command_cross_imports() == []
+
+
+def test_a_command_importing_another_is_caught(tmp_path):
+    """The check itself can fail: a copy with ``from .tune import ...`` inside a function of ablate is flagged (and
+    names of the shared helpers, ``from . import positive_int``, are not)."""
+    import shutil
+
+    copy = tmp_path / "torch_adaptive"
+    shutil.copytree(PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    victim = copy / "commands" / "ablate.py"
+    victim.write_text(victim.read_text() + "\n\ndef _late():\n    from .tune import register  # a sibling\n")
+    bad = command_cross_imports(copy)
+    assert len(bad) == 1 and "commands/ablate.py" in bad[0] and bad[0].endswith("torch_adaptive.commands.tune")
+
+
 @pytest.mark.parametrize("floor", ["base", "systems", "control", "design", "sim", "studies", "benchmarks"])
 def test_implementation_modules_are_private(floor):
     """Inside a floor's folder every implementation module is private (``_name.py``); the public names are the

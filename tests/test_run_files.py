@@ -16,10 +16,10 @@ import pandas as pd
 import pytest
 
 from torch_adaptive.cli import main
-from torch_adaptive.commands.tune import resolve_transient
 from torch_adaptive.design._config import TABLE_KEYS, check_layout, load_config, recorded_path
 from torch_adaptive.design._examples import resolve_config as resolve
 from torch_adaptive.studies._ablation import check_delays, plan_ablation, population_delays
+from torch_adaptive.studies._pipeline import resolve_transient
 from torch_adaptive.studies._sweep import default_run, read_csv_exact, study_transient
 
 REPO = Path(__file__).resolve().parents[1]

@@ -15,8 +15,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from torch_adaptive.commands.ablate import finish_ablation
 from torch_adaptive.studies._ablation import collect_ablation, plan_ablation
+from torch_adaptive.studies._pipeline import finish_ablation
 from torch_adaptive.studies._sweep import (
     ChunkTask,
     SerialExecutor,

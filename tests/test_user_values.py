@@ -189,7 +189,8 @@ def test_int_override_key_is_a_named_error():
 @pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
 def test_half_precision_dtype_is_refused(dtype):
     """bfloat16 passed the dtype check and failed later ("unsupported ScalarType BFloat16")."""
-    with pytest.raises(TypeError, match=r"^dtype: expected torch.float64 or torch.float32, got torch\."):
+    with pytest.raises(TypeError, match=r"^dtype: expected a floating-point torch.dtype, torch.float64 or "
+                                        r"torch.float32 .*, got torch\."):
         build_example("example2", "proposed", 1, dtype=dtype)
 
 
@@ -242,3 +243,38 @@ def test_to_frame_refuses_a_plant_outside_the_batch(plant):
         result.to_frame(plant=plant)
     assert len(result.to_frame(plant=1)) == len(result.t)
     assert len(result.to_frame(plant=None)) == 2 * len(result.t)
+
+
+# ------------------------------------------------------------------------- item 7: one whole-steps rule
+@pytest.mark.parametrize("value, dt", [(12.0, 0.04), (0.3, 0.1), (0.3, 0.04), (0.02, 0.04), (20.0, 1e-3),
+                                       (0.35, 1e-3), (0.7, 0.3), (1.0, 1.0)])
+def test_one_whole_steps_rule_everywhere(value, dt):
+    """base._grid decides "value / dt is a whole number >= 1" as exact rational arithmetic on the decimal texts
+    does (0.3 / 0.1 = 2.9999999999999996 in floats is 3 steps; 0.02 / 0.04 is none), and the simulator, the run
+    settings, the studies' runs and their re-stepping all accept or refuse the same pairs."""
+    from fractions import Fraction
+
+    from torch_adaptive.base._grid import is_multiple, whole_steps
+    from torch_adaptive.design._parameters import RunSettings
+    from torch_adaptive.sim._simulate import _grid
+    from torch_adaptive.studies._sweep import StudyRun, default_run, run_with_step
+
+    exact = Fraction(str(value)) / Fraction(str(dt))
+    expected = int(exact) if exact.denominator == 1 and exact >= 1 else None
+    assert whole_steps(value, dt) == expected and is_multiple(value, dt) == (expected is not None)
+
+    def accepted(call) -> bool:
+        try:
+            call()
+        except ValueError as err:
+            assert "whole number of steps" in str(err)
+            return False
+        return True
+
+    verdicts = {
+        "simulate": accepted(lambda: _grid(value, dt, torch.float64, "cpu")),
+        "RunSettings": accepted(lambda: RunSettings(T=value, dt=dt, transient=0.0, record_every=dt)),
+        "default_run": accepted(lambda: default_run("example2", t_end=value, dt=dt, transient=0.0)),
+        "run_with_step": accepted(lambda: run_with_step(StudyRun(t_end=value, dt=1.0, transient=0.0), dt, dt)),
+    }
+    assert set(verdicts.values()) == {expected is not None}, verdicts

@@ -36,7 +36,8 @@ def check_float_dtype(dtype, name: str = "dtype") -> torch.dtype:
         TypeError: naming ``name`` otherwise (an integer or complex dtype, a string).
     """
     if not isinstance(dtype, torch.dtype) or dtype not in FLOAT_DTYPES:  # bfloat16/float16: no float64 casts
-        raise TypeError(f"{name}: expected torch.float64 or torch.float32, got {dtype!r}")
+        raise TypeError(f"{name}: expected a floating-point torch.dtype, torch.float64 or torch.float32 (half "
+                        f"precisions are not supported), got {dtype!r}")
     return dtype
 
 

@@ -65,6 +65,7 @@ import time
 
 import numpy as np
 
+from ..base._grid import whole_steps
 from ..design._examples import EXAMPLE1, EXAMPLE2, resolve_parameters
 
 METHODS = ("RK45", "DOP853")
@@ -295,8 +296,8 @@ def solve_plant(example, params: dict | None = None, method: str = "RK45", rtol:
     if not 0 < max_step <= tau * (1 + 1e-12):
         raise ValueError(f"max_step: expected 0 < max_step <= tau = {tau} (explicit history), got {max_step}")
     delay_breaks = DEFAULT_DELAY_BREAKS[method] if delay_breaks is None else int(delay_breaks)
-    n_grid = int(round(t_end / eval_dt))
-    if n_grid < 1 or abs(n_grid * eval_dt - t_end) > 1e-9 * max(1.0, t_end):
+    n_grid = whole_steps(t_end, eval_dt)
+    if n_grid is None:
         raise ValueError(f"eval_dt: t_end = {t_end} is not a whole number of eval_dt = {eval_dt}")
     t_grid = np.arange(n_grid + 1) * eval_dt
 

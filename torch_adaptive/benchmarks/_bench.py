@@ -30,6 +30,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..base._grid import is_multiple
 from . import _workprecision as wp
 
 W2_DT = 2e-3
@@ -116,8 +117,7 @@ def _w2_run(batch: int, t_end: float, **extra) -> dict:
 
 
 def _divides(step: float, value: float) -> bool:
-    n = round(value / step)
-    return n >= 1 and abs(n * step - value) <= 1e-9 * max(1.0, value)
+    return is_multiple(value, step)
 
 
 def _library(runs: list[dict], work: Path, *, threads: int = 1, n_plants: int | None = None, name: str = "w2",

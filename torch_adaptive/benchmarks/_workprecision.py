@@ -41,6 +41,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..base._grid import is_multiple
+
 METRICS = ("rms_z1", "rms_z1_late", "tv_u", "int_u2")
 ERROR_KEYS = (*METRICS, "y")  # "y": max_t |y - y*| relative to max_t |y*|
 ERROR_FLOOR = 1e-6  # denominator floor of a relative error, in the metric's own unit
@@ -126,8 +128,7 @@ class SweepSetup:
 
 
 def _divides(dt: float, value: float) -> bool:
-    n = round(value / dt)
-    return n >= 1 and abs(n * dt - value) <= 1e-9 * max(1.0, abs(value))
+    return is_multiple(value, dt)
 
 
 def full_setups() -> dict[str, SweepSetup]:

@@ -210,13 +210,6 @@ class RunSetup:
         return layout
 
 
-def _whole_steps(T: float, dt: float, what: str) -> int:
-    steps = round(T / dt)
-    if steps < 1 or abs(steps * dt - T) > 1e-9 * max(1.0, T):
-        raise ValueError(f"{what}={T:g}: expected a whole number of steps dt={dt:g} ({T / dt:g} steps)")
-    return steps
-
-
 def resolve_example(args: argparse.Namespace, config: dict, examples=EXAMPLE_NAMES) -> str:
     """The example: the positional one, else the config's ``example`` (the same where both are given).
 
@@ -247,6 +240,7 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
         ValueError: naming the offending value (unknown example or variant, unreadable config, malformed
             or unknown --set, bad horizon/step/plant count/recording interval/accuracy).
     """
+    from ..base._grid import check_whole_steps
     from ..design._config import load_config, parse_set
     from ..design._examples import resolve_config as resolve
     from ..design._variants import DESIGNS
@@ -286,7 +280,7 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
         check_request(example, params, T, transient, accuracy, dt=dt if dt_given else None,
                       record_every=record_given)
     if accuracy is None or dt_given:
-        _whole_steps(T, dt, "T")
+        check_whole_steps(T, dt, "T")
     setup = RunSetup(example, variant, params, T, dt, 0.0, round(T / dt), plants, transient, config, sets,
                      accuracy=accuracy, dt_given=dt_given, record_every_given=record_given)
     if accuracy is not None and not dt_given:  # checked against the candidates; derived again from the choice
@@ -298,7 +292,8 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
 
 def _record_interval(given: float | None, dt: float) -> float:
     """A given recording interval (checked: a multiple of dt), else the smallest multiple of dt >= 0.05."""
-    from ..studies._accuracy import default_record_every, is_multiple
+    from ..base._grid import is_multiple
+    from ..studies._accuracy import default_record_every
 
     if given is None:
         return default_record_every(dt, DEFAULT_RECORD_EVERY)

@@ -1,4 +1,6 @@
-"""Command-line helpers shared by the commands: where a value came from, and its check.
+"""Command-line helpers shared by the commands: where a value came from and its check, the sweep options, and
+the validated setup of a study command (:func:`resolve_study`; the setup itself,
+:class:`~torch_adaptive.studies._pipeline.StudySetup`, and what follows belong to the studies).
 
 A value the user wrote (a flag, a key of ``--config``) is used as written or refused with a one-line error
 naming it (``[run] plants = 0: expected an integer >= 1``); only an absent value (None) takes the default.
@@ -7,7 +9,11 @@ Nothing here imports torch.
 
 from __future__ import annotations
 
+import argparse
+import math
 import numbers
+
+from ..studies._pipeline import EXAMPLES, StudySetup, resolve_transient
 
 
 def given(*sources: tuple[object, str]) -> tuple[object, str]:
@@ -43,3 +49,95 @@ def check_names(values, name: str) -> list[str]:
             isinstance(v, str) and v.strip() for v in values):
         raise ValueError(f"{name} = {values!r}: expected one or more variant names")
     return list(values)
+
+
+def add_sweep_arguments(parser: argparse.ArgumentParser, *, default_chunk: int | None) -> None:
+    """``--chunk-size``, ``--executor`` and ``--workers`` (shared by ablate, margins and tune)."""
+    from ..studies._sweep import EXECUTORS
+    from . import positive_int
+
+    chunk_help = f"rows a chunk (default {default_chunk})" if default_chunk else \
+        "rows a chunk (default: N / workers, at most 128)"
+    parser.add_argument("--chunk-size", type=positive_int, default=default_chunk, metavar="C", help=chunk_help)
+    parser.add_argument("--executor", choices=EXECUTORS, default="process",
+                        help="where chunks run: process pool (default), thread pool, serial, or a local dask cluster")
+    parser.add_argument("--workers", type=positive_int, default=None, metavar="W",
+                        help="workers (default: one a core)")
+
+
+def resolve_study(args: argparse.Namespace, examples=EXAMPLES) -> StudySetup:
+    """Validate example, --config, --set, --T, --dt, --record-every, --transient and --accuracy (flags > config >
+    defaults).
+
+    T_tr is :func:`resolve_transient`'s (``--transient`` where the command has it, else the
+    config's ``[run] transient`` or study record recorded for this T, else the example's T_tr or T/4); the
+    simulator path is the config's (:func:`~torch_adaptive.design._config.recorded_path`), else ``"fused"``.
+
+    The step of the returned run is provisional (the given one, else the study's default, else the finest
+    candidate compatible with the grid); the probe that chooses it runs later (:meth:`StudySetup.choose_step`).
+
+    Raises:
+        ValueError: naming the offending value.
+    """
+    from ..design._config import load_config, parse_set
+    from ..design._examples import get_example
+    from ..design._examples import resolve_config as resolve
+    from ..studies._sweep import default_run
+    from . import accuracy_request, resolve_example
+
+    config = load_config(args.config) if getattr(args, "config", None) else {}
+    sets = parse_set(getattr(args, "sets", None) or [])
+    example = resolve_example(args, config, examples)
+    params = resolve(example, config, sets)
+    defaults = get_example(example).defaults()
+    overrides = {k: v for k, v in params.items() if v is not None and v != defaults[k]}
+    run_table = config.get("run", {})
+    cfg = config_source(args)
+    chosen = {key: given((getattr(args, key, None), f"--{key.replace('_', '-')}"),
+                         (run_table.get(key), f"{cfg}[run] {key}"))
+              for key in ("T", "dt", "record_every")}
+    for value, where in chosen.values():
+        if value is not None and (isinstance(value, bool) or not float(value) > 0 or not math.isfinite(value)):
+            raise ValueError(f"{where} = {value!r}: expected a finite number > 0")
+    t_end, dt, record_every = (chosen[key][0] for key in ("T", "dt", "record_every"))
+    from ..design._config import recorded_path
+    from ..studies._accuracy import DEFAULT_REL, check_request
+    from ..studies._sweep import STUDY_DT, run_with_step
+
+    accuracy = accuracy_request(args, config, default=DEFAULT_REL)
+    spec = get_example(example)
+    horizon = float(spec.t_end if t_end is None else t_end)
+    transient, _ = resolve_transient(config, horizon, spec.transient, getattr(args, "transient", None),
+                                     source=f"--config {args.config}" if getattr(args, "config", None) else "--config")
+    provisional = dt
+    if dt is None:  # the study's default step if the grid allows it, else the finest compatible candidate
+        rules = check_request(example, overrides, horizon, transient, accuracy, record_every=record_every)
+        default = STUDY_DT.get(example, spec.dt)
+        provisional = default if rules.violation(default) is None else rules.compatible()[-1]
+    run = default_run(example, t_end=t_end, dt=provisional, transient=transient, path=recorded_path(config) or "fused")
+    if record_every is not None:
+        run = run_with_step(run, run.dt, float(record_every))
+    return StudySetup(example, config, sets, overrides, run, accuracy=accuracy,
+                      dt_given=None if dt is None else float(dt),
+                      record_every_given=None if record_every is None else float(record_every))
+
+
+STUDY_KEYS = {"ablation": {"variants": list, "seed": int}, "tune": {"samples": int, "seed": int, "method": str}}
+
+
+def study_table(config: dict, name: str, path) -> dict:
+    """The study options of a configuration file: ``[ablation]`` (variants, seed) or ``[tune]``
+    (samples, seed, method); the other keys of the table are the record the commands write
+    (:data:`~torch_adaptive.design._config.TABLE_KEYS`; :func:`~torch_adaptive.design._config.load_config` refuses
+    unknown ones).
+
+    Raises:
+        ValueError: naming the file, if the table or a known key has the wrong type.
+    """
+    table = config.get(name, {})
+    if not isinstance(table, dict):
+        raise ValueError(f"--config {path}: '{name}' must be a table ([{name}])")
+    for key, kind in STUDY_KEYS[name].items():
+        if key in table and (isinstance(table[key], bool) or not isinstance(table[key], kind)):
+            raise ValueError(f"--config {path}: [{name}] {key} must be of type {kind.__name__}, got {table[key]!r}")
+    return {k: table[k] for k in STUDY_KEYS[name] if k in table}

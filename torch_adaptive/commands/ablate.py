@@ -32,11 +32,9 @@ populations: per variant and statistic, the value of each seed, mean ± std and 
 from __future__ import annotations
 
 import argparse
-import sys
-import time
-from dataclasses import replace
 from pathlib import Path
 
+from ..studies._pipeline import execute_ablation, execute_seed_study
 from . import (
     add_accuracy_argument,
     add_example_argument,
@@ -49,8 +47,7 @@ from . import (
     positive_int,
     variant_names,
 )
-from ._common import check_count, check_names, config_source, given
-from .tune import add_sweep_arguments, resolve_study, study_table
+from ._common import add_sweep_arguments, check_count, check_names, config_source, given, resolve_study, study_table
 
 EXAMPLES = ("example1", "example2")
 
@@ -139,117 +136,3 @@ def study_seeds(seeds) -> list[int] | None:
     return seeds
 
 
-def execute_ablation(plan, executor_kind: str, workers: int | None, *, command=None, progress: bool = True) -> int:
-    """Run a planned ablation on a fresh executor and write its outputs; return the exit status."""
-    from ..studies._sweep import open_executor, run_sweep
-
-    started = time.perf_counter()
-    with open_executor(executor_kind, workers) as executor:
-        outcome = run_sweep(plan.all_tasks, executor, progress=progress, desc=f"ablate {plan.example}")
-    return finish_ablation(plan, outcome, started, command=command)[0]
-
-
-def execute_seed_study(plans, out: Path, executor_kind: str, workers: int | None, *, command=None,
-                       progress: bool = True) -> int:
-    """Run the ablations of several population seeds in one sweep, write each and the variability table.
-
-    Returns:
-        0, or 1 if a chunk of any seed failed.
-    """
-    from ..studies._sweep import open_executor, run_sweep
-
-    started = time.perf_counter()
-    tasks = [task for plan in plans for task in plan.all_tasks]
-    with open_executor(executor_kind, workers) as executor:
-        outcome = run_sweep(tasks, executor, progress=progress,
-                            desc=f"ablate {plans[0].example}, {len(plans)} seeds")
-    code, failures = 0, []
-    for plan in plans:
-        keys = {task.key for task in plan.all_tasks}
-        own = replace(outcome, failures=[f for f in outcome.failures if f[0].key in keys])  # this seed's failures
-        code = max(code, finish_ablation(plan, own, started, command=command, quiet=True)[0])
-        if own.failures:
-            failures.append(f"seed {plan.seed}: {len(own.failures)} chunk(s), see {plan.out_dir / 'failures.txt'}")
-    written = write_seed_variability(plans, outcome, out)
-    first = plans[0]
-    print(f"ablate {first.example}: {len(first.variants)} variants x {len(first.population)} plants x "
-          f"{len(plans)} seeds, {outcome.computed} chunks computed, {outcome.skipped} reused, "
-          f"{time.perf_counter() - started:.1f} s")
-    if first.step is not None:
-        print(first.step.caption())
-    for plan in plans:
-        if (plan.out_dir / "summary.md").exists():
-            print(f"wrote {plan.out_dir / 'summary.md'}")
-    for path, _ in written:
-        print(f"wrote {path}")
-    for line in failures:
-        print(f"chunks failed, {line}", file=sys.stderr)
-    return code
-
-
-def write_seed_variability(plans, outcome, out: Path) -> list[tuple[Path, str]]:
-    """DIR/seed_variability.{md,csv,tex} of the finished ablations ``plans`` (one a seed); [(path, description)].
-
-    A seed whose chunks all failed is left out of the table (and named in its caption).
-    """
-    from ..design._variants import ROW_LABELS
-    from ..studies._ablation import collect_ablation
-    from ..studies._summary import seed_variability, summarize_population, write_tables
-
-    summaries, missing = {}, []
-    for plan in plans:
-        frame = collect_ablation(plan, outcome)
-        if len(frame):
-            summaries[plan.seed] = summarize_population(frame)
-        else:
-            missing.append(plan.seed)
-    if not summaries:
-        return []
-    numeric, display = seed_variability(summaries, labels=ROW_LABELS)
-    first = plans[0]
-    caption = (f"Population variability on {first.example}: the ablation summary for {len(summaries)} populations "
-               f"of {len(first.population)} plants each (seeds {', '.join(str(s) for s in summaries)}; each in "
-               f"seed_<seed>/), T = {first.run.t_end:g}, dt = {first.run.dt:g}, transient {first.run.transient:g}"
-               f"{' (tuned sets)' if first.tuned else ''}: per variant and statistic its value for each seed, "
-               "mean ± std (ddof = 1) and [min, max] across the seeds; means among the bounded plants, CVaR over "
-               "all plants (a diverged plant counted as +inf); the standard deviations among bounded are in the "
-               "CSV; n/a: the design has no such signal"
-               + (f"; seeds without any result: {missing}" if missing else ""))
-    paths = write_tables(numeric, display, out / "seed_variability", caption, step=first.step)
-    return [(paths["md"], f"{first.example}: how much each summary statistic moves between the populations "
-                          f"of seeds {list(summaries)}; .csv / .tex beside it")]
-
-
-def finish_ablation(plan, outcome, started: float, *, command=None, quiet: bool = False) -> tuple[int, list]:
-    """Write the outputs of a finished ablation sweep and report.
-
-    Returns:
-        (0, or 1 if a chunk failed; [(path, description)] of the files written).
-    """
-    from ..design._config import write_manifest
-    from ..studies._ablation import collect_ablation, write_ablation
-    from ..studies._summary import mark_not_applicable
-
-    frame = mark_not_applicable(collect_ablation(plan, outcome))  # n/a metrics: NaN, never 0 (spec §8(c), §9)
-    written = write_ablation(plan, frame)
-    layout = {"example": plan.example,
-              "run": {"T": plan.run.t_end, "dt": plan.run.dt, "record_every": plan.run.record_every,
-                      "transient": plan.run.transient, "path": plan.run.path, "plants": len(plan.population)},
-              "parameters": dict(plan.overrides),
-              "ablation": plan.describe()}
-    if plan.step is not None:
-        layout["accuracy"] = plan.step.config_table()
-    write_manifest(plan.out_dir, layout, seed=plan.seed, command=command,
-                   accuracy=plan.step.describe() if plan.step is not None else None)
-    failures = outcome.write_failures(plan.out_dir / "failures.txt")
-    if not quiet:
-        wall = time.perf_counter() - started
-        print(f"ablate {plan.example}: {len(plan.variants)} variants x {len(plan.population)} plants, "
-              f"{outcome.computed} chunks computed, {outcome.skipped} reused, {wall:.1f} s")
-        if plan.step is not None:
-            print(plan.step.caption())
-        for path, _ in written[:2]:
-            print(f"wrote {path}")
-        if failures:
-            print(f"{len(outcome.failures)} chunk(s) failed, see {failures}", file=sys.stderr)
-    return (0 if outcome.ok else 1), written

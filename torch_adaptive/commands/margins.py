@@ -21,10 +21,9 @@ if a chunk raised.
 from __future__ import annotations
 
 import argparse
-import sys
-import time
 from pathlib import Path
 
+from ..studies._pipeline import execute_margins
 from . import (
     add_accuracy_argument,
     add_example_argument,
@@ -35,7 +34,7 @@ from . import (
     positive_int,
     variant_names,
 )
-from ._common import check_count, check_names, config_source, given
+from ._common import add_sweep_arguments, check_count, check_names, config_source, given, resolve_study
 
 EXAMPLES = ("example1", "example2")
 
@@ -62,8 +61,6 @@ def register(subparsers) -> None:
     parser.add_argument("--dt", type=positive_float, default=None,
                         help="RK4 step (default: the one --accuracy chooses); its error is still estimated")
     add_accuracy_argument(parser, default=1e-3)
-    from .tune import add_sweep_arguments
-
     add_sweep_arguments(parser, default_chunk=128)
     parser.add_argument("--no-figures", action="store_true", help="skip the heatmaps")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
@@ -73,8 +70,6 @@ def register(subparsers) -> None:
 def plan_from_args(args: argparse.Namespace):
     """(setup, plan settings) validated from the arguments, before any work."""
     from ..studies._margins import DEFAULT_GRIDS, DEFAULT_PLANTS, MarginGrid, parse_axis, plan_margins
-    from .tune import resolve_study
-
     check_output_dir(args.out, "--out")
     setup = resolve_study(args, EXAMPLES)
     table = setup.config.get("margins", {})  # a config.toml written by margins repeats its map
@@ -128,50 +123,3 @@ def run(args: argparse.Namespace) -> int:
                            figures=not args.no_figures)
 
 
-def execute_margins(plan, executor_kind: str, workers: int | None, *, command=None, figures: bool = True,
-                    progress: bool = True) -> int:
-    """Run a planned margin map on a fresh executor and write it; return the exit status."""
-    from ..studies._sweep import open_executor, run_sweep
-
-    started = time.perf_counter()
-    with open_executor(executor_kind, workers) as executor:
-        outcome = run_sweep(plan.all_tasks, executor, progress=progress, desc=f"margins {plan.example}")
-    return finish_margins(plan, outcome, started, command=command, figures=figures)[0]
-
-
-def finish_margins(plan, outcome, started: float, *, command=None, figures: bool = True,
-                   quiet: bool = False) -> tuple[int, list]:
-    """Write the map and the manifest of a finished sweep; (exit status, [(path, description)])."""
-    from ..design._config import write_manifest
-    from ..studies._margins import collect_margins, write_margins
-    from ..studies._summary import mark_not_applicable
-
-    frame = collect_margins(plan, outcome)
-    if len(frame):
-        frame = mark_not_applicable(frame)  # n/a metrics: NaN, never 0 (spec §8(c), §9)
-    keys = {task.key for task in plan.all_tasks}
-    failures = [f for f in outcome.failures if f[0].key in keys]
-    written = write_margins(plan, frame, figures=figures) if len(frame) else []
-    layout = {"example": plan.example,
-              "run": {"T": plan.run.t_end, "dt": plan.run.dt, "transient": plan.run.transient},
-              "parameters": dict(plan.base),
-              "margins": {"variants": list(plan.variants), "tau_scales": list(plan.grid.tau_scales),
-                          "u_limits": list(plan.grid.u_limits), "plants": plan.n_plants, "seed": plan.seed}}
-    if plan.step is not None:
-        layout["accuracy"] = plan.step.config_table()
-    write_manifest(plan.out_dir, layout, seed=plan.seed, command=command,
-                   accuracy=plan.step.describe() if plan.step is not None else None)
-    if failures:
-        lines = [f"{t.variant} rows {t.start}..{t.stop - 1}: {message}" for t, message, _ in failures]
-        (plan.out_dir / "failures.txt").write_text("\n".join(lines) + "\n")
-    if not quiet:
-        cells = len(plan.grid.cells)
-        print(f"margins {plan.example}: {len(plan.variants)} variant(s) x {cells} cells x {plan.n_plants} plants, "
-              f"{outcome.computed} chunks computed, {outcome.skipped} reused, {time.perf_counter() - started:.1f} s")
-        if plan.step is not None:
-            print(plan.step.caption())
-        for path, _ in written:
-            print(f"wrote {path}")
-        if failures:
-            print(f"{len(failures)} chunk(s) failed, see {plan.out_dir / 'failures.txt'}", file=sys.stderr)
-    return (1 if failures or not written else 0), written

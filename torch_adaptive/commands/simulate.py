@@ -64,7 +64,7 @@ def register(subparsers) -> None:
 def resolve_simulation(args: argparse.Namespace) -> tuple[RunSetup, str]:
     """:func:`~torch_adaptive.commands.resolve_run` with the run's T_tr.
 
-    T_tr is :func:`~torch_adaptive.commands.tune.resolve_transient`'s: ``--transient``, else the config's, else the
+    T_tr is :func:`~torch_adaptive.studies._pipeline.resolve_transient`'s: ``--transient``, else the config's, else the
     studies' rule.
 
     Returns:
@@ -74,7 +74,7 @@ def resolve_simulation(args: argparse.Namespace) -> tuple[RunSetup, str]:
         ValueError: as ``resolve_run``, or for a T_tr >= T.
     """
     from ..design._examples import get_example
-    from .tune import resolve_transient
+    from ..studies._pipeline import resolve_transient
 
     given = getattr(args, "transient", None)
     # T_tr = 0 has no window of its own in the step rules: resolve T (and everything else) first

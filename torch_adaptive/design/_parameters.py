@@ -29,6 +29,8 @@ from dataclasses import dataclass, field, fields
 from types import MappingProxyType
 from typing import Any
 
+from ..base._grid import check_whole_steps, is_multiple
+
 Value = Any  # a number (every plant) or a (B,) torch.Tensor (one a plant)
 
 REQUIRED = None  # ParameterInfo.default of a parameter every table must give
@@ -468,17 +470,13 @@ class RunSettings:
             raise ValueError(f"plants={self.plants!r}: expected an integer >= 1")
         if self.path not in PATHS:
             raise ValueError(f"path={self.path!r}: expected one of {list(PATHS)}")
-        steps = round(self.T / self.dt)
-        if steps < 1 or abs(steps * self.dt - self.T) > 1e-9 * max(1.0, self.T):
-            raise ValueError(f"T={self.T:g}: expected a whole number of steps dt={self.dt:g} "
-                             f"({self.T / self.dt:g} steps)")
-        stride = round(self.record_every / self.dt)
-        if stride < 1 or abs(stride * self.dt - self.record_every) > 1e-9 * max(1.0, self.record_every):
+        check_whole_steps(self.T, self.dt, "T")
+        if not is_multiple(self.record_every, self.dt):
             raise ValueError(f"record_every={self.record_every:g}: expected a positive multiple of dt={self.dt:g}")
 
     @property
     def steps(self) -> int:
-        return round(self.T / self.dt)
+        return check_whole_steps(self.T, self.dt, "T")
 
     def table(self) -> dict:
         """The ``[run]`` table of a config.toml (every key that changes a number)."""

@@ -47,6 +47,7 @@ import torchdiffeq
 from torch import Tensor
 
 from ..base._checks import check_transient
+from ..base._grid import whole_steps
 from ..base._protocols import DelaySystem, HasDiscontinuities, LowRankCapable, WarmStartable
 from ..control._lowrank import LowRankStage, coefficient_rate, materialise
 from ._history import DelayLine, check_delay_on_grid, read_queue
@@ -79,8 +80,8 @@ def _grid(t_end: float, dt: float, dtype: torch.dtype, device, t_start: float = 
         raise ValueError(f"dt: expected a positive finite step, got {dt!r}")
     if not (isinstance(t_end, (int, float)) and t_end > 0 and math.isfinite(t_end)):
         raise ValueError(f"t_end: expected a positive finite horizon, got {t_end!r}")
-    steps = round(t_end / dt)
-    if steps < 1 or abs(steps * dt - t_end) > 1e-9 * max(1.0, t_end):
+    steps = whole_steps(t_end, dt)
+    if steps is None:
         raise ValueError(f"t_end: expected a whole number of steps dt={dt}, got t_end={t_end} ({t_end / dt} steps)")
     return steps, t_start + torch.arange(steps + 1, dtype=dtype, device=device) * dt  # t_k = t_0 + k dt
 
@@ -544,8 +545,8 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
     elif record_every == "auto":
         stride = max(1, math.ceil(DEFAULT_RECORD_EVERY / dt - 1e-9))
     else:
-        stride = round(record_every / dt)
-        if stride < 1 or abs(stride * dt - record_every) > 1e-9 * max(1.0, record_every):
+        stride = whole_steps(record_every, dt)
+        if stride is None:
             raise ValueError(f"record_every: expected a positive multiple of dt={dt}, got {record_every!r}")
     if discontinuity == "step_start":
         check_discontinuities(system, dt, t_start, t_end)

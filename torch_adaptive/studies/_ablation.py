@@ -143,7 +143,7 @@ def check_delays(delays, dt: float) -> None:
     Raises:
         ValueError: naming dt, how many plants are too short, the shortest one and the largest usable step.
     """
-    from ._accuracy import GRID_TOLERANCE
+    from ..base._grid import GRID_TOLERANCE
 
     delays = [float(t) for t in delays]
     short = [(i, tau) for i, tau in enumerate(delays) if tau < dt * (1 - GRID_TOLERANCE)]

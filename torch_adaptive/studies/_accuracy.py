@@ -60,6 +60,8 @@ import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+from ..base._grid import GRID_TOLERANCE, is_multiple  # the whole-steps rule (spec §7), written once
+
 PROBED_METRICS = ("rms_z1", "rms_z1_late", "max_z1", "z1_final", "int_abs_u", "int_u2", "tv_u", "peak_lam",
                   "peak_zeta", "rms_obs_err_tr")
 FLOOR_METRIC = {"z1_final": "rms_z1_late"}  # metric -> the plant's metric whose dt/2 value floors its denominator
@@ -79,7 +81,6 @@ CONVERGING_ORDER = 0.9  # REL is declared out of reach only after two probes tha
 OPTIMISTIC_ORDER = 2.0  # the extrapolation's order (at least): linear interpolation of the delayed input
 LATE_FRACTION = 0.75  # rms_z1_late's window [0.75 T, T] (metrics.OnlineMetrics)
 RECORD_AT_LEAST = 0.05  # the default recording interval: the smallest multiple of dt >= this
-GRID_TOLERANCE = 1e-9  # relative: a / dt is "whole" within this
 
 
 class AccuracyWarning(UserWarning):
@@ -87,12 +88,6 @@ class AccuracyWarning(UserWarning):
 
 
 # ------------------------------------------------------------------------------------------------ grid
-def is_multiple(value: float, dt: float) -> bool:
-    """Whether ``value`` is a whole number (>= 1) of steps ``dt`` (to :data:`GRID_TOLERANCE`)."""
-    steps = round(value / dt)
-    return steps >= 1 and abs(steps * dt - value) <= GRID_TOLERANCE * max(1.0, abs(value))
-
-
 def default_record_every(dt: float, at_least: float = RECORD_AT_LEAST) -> float:
     """The default recording interval: the smallest multiple of dt that is >= ``at_least`` (0.05)."""
     return max(1, math.ceil(at_least / dt - GRID_TOLERANCE)) * dt

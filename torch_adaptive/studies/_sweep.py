@@ -53,7 +53,8 @@ from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-from ._accuracy import default_record_every, is_multiple
+from ..base._grid import check_whole_steps, is_multiple
+from ._accuracy import default_record_every
 
 EXECUTORS = ("process", "thread", "serial", "dask")
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]  # torch_adaptive/, whose source is hashed into every chunk key
@@ -111,9 +112,7 @@ def default_run(example: str, t_end: float | None = None, dt: float | None = Non
     dt = float(STUDY_DT.get(spec.name, spec.dt) if dt is None else dt)
     if not (dt > 0 and math.isfinite(dt) and t_end > 0 and math.isfinite(t_end)):
         raise ValueError(f"T={t_end!r}, dt={dt!r}: expected finite numbers > 0")
-    steps = round(t_end / dt)
-    if steps < 1 or abs(steps * dt - t_end) > 1e-9 * max(1.0, t_end):
-        raise ValueError(f"T={t_end:g}: expected a whole number of steps dt={dt:g} ({t_end / dt:g} steps)")
+    check_whole_steps(t_end, dt, "T")
     record_every = default_record_every(dt)  # the smallest multiple of dt >= 0.05
     # the example's T_tr takes the T/4 rule; a T_tr the caller gives is used as it is, or refused (T_tr >= T)
     transient = study_transient(spec.transient, t_end) if transient is None else check_transient(transient, t_end)
@@ -129,8 +128,7 @@ def run_with_step(run: StudyRun, dt: float, record_every: float | None = None) -
     Raises:
         ValueError: if T is not a whole number of steps, or ``record_every`` is not a multiple of dt.
     """
-    if not is_multiple(run.t_end, dt):
-        raise ValueError(f"T={run.t_end:g}: expected a whole number of steps dt={dt:g} ({run.t_end / dt:g} steps)")
+    check_whole_steps(run.t_end, dt, "T")
     if record_every is None:
         record_every = default_record_every(dt)
     elif not is_multiple(record_every, dt):

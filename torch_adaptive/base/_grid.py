@@ -1,0 +1,31 @@
+"""The whole-steps rule, written once: a span ``a`` is on the RK4 grid of step ``dt`` when ``a / dt`` is a whole
+number >= 1, to a relative tolerance of :data:`GRID_TOLERANCE` (spec §7: T, the recording interval, the metric
+windows and the delays' sub-steps are whole numbers of steps). Every layer asks these functions; nothing here
+imports torch.
+"""
+
+from __future__ import annotations
+
+GRID_TOLERANCE = 1e-9  # relative: a / dt is "whole" within this (of max(1, |a|))
+
+
+def whole_steps(value: float, dt: float) -> int | None:
+    """``value / dt`` as an int where it is a whole number >= 1 (within :data:`GRID_TOLERANCE`), else None."""
+    steps = round(value / dt)
+    if steps >= 1 and abs(steps * dt - value) <= GRID_TOLERANCE * max(1.0, abs(value)):
+        return steps
+    return None
+
+
+def is_multiple(value: float, dt: float) -> bool:
+    """Whether ``value`` is a whole number (>= 1) of steps ``dt`` (:func:`whole_steps`)."""
+    return whole_steps(value, dt) is not None
+
+
+def check_whole_steps(value: float, dt: float, name: str) -> int:
+    """``value / dt`` as an int, or a ValueError naming ``name``: ``T=0.3: expected a whole number of steps
+    dt=0.04 (7.5 steps)``."""
+    steps = whole_steps(value, dt)
+    if steps is None:
+        raise ValueError(f"{name}={value:g}: expected a whole number of steps dt={dt:g} ({value / dt:g} steps)")
+    return steps
