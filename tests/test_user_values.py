@@ -89,8 +89,7 @@ def test_empty_variant_flag_is_refused(tmp_path, capsys, no_work):
     """--variant "" on the command line was replaced by the config's or 'proposed'."""
     line = _usage_error(capsys, ["simulate", "example2", "--variant", "", "--T", "0.8", "--dt", "0.04",
                                  "--out", tmp_path / "out"])
-    assert line.endswith("expected one of " + line.split("expected one of ", 1)[1])
-    assert "--variant ''" in line
+    assert "--variant '': unknown variant; expected one of [" in line and "'proposed'" in line
 
 
 def test_empty_example_is_refused_not_the_configs(tmp_path, capsys, no_work):

@@ -7,7 +7,10 @@ searches, and the sweep machinery they share.
 * :mod:`~torch_adaptive.studies._ablation`: every variant of spec §8 over one population;
 * :mod:`~torch_adaptive.studies._tuning`: batched random design search (spec §12);
 * :mod:`~torch_adaptive.studies._summary`: statistics and tables (Markdown, CSV, LaTeX);
-* :mod:`~torch_adaptive.studies._figures`: matplotlib figures (imported inside the functions).
+* :mod:`~torch_adaptive.studies._figures`: matplotlib figures (imported inside the functions);
+* :mod:`~torch_adaptive.studies._pipeline`: a study command's setup and step choice, and the writing of a
+  finished sweep (``finish_*``); :mod:`~torch_adaptive.studies._reproduce`: the plans and the one sweep of
+  ``torch-adaptive reproduce``.
 
 Nothing here imports torch, matplotlib or dask at import time: the names below are imported from their
 modules on first use (PEP 562).
