@@ -13,11 +13,11 @@ import pandas as pd
 import pytest
 import torch
 
-from torch_adaptive.studies import _accuracy as accuracy
 from torch_adaptive.cli import main
 from torch_adaptive.design._config import load_config
 from torch_adaptive.design._examples import build_example
 from torch_adaptive.sim._simulate import simulate
+from torch_adaptive.studies import _accuracy as accuracy
 from torch_adaptive.studies._accuracy import (
     ABSOLUTE_FLOOR,
     NICE_STEPS,
