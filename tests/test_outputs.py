@@ -233,7 +233,7 @@ def test_margin_table_headers_have_four_digits():
 def test_tuned_comparison_states_its_units(tmp_path):
     from types import SimpleNamespace
 
-    from torch_adaptive.commands.reproduce import write_comparison
+    from torch_adaptive.studies._reproduce import write_comparison
 
     n = 4
     ranked = {name: pd.DataFrame({"candidate": np.arange(n), "bounded": [True] * n, "rms_z1": [0.1, 0.2, 0.3, 0.4],

@@ -29,6 +29,8 @@ from dataclasses import dataclass, field, fields
 from types import MappingProxyType
 from typing import Any
 
+from ..base._grid import check_whole_steps, is_multiple
+
 Value = Any  # a number (every plant) or a (B,) torch.Tensor (one a plant)
 
 REQUIRED = None  # ParameterInfo.default of a parameter every table must give
@@ -197,12 +199,17 @@ def _label(source: str, name: str, value=None, *, with_value: bool = False) -> s
 
 
 def _numeric(value, label: str, expected: str, error: type[Exception] = TypeError):
-    """``value`` as a float64 tensor, or ``error`` naming ``label`` (strings, None, bools are not numbers)."""
+    """``value`` as a float64 tensor, or ``error`` naming ``label`` (strings, None, bools, complex numbers are not
+    numbers here)."""
     import torch
+
+    from ..base._checks import is_complex
 
     if value is None or isinstance(value, (str, bytes, bool)) or (
             isinstance(value, torch.Tensor) and value.dtype == torch.bool):
         raise error(f"{label}: expected {expected}, got {value!r} ({type(value).__name__})")
+    if is_complex(value):  # a cast to float64 would drop the imaginary part
+        raise error(f"{label}: expected {expected} (real), got a complex value {value!r}")
     try:
         return torch.as_tensor(value, dtype=torch.float64)  # float64: W0 = 0.08 is not a float32
     except (TypeError, ValueError, RuntimeError, OverflowError) as err:
@@ -386,6 +393,9 @@ class Parameters:
         known = [*index, *plant_names]
         where = f" for {example}" if example else ""
         for name in values:
+            if not isinstance(name, str):
+                raise TypeError(f"overrides: expected parameter names (str) as keys, got {name!r} "
+                                f"({type(name).__name__})")
             if name not in index and name not in plant_names:
                 raise ValueError(f"{_label(source, name)}: unknown parameter{where}{did_you_mean(name, known)}; "
                                  f"expected one of {sorted(known)}")
@@ -460,17 +470,13 @@ class RunSettings:
             raise ValueError(f"plants={self.plants!r}: expected an integer >= 1")
         if self.path not in PATHS:
             raise ValueError(f"path={self.path!r}: expected one of {list(PATHS)}")
-        steps = round(self.T / self.dt)
-        if steps < 1 or abs(steps * self.dt - self.T) > 1e-9 * max(1.0, self.T):
-            raise ValueError(f"T={self.T:g}: expected a whole number of steps dt={self.dt:g} "
-                             f"({self.T / self.dt:g} steps)")
-        stride = round(self.record_every / self.dt)
-        if stride < 1 or abs(stride * self.dt - self.record_every) > 1e-9 * max(1.0, self.record_every):
+        check_whole_steps(self.T, self.dt, "T")
+        if not is_multiple(self.record_every, self.dt):
             raise ValueError(f"record_every={self.record_every:g}: expected a positive multiple of dt={self.dt:g}")
 
     @property
     def steps(self) -> int:
-        return round(self.T / self.dt)
+        return check_whole_steps(self.T, self.dt, "T")
 
     def table(self) -> dict:
         """The ``[run]`` table of a config.toml (every key that changes a number)."""
