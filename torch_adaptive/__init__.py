@@ -49,9 +49,17 @@ if TYPE_CHECKING:  # the static public list, for type checkers and IDEs (the sam
     from .design._parameters import PARAMETERS as PARAMETERS
     from .design._parameters import Parameters as Parameters
     from .design._parameters import RunSettings as RunSettings
+    from .design._population import PopulationSpec as PopulationSpec
     from .design._population import sample_population as sample_population
+    from .design._registry import register_design as register_design
+    from .design._registry import register_example as register_example
+    from .design._registry import resolve_design as resolve_design
+    from .design._registry import resolve_example as resolve_example
+    from .design._variants import DELAY_ROBUST as DELAY_ROBUST
     from .design._variants import DESIGNS as DESIGNS
+    from .design._variants import EXTENSIONS as EXTENSIONS
     from .design._variants import PARTS as PARTS
+    from .design._variants import PROPOSED as PROPOSED
     from .design._variants import VARIANTS as VARIANTS
     from .design._variants import Design as Design
     from .design._variants import Part as Part
@@ -108,10 +116,18 @@ _PUBLIC = {  # name -> the module that defines it
     "PARAMETERS": "design._parameters",
     "Parameters": "design._parameters",
     "RunSettings": "design._parameters",
+    "PopulationSpec": "design._population",
     "sample_population": "design._population",
+    "register_design": "design._registry",
+    "register_example": "design._registry",
+    "resolve_design": "design._registry",
+    "resolve_example": "design._registry",
+    "DELAY_ROBUST": "design._variants",
     "DESIGNS": "design._variants",
     "Design": "design._variants",
+    "EXTENSIONS": "design._variants",
     "PARTS": "design._variants",
+    "PROPOSED": "design._variants",
     "Part": "design._variants",
     "VARIANTS": "design._variants",
     "DelayLine": "sim._history",

@@ -94,7 +94,9 @@ def add_record_argument(parser: argparse.ArgumentParser) -> None:
 def add_example_argument(parser: argparse.ArgumentParser) -> None:
     """The positional example (optional when ``--config`` names one)."""
     parser.add_argument("example", nargs="?", default=None, metavar="{" + ",".join(EXAMPLE_NAMES) + "}",
-                        help="the paper's example (default: the config file's 'example')")
+                        help="the paper's example (default: the config file's 'example'), or MODULE:ATTR: an "
+                             "ExampleSpec of your own (imported from the working directory or the installed "
+                             "packages)")
 
 
 def complete_help(action: argparse.Action, text: Callable[[], str]) -> argparse.Action:
@@ -146,7 +148,8 @@ def add_parameter_arguments(parser: argparse.ArgumentParser) -> None:
 def add_run_arguments(parser: argparse.ArgumentParser, *, plants: bool = True) -> None:
     """``--variant``, ``--dt``, ``--T``, ``--record-every``, ``--accuracy`` (and ``--plants``)."""
     complete_help(parser.add_argument("--variant", default=None,
-                                      help="variant of spec §8 (default: the config's, else 'proposed')"),
+                                      help="variant of spec §8, or MODULE:ATTR: a Design of your own (default: "
+                                           "the config's, else 'proposed')"),
                   variant_names)
     parser.add_argument("--dt", type=positive_float, default=None,
                         help="RK4 step (default: the example's, or the one --accuracy chooses)")
@@ -200,7 +203,9 @@ class RunSetup:
     def layout(self) -> dict:
         """The resolved configuration in the TOML layout (for :func:`~torch_adaptive.design._config.write_manifest`);
         with a probe, its ``[accuracy]`` record (``rel`` makes a replay estimate the error again)."""
-        layout = {"example": self.example, "variant": self.variant,
+        from ..design._registry import config_text
+
+        layout = {"example": config_text("example", self.example), "variant": config_text("design", self.variant),
                   "run": {"T": self.T, "dt": self.dt, "record_every": self.record_every, "plants": self.plants},
                   "parameters": dict(self.params)}
         if self.step is not None:
@@ -230,22 +235,20 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
     """
     from ..design._config import load_config, parse_set
     from ..design._examples import resolve_config as resolve
-    from ..design._variants import DESIGNS
+    from ..design._registry import resolve_design, resolve_example
 
     config = load_config(args.config) if getattr(args, "config", None) else {}
     sets = parse_set(getattr(args, "sets", None) or [])
     example = args.example or config.get("example")
     if example is None:
-        raise ValueError(f"example: expected one of {list(EXAMPLE_NAMES)} (positional or 'example' in "
-                         "--config)")
-    if example not in EXAMPLE_NAMES:
-        raise ValueError(f"example: unknown example {example!r}; expected one of {list(EXAMPLE_NAMES)}")
+        raise ValueError(f"example: expected one of {list(EXAMPLE_NAMES)} or MODULE:ATTR (positional or "
+                         "'example' in --config)")
     if args.example and config.get("example") and config["example"] != args.example:
         raise ValueError(f"example: {args.example!r} on the command line but {config['example']!r} in "
                          f"--config {args.config}")
+    example = resolve_example(example).name  # a built-in or registered name, or MODULE:ATTR (an ExampleSpec)
     variant = getattr(args, "variant", None) or config.get("variant") or "proposed"
-    if variant not in DESIGNS:
-        raise ValueError(f"--variant {variant!r}: unknown variant; expected one of {list(DESIGNS)}")
+    variant = resolve_design(variant).name  # a registered name, or MODULE:ATTR (a Design)
     params = resolve(example, config, sets)
     from ..design._examples import get_example
 

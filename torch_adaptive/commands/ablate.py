@@ -61,7 +61,8 @@ def register(subparsers) -> None:
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
     add_example_argument(parser)
     complete_help(parser.add_argument("--variants", nargs="+", default=None, metavar="VARIANT",
-                                      help="variants of spec §8 (default: all 13)"), variant_names)
+                                      help="variants of spec §8 or MODULE:ATTR (a Design) (default: all 13)"),
+                  variant_names)
     parser.add_argument("--plants", type=positive_int, default=None, metavar="N",
                         help="population size N, plant 0 nominal (default: the config's [run] plants, else 64)")
     seeds = parser.add_mutually_exclusive_group()
@@ -89,6 +90,7 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Validate everything, run the sweep, write tables, figures and the manifest; 0, or 1 if a chunk failed."""
+    from ..design._registry import design_name
     from ..design._variants import VARIANTS
     from ..studies._ablation import DEFAULT_PLANTS, plan_ablation, population_delays, probe_variant
     from ..studies._tuning import load_tuned
@@ -102,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
     variants = args.variants or table.get("variants") or list(VARIANTS)
     if not all(isinstance(v, str) for v in variants):
         raise ValueError(f"--config {args.config}: [ablation] variants must be a list of names, got {variants!r}")
+    variants = [design_name(v) for v in variants]  # MODULE:ATTR (a Design) -> its registry name
     seeds = study_seeds(getattr(args, "seeds", None))
     seed = args.seed if args.seed is not None else table.get("seed", 0)
     tuned = load_tuned(args.tuned, setup.example, variants) if args.tuned else {}
@@ -226,12 +229,13 @@ def finish_ablation(plan, outcome, started: float, *, command=None, quiet: bool 
         (0, or 1 if a chunk failed; [(path, description)] of the files written).
     """
     from ..design._config import write_manifest
+    from ..design._registry import config_text
     from ..studies._ablation import collect_ablation, write_ablation
     from ..studies._summary import mark_not_applicable
 
     frame = mark_not_applicable(collect_ablation(plan, outcome))  # n/a metrics: NaN, never 0 (spec §8(c), §9)
     written = write_ablation(plan, frame)
-    layout = {"example": plan.example,
+    layout = {"example": config_text("example", plan.example),  # MODULE:ATTR where it came from one
               "run": {"T": plan.run.t_end, "dt": plan.run.dt, "record_every": plan.run.record_every,
                       "transient": plan.run.transient, "path": plan.run.path, "plants": len(plan.population)},
               "parameters": dict(plan.overrides),

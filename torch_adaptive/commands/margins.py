@@ -46,7 +46,8 @@ def register(subparsers) -> None:
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
     add_example_argument(parser)
     complete_help(parser.add_argument("--variants", nargs="+", default=None, metavar="VARIANT",
-                                      help="variants of the registry (default: proposed)"), variant_names)
+                                      help="variants of the registry or MODULE:ATTR (a Design) (default: proposed)"),
+                  variant_names)
     parser.add_argument("--tau-scale", default=None, metavar="LO:HI:N",
                         help="delay scales, N geometric values from LO to HI (default: example1 0.125:2:5, "
                              "example2 0.5:8:5)")
@@ -71,19 +72,21 @@ def register(subparsers) -> None:
 
 def plan_from_args(args: argparse.Namespace):
     """(setup, plan settings) validated from the arguments, before any work."""
-    from ..studies._margins import DEFAULT_GRIDS, DEFAULT_PLANTS, MarginGrid, parse_axis, plan_margins
+    from ..design._registry import design_name
+    from ..studies._margins import DEFAULT_PLANTS, MarginGrid, default_grid, parse_axis, plan_margins
     from .tune import resolve_study
 
     check_output_dir(args.out, "--out")
     setup = resolve_study(args, EXAMPLES)
     table = setup.config.get("margins", {})  # a config.toml written by margins repeats its map
-    scales, limits = DEFAULT_GRIDS[setup.example]
+    scales, limits = default_grid(setup.example, given=bool(args.tau_scale and args.u_max))
     tau_scales = parse_axis(args.tau_scale, "--tau-scale") if args.tau_scale else (
         _axis_of(table, "tau_scales", args.config) or parse_axis(scales, "--tau-scale"))
     u_limits = parse_axis(args.u_max, "--u-max") if args.u_max else (
         _axis_of(table, "u_limits", args.config) or parse_axis(limits, "--u-max"))
     seed = args.seed if args.seed is not None else table.get("seed", 0)
-    settings = dict(variants=args.variants or table.get("variants") or ["proposed"],
+    variants = args.variants or table.get("variants") or ["proposed"]
+    settings = dict(variants=[design_name(v) for v in variants],  # MODULE:ATTR (a Design) -> its registry name
                     grid=MarginGrid(tau_scales, u_limits),
                     n_plants=args.plants or table.get("plants") or DEFAULT_PLANTS,
                     seed=seed, base=setup.overrides, chunk_size=args.chunk_size or 128)
@@ -134,6 +137,7 @@ def finish_margins(plan, outcome, started: float, *, command=None, figures: bool
                    quiet: bool = False) -> tuple[int, list]:
     """Write the map and the manifest of a finished sweep; (exit status, [(path, description)])."""
     from ..design._config import write_manifest
+    from ..design._registry import config_text
     from ..studies._margins import collect_margins, write_margins
     from ..studies._summary import mark_not_applicable
 
@@ -143,10 +147,11 @@ def finish_margins(plan, outcome, started: float, *, command=None, figures: bool
     keys = {task.key for task in plan.all_tasks}
     failures = [f for f in outcome.failures if f[0].key in keys]
     written = write_margins(plan, frame, figures=figures) if len(frame) else []
-    layout = {"example": plan.example,
+    layout = {"example": config_text("example", plan.example),  # MODULE:ATTR where it came from one
               "run": {"T": plan.run.t_end, "dt": plan.run.dt, "transient": plan.run.transient},
               "parameters": dict(plan.base),
-              "margins": {"variants": list(plan.variants), "tau_scales": list(plan.grid.tau_scales),
+              "margins": {"variants": [config_text("design", v) for v in plan.variants],
+                          "tau_scales": list(plan.grid.tau_scales),
                           "u_limits": list(plan.grid.u_limits), "plants": plan.n_plants, "seed": plan.seed}}
     if plan.step is not None:
         layout["accuracy"] = plan.step.config_table()

@@ -189,11 +189,13 @@ def resolve_study(args: argparse.Namespace, examples=EXAMPLES) -> StudySetup:
     example = args.example or config.get("example")
     if example is None:
         raise ValueError(f"example: expected one of {list(examples)} (positional or 'example' in --config)")
-    if example not in examples:
-        raise ValueError(f"example: unknown example {example!r}; expected one of {list(examples)}")
     if args.example and config.get("example") and config["example"] != args.example:
         raise ValueError(f"example: {args.example!r} on the command line but {config['example']!r} in "
                          f"--config {args.config}")
+    if example not in examples:  # a registered example or MODULE:ATTR (an ExampleSpec): its registry name
+        from ..design._registry import resolve_example
+
+        example = resolve_example(example).name
     params = resolve(example, config, sets)
     defaults = get_example(example).defaults()
     overrides = {k: v for k, v in params.items() if v is not None and v != defaults[k]}
@@ -264,7 +266,8 @@ def register(subparsers) -> None:
                     "[tune] samples in --config")
     parser.add_argument("--seed", type=int, default=None, help="seed of the sample (default: [tune] seed, else 0)")
     complete_help(parser.add_argument("--variant", default=None,
-                                      help="variant of spec §8 (default: the config's, else proposed)"), variant_names)
+                                      help="variant of spec §8, or MODULE:ATTR: a Design (default: the config's, "
+                                           "else proposed)"), variant_names)
     parser.add_argument("--method", choices=("sobol", "lhs"), default=None,
                         help="scrambled Sobol sequence (default) or Latin hypercube")
     add_parameter_arguments(parser)
@@ -290,7 +293,9 @@ def run(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out, "--out")
     variant = args.variant or setup.config.get("variant") or "proposed"
     if variant not in DESIGNS:
-        raise ValueError(f"--variant {variant!r}: unknown variant; expected one of {list(DESIGNS)}")
+        from ..design._registry import resolve_design
+
+        variant = resolve_design(variant).name  # MODULE:ATTR (a Design) or an entry point
     table = study_table(setup.config, "tune", args.config)
     samples = args.samples or table.get("samples")
     if samples is None:
@@ -334,7 +339,9 @@ def finish_tuning(plan, outcome, started: float, *, command=None, quiet: bool = 
         return 1, []
     ranked = collect_tuning(plan, outcome)
     written = write_tuning(plan, ranked)
-    layout = {"example": plan.example, "variant": plan.variant,
+    from ..design._registry import config_text
+
+    layout = {"example": config_text("example", plan.example), "variant": config_text("design", plan.variant),
               "run": {"T": plan.run.t_end, "dt": plan.run.dt, "record_every": plan.run.record_every,
                       "transient": plan.run.transient, "path": plan.run.path},
               "parameters": dict(plan.base),

@@ -12,7 +12,7 @@ the W_s1 law alone (None: equal to ``sigma``); actuator and delay
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import torch
@@ -25,6 +25,7 @@ from ..systems._plants import ChainBenchmarkPlant, CSTRPlant, Example1Plant, Str
 from ..systems._references import ConstantReference, CosineReference, SineReference
 from ._config import RUN_FLAGS, RUN_KEYS
 from ._parameters import PARAMETERS, REQUIRED, Parameters, check_value, did_you_mean, info_of
+from ._population import POPULATIONS, PopulationSpec
 from ._variants import Design, build_controller, design_of
 
 _COMMON = dict(sigma_s1=None, W0=0.08, W_s1_0=0.1, W_1_0=0.13, W_f_0=0.13, W_S_0=0.0, W_H_0=0.5, zeta0=0.0, u_pre=0.0,
@@ -52,7 +53,19 @@ class FigureSpec:
 
 @dataclass(frozen=True)
 class ExampleSpec:
-    """One example: order, plant, reference, default parameters, horizon."""
+    """One example: order, plant, reference, default parameters, horizon, and what the studies need of it.
+
+    ``plant`` and ``reference`` should be classes or module-level functions (not lambdas), so that the spec
+    pickles and travels to a process pool or a Dask worker. A spec is hashable (by name, order, horizon and
+    step) and compares by value.
+
+    What a command needs beyond a run (each optional; the command that needs one names the field to add):
+        population: how the plants of an ablation or margin map vary
+            (:class:`~torch_adaptive.design._population.PopulationSpec`).
+        tuning_ranges: spec name -> (lo, hi), the log-uniform ranges of ``tune`` (None: the library's n = 2
+            ranges, :data:`~torch_adaptive.studies._tuning.SEARCH_SPACE`, for an order-2 example).
+        margin_grid: the default axes of ``margins``, ("tau scales LO:HI:N", "actuator limits LO:HI:N").
+    """
 
     name: str
     order: int
@@ -66,6 +79,12 @@ class ExampleSpec:
     description: str = ""
     time_label: str = "t"  # the time axis of its figures
     figures: tuple[FigureSpec, ...] = ()  # the paper's figures of it (studies._report.write_example_figures)
+    population: PopulationSpec | None = None
+    tuning_ranges: Mapping | None = None
+    margin_grid: tuple[str, str] | None = None
+
+    def __hash__(self) -> int:
+        return hash((self.name, self.order, self.t_end, self.dt))
 
     def defaults(self) -> dict:
         """Every parameter of the example by name (design, plant, initial state; the library's defaults of
@@ -84,6 +103,24 @@ class ExampleSpec:
                                     source=source, example=self.name)
 
 
+def _cstr_reference() -> nn.Module:
+    return ConstantReference(1.15)  # y_r = 1.15 mol/L (spec §11.2)
+
+
+def _chain_reference() -> nn.Module:
+    return SineReference(0.5, 0.5)
+
+
+@dataclass(frozen=True)
+class ChainPlantBuilder:
+    """(batch, x0, dtype, **plant_params) -> the order-n :class:`ChainBenchmarkPlant` (picklable, equal by n)."""
+
+    order: int
+
+    def __call__(self, batch, x0, dtype, **plant_params) -> ChainBenchmarkPlant:
+        return ChainBenchmarkPlant(self.order, batch, x0, dtype, **plant_params)
+
+
 EXAMPLE1 = ExampleSpec(
     name="example1", order=2, plant=Example1Plant, plant_params=dict(Example1Plant.nominal),
     reference=CosineReference,
@@ -93,7 +130,7 @@ EXAMPLE1 = ExampleSpec(
                 xhat0_1=0.0, xhat0_2=0.0),
     t_end=20.0, dt=1e-3, transient=5.0,
     description="Example 1, eq. (89): second-order plant, y_r = cos t, tau = 0.35 s, |u| <= 10 (spec §11.1)",
-    time_label="t (s)",
+    time_label="t (s)", population=POPULATIONS["example1"], margin_grid=("0.125:2:5", "10:1000:3"),
     figures=(
         FigureSpec("fig1_output", "output", {"y_label": "y"}, "Fig. 1: output y = x_1 and reference y_r = cos t"),
         FigureSpec("fig2_control", "control", {}, "Fig. 2: designed control v and system input u = sat(v)"),
@@ -105,7 +142,7 @@ EXAMPLE1 = ExampleSpec(
 
 EXAMPLE2 = ExampleSpec(
     name="example2", order=2, plant=CSTRPlant, plant_params=dict(CSTRPlant.nominal),
-    reference=lambda: ConstantReference(1.15),
+    reference=_cstr_reference,
     params=dict(_COMMON, lo=-8.0, hi=8.0, width=6.0, k_1=12.0, k_2=19.5, K=45.0, K_2=45.0, C_1=7.0, C_2=5.0,
                 pi_2=0.65, sigma=6.8, gamma_s1=0.15, gamma_1=0.1, gamma_2=0.1, gamma_S=0.1, gamma_H=0.015,
                 beta=1.5, vartheta=1.0, tau=0.18, u_min=0.0, u_max=20.0, x0_1=3.10, x0_2=5.05, xhat0_1=2.10,
@@ -113,7 +150,7 @@ EXAMPLE2 = ExampleSpec(
     t_end=40.0, dt=2e-3, transient=10.0,
     description="Example 2, eqs. (100)-(102): two CSTRs in series, y_r = 1.15 mol/L, tau = 0.18 min, "
                 "u in [0, 20] (spec §11.2)",
-    time_label="t (min)",
+    time_label="t (min)", population=POPULATIONS["example2"], margin_grid=("0.5:8:5", "10:80:4"),
     figures=(
         FigureSpec("fig7_output", "output", {"y_label": "C_A2 (mol/L)"},
                    "Fig. 7: concentration of the second reactor C_A2 and its desired trajectory"),
@@ -152,8 +189,8 @@ def chain_example(order: int) -> ExampleSpec:
                   nodes_S={2: 4, 3: 4, 4: 3, 5: 2}[order], **gains, **per_step)
     return ExampleSpec(
         name=f"chain{order}", order=order,
-        plant=lambda batch, x0, dtype, **kw: ChainBenchmarkPlant(order, batch, x0, dtype, **kw),
-        plant_params=dict(ChainBenchmarkPlant.nominal), reference=lambda: SineReference(0.5, 0.5),
+        plant=ChainPlantBuilder(order),
+        plant_params=dict(ChainBenchmarkPlant.nominal), reference=_chain_reference,
         params=params, t_end=10.0, dt=1e-3, transient=2.0,
         description=f"order-{order} benchmark chain (tests and the cost study)", figures=EXAMPLE1.figures,
     )
@@ -163,7 +200,9 @@ EXAMPLES: dict[str, ExampleSpec] = {"example1": EXAMPLE1, "example2": EXAMPLE2}
 
 
 def get_example(name: str | ExampleSpec) -> ExampleSpec:
-    """An example by name: ``example1``, ``example2``, ``chain2`` .. ``chain5``.
+    """An example by name: ``example1``, ``example2``, ``chain2`` .. ``chain5``, a registered one
+    (:func:`~torch_adaptive.design._registry.register_example`, the ``torch_adaptive.examples`` entry points) or
+    ``MODULE:ATTR`` (:func:`~torch_adaptive.design._registry.resolve_example`).
 
     Raises:
         TypeError: if ``name`` is neither a string nor an :class:`ExampleSpec`.
@@ -178,7 +217,9 @@ def get_example(name: str | ExampleSpec) -> ExampleSpec:
         return EXAMPLES[name]
     if name.startswith("chain") and name[5:].isdigit():
         return chain_example(int(name[5:]))
-    raise ValueError(f"example: unknown example {name!r}; expected one of {list(EXAMPLES)} or chain2..chain5")
+    from ._registry import lookup_example  # registered examples, entry points and MODULE:ATTR
+
+    return lookup_example(name)
 
 
 def resolve_parameters(example: ExampleSpec, overrides: dict | None = None) -> dict:

@@ -59,6 +59,7 @@ class PopulationSpec:
         return asdict(self)
 
 
+#: The built-in examples' rules (their ``ExampleSpec.population``; the studies read the spec's field).
 POPULATIONS: dict[str, PopulationSpec] = {
     # Example 1 (89): g1 x2 and b2 u/(a2 + tanh(1 + x1)); unknown control directions: sign(g1), sign(b2)
     "example1": PopulationSpec(scaled=("g1", "b2", "a2", "d1_amp", "d2_amp"), signed=("g1", "b2"),
@@ -69,13 +70,23 @@ POPULATIONS: dict[str, PopulationSpec] = {
 }
 
 
-def population_spec(example: str) -> PopulationSpec:
-    """The :class:`PopulationSpec` of ``example1`` or ``example2``."""
-    try:
-        return POPULATIONS[example]
-    except KeyError:
-        raise ValueError(f"example: no population defined for {example!r}; expected one of "
-                         f"{list(POPULATIONS)}") from None
+def population_spec(example) -> PopulationSpec:
+    """The :class:`PopulationSpec` an example declares (its ``ExampleSpec.population``; a name or a spec).
+
+    Raises:
+        ValueError: if the example declares none, naming the field to add.
+    """
+    from ._examples import get_example
+
+    spec = get_example(example)
+    if spec.population is None:
+        raise ValueError(f"example: {spec.name} declares no population rule; add ExampleSpec.population = "
+                         f"PopulationSpec(scaled=(...plant parameters...), ...) to it "
+                         f"(torch_adaptive.PopulationSpec)")
+    if not isinstance(spec.population, PopulationSpec):
+        raise TypeError(f"example: {spec.name}'s ExampleSpec.population: expected a PopulationSpec, got "
+                        f"{type(spec.population).__name__}")
+    return spec.population
 
 
 def plant_generator(seed: int, index: int) -> torch.Generator:

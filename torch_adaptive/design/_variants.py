@@ -12,8 +12,9 @@ to designs; :func:`build_controller` assembles a design's modules.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field, fields, replace
+from functools import partial
 from types import MappingProxyType
 
 import torch
@@ -40,6 +41,37 @@ from ..control._nussbaum import NUSSBAUM_FUNCTIONS
 from ..control._observer import NNObserver
 from ..control._rbf import GridRBF
 from ._parameters import Parameters
+
+
+class FrozenMapping(Mapping):
+    """A read-only mapping that is hashable, comparable (with any mapping) and picklable: a design's
+    ``forced`` parameters (a ``MappingProxyType`` cannot be hashed or pickled)."""
+
+    __slots__ = ("_items",)
+
+    def __init__(self, items: Mapping | None = None) -> None:
+        self._items = dict(items or {})
+
+    def __getitem__(self, key):
+        return self._items[key]
+
+    def __iter__(self) -> Iterator:
+        return iter(self._items)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __hash__(self) -> int:
+        return hash(tuple(sorted(self._items.items())))
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Mapping) and dict(self._items) == dict(other)
+
+    def __reduce__(self):
+        return FrozenMapping, (self._items,)
+
+    def __repr__(self) -> str:
+        return repr(self._items)
 
 
 class BuildContext:
@@ -121,8 +153,53 @@ def _expand(patterns: tuple[str, ...], order: int) -> tuple[str, ...]:
 
 
 # ------------------------------------------------------------------------------------------------ builders
+def _nussbaum_of(name: str, ctx: BuildContext):
+    return NUSSBAUM_FUNCTIONS[name]
+
+
 def _nussbaum(name: str) -> Callable[[BuildContext], object]:
-    return lambda ctx: NUSSBAUM_FUNCTIONS[name]
+    """The builder of the Nussbaum function ``name`` (a partial of a module-level function: picklable)."""
+    return partial(_nussbaum_of, name)
+
+
+def _exact_derivative(ctx: BuildContext):
+    return ExactDerivative()
+
+
+def _no_delay_compensation(ctx: BuildContext):
+    return NoDelayCompensation(ctx.batch, ctx.dtype)
+
+
+def _exact_residual(ctx: BuildContext):
+    return ExactResidual(ctx.order)
+
+
+def _adapted_input_gain_term(ctx: BuildContext):
+    return AdaptedInputGainTerm()
+
+
+def _literal_input_gain_term(ctx: BuildContext):
+    return LiteralInputGainTerm()
+
+
+def _auxiliary_system(ctx: BuildContext):
+    return AuxiliarySystem(ctx.batch, ctx.dtype)
+
+
+def _open_loop_auxiliary_system(ctx: BuildContext):
+    return OpenLoopAuxiliarySystem(ctx.batch, ctx.dtype)
+
+
+def _no_auxiliary_system(ctx: BuildContext):
+    return NoAuxiliarySystem()
+
+
+def _surface_cross_term(ctx: BuildContext):
+    return SurfaceCrossTerm()
+
+
+def _squared_surface_cross_term(ctx: BuildContext):
+    return SquaredSurfaceCrossTerm()
 
 
 def _first_order_filter(ctx: BuildContext):
@@ -256,28 +333,28 @@ _register(
          about="the NN observer (16)"),
     Part("dsc_filter", "first_order", _first_order_filter, reads=("pi_{i>=2}",), states=("filtered_ctrl",),
          about="first-order filters (27)"),
-    Part("dsc_filter", "exact", lambda ctx: ExactDerivative(), compilable=False, thread_safe=False,
+    Part("dsc_filter", "exact", _exact_derivative, compilable=False, thread_safe=False,
          about="exact derivatives of the virtual controls by forward-mode AD (no_dsc, §8(b))"),
     Part("last_step", "inverse", _inverse_gain, reads=("vartheta",), about="regularised inverse of Hhat (71)"),
     Part("last_step", "nussbaum", _nussbaum_last_step, reads=("K_2",), states=("zeta_last",),
          signals=("zeta2", "nussbaum2"), about="a second Nussbaum gain in the last step, §8(c2)"),
     Part("delay_comp", "integral", _integral_compensator, states=("delay_integral",), signals=("I",),
          about="the integral compensator I (26), (64), (66)"),
-    Part("delay_comp", "none", lambda ctx: NoDelayCompensation(ctx.batch, ctx.dtype), states=("delay_integral",),
+    Part("delay_comp", "none", _no_delay_compensation, states=("delay_integral",),
          signals=("I",), about="no delay compensation (§8(d))"),
     Part("residual", "network", _network_residual, reads=("gamma_S", "W_S_0", "sigma", "nodes_S"),
          states=("w_delay_comp",), about="W_S on psi (66), (74)"),
-    Part("residual", "exact", lambda ctx: ExactResidual(ctx.order), about="W_H^T Sdot_H I exactly (exact_hdot)"),
-    Part("ch_form", "adapted", lambda ctx: AdaptedInputGainTerm(), about="(Wdot_H^T S_H) I in C_H (64)"),
-    Part("ch_form", "literal", lambda ctx: LiteralInputGainTerm(), about="Hhat I in C_H (91) (CH_hatI)"),
-    Part("sat_aux", "lambda", lambda ctx: AuxiliarySystem(ctx.batch, ctx.dtype), reads=("beta",),
+    Part("residual", "exact", _exact_residual, about="W_H^T Sdot_H I exactly (exact_hdot)"),
+    Part("ch_form", "adapted", _adapted_input_gain_term, about="(Wdot_H^T S_H) I in C_H (64)"),
+    Part("ch_form", "literal", _literal_input_gain_term, about="Hhat I in C_H (91) (CH_hatI)"),
+    Part("sat_aux", "lambda", _auxiliary_system, reads=("beta",),
          states=("sat_aux",), signals=("lambda",), about="the auxiliary system (63)"),
-    Part("sat_aux", "no_feedback", lambda ctx: OpenLoopAuxiliarySystem(ctx.batch, ctx.dtype), reads=("beta",),
+    Part("sat_aux", "no_feedback", _open_loop_auxiliary_system, reads=("beta",),
          states=("sat_aux",), signals=("lambda",), about="(63) without Hhat (u - v) (no_sat_comp)"),
-    Part("sat_aux", "none", lambda ctx: NoAuxiliarySystem(), about="no lambda system (no_lambda, §8(e2))"),
+    Part("sat_aux", "none", _no_auxiliary_system, about="no lambda system (no_lambda, §8(e2))"),
     *(Part("nussbaum", name, _nussbaum(name), about=f"N(zeta) = {name}") for name in NUSSBAUM_FUNCTIONS),
-    Part("cross_term", "z1", lambda ctx: SurfaceCrossTerm(), about="c_prev = z_1 (91)"),
-    Part("cross_term", "z1sq_z2", lambda ctx: SquaredSurfaceCrossTerm(), orders=(2,),
+    Part("cross_term", "z1", _surface_cross_term, about="c_prev = z_1 (91)"),
+    Part("cross_term", "z1sq_z2", _squared_surface_cross_term, orders=(2,),
          about="c_prev = z_1^2 z_2 (R9, cross_z1sq)"),
     Part("outer", "paper", _paper_outer, about="step 1 as (39)-(40)"),
     Part("outer", "delay_robust", _delay_robust_outer, reads=("rho", "rho_r", "c_0", "kappa", "tau"), orders=(2,),
@@ -333,6 +410,13 @@ class Design:
             ``"saturated_decreasing"``); only with ``outer="delay_robust"``.
         forced: parameters the variant fixes whatever the user sets (no_sigma: sigma = 0).
         orders: orders the design is defined for (None: those its parts allow).
+        name: the name tables and folders use (``"proposed"``; "" for an unnamed design: its registry name or
+            the ``MODULE:ATTR`` attribute it was loaded from is used). Not part of equality: two designs with
+            the same parts are the same controller. ``dataclasses.replace`` keeps it; :meth:`with_part`
+            names the result.
+
+    A design is frozen, hashable, comparable and picklable (its parts' builders are module-level functions),
+    so it travels to a process pool or a Dask worker as it is.
     """
 
     structure: Part | str = "observer"
@@ -349,6 +433,7 @@ class Design:
     freeze: Part | str | None = "none"
     forced: Mapping = field(default_factory=dict)
     orders: tuple[int, ...] | None = None
+    name: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
         def name_of(value) -> str | None:
@@ -372,7 +457,19 @@ class Design:
             object.__setattr__(self, role, part(role, value))
         if self.freeze is not None and self.freeze.name != "none" and self.outer.name != "delay_robust":
             raise ValueError("freeze: a Nussbaum tuning rule needs outer='delay_robust'")
-        object.__setattr__(self, "forced", MappingProxyType(dict(self.forced)))
+        object.__setattr__(self, "forced", FrozenMapping(self.forced))
+        if not isinstance(self.name, str):
+            raise TypeError(f"name: expected a string, got {self.name!r} ({type(self.name).__name__})")
+
+    def with_part(self, role: str, part: Part | str, name: str | None = None) -> Design:
+        """This design with the part of ``role`` swapped for ``part`` (a :class:`Part` or a registered name),
+        named ``name`` (default: ``"<this name>+<role>=<part name>"``)."""
+        if role not in ROLES:
+            raise ValueError(f"role: unknown role {role!r}; expected one of {list(ROLES)}")
+        part_name = part.name if isinstance(part, Part) else part
+        if name is None:
+            name = f"{self.name or 'design'}+{role}={part_name}"
+        return replace(self, **{role: part}, name=name)
 
     @property
     def parts(self) -> tuple[Part, ...]:
@@ -423,30 +520,32 @@ class Design:
         return {role: getattr(self, role).name for role in ROLES if getattr(self, role) is not None}
 
 
-PROPOSED = Design()
+PROPOSED = Design(name="proposed")
 
 VARIANTS: dict[str, Design] = {
     "proposed": PROPOSED,  # (a)
-    "no_dsc": replace(PROPOSED, dsc_filter="exact"),  # (b)
-    "multi_nussbaum": replace(PROPOSED, structure="multi_nussbaum"),  # (c)
-    "nussbaum_last_step": replace(PROPOSED, last_step="nussbaum"),  # (c2)
-    "no_delay_comp": replace(PROPOSED, delay_comp="none"),  # (d)
-    "no_sat_comp": replace(PROPOSED, sat_aux="no_feedback"),  # (e)
-    "no_lambda": replace(PROPOSED, sat_aux="none"),  # (e2)
-    "N_z2sin": replace(PROPOSED, nussbaum="z2sin"),  # (f1)
-    "N_expcos": replace(PROPOSED, nussbaum="expcos"),  # (f2)
-    "no_sigma": replace(PROPOSED, forced={"sigma": 0.0, "sigma_s1": 0.0}),  # (f3): sigma = 0 in every law
-    "cross_z1sq": replace(PROPOSED, cross_term="z1sq_z2"),  # (f4), n = 2 (the part's orders)
-    "exact_hdot": replace(PROPOSED, residual="exact"),  # (f5)
-    "CH_hatI": replace(PROPOSED, ch_form="literal"),  # (f6)
+    "no_dsc": replace(PROPOSED, dsc_filter="exact", name="no_dsc"),  # (b)
+    "multi_nussbaum": replace(PROPOSED, structure="multi_nussbaum", name="multi_nussbaum"),  # (c)
+    "nussbaum_last_step": replace(PROPOSED, last_step="nussbaum", name="nussbaum_last_step"),  # (c2)
+    "no_delay_comp": replace(PROPOSED, delay_comp="none", name="no_delay_comp"),  # (d)
+    "no_sat_comp": replace(PROPOSED, sat_aux="no_feedback", name="no_sat_comp"),  # (e)
+    "no_lambda": replace(PROPOSED, sat_aux="none", name="no_lambda"),  # (e2)
+    "N_z2sin": replace(PROPOSED, nussbaum="z2sin", name="N_z2sin"),  # (f1)
+    "N_expcos": replace(PROPOSED, nussbaum="expcos", name="N_expcos"),  # (f2)
+    # (f3): sigma = 0 in every law
+    "no_sigma": replace(PROPOSED, forced={"sigma": 0.0, "sigma_s1": 0.0}, name="no_sigma"),
+    "cross_z1sq": replace(PROPOSED, cross_term="z1sq_z2", name="cross_z1sq"),  # (f4), n = 2 (the part's orders)
+    "exact_hdot": replace(PROPOSED, residual="exact", name="exact_hdot"),  # (f5)
+    "CH_hatI": replace(PROPOSED, ch_form="literal", name="CH_hatI"),  # (f6)
 }
 
 # Designs beyond the paper's list (spec §8 stays the normative VARIANTS list): docs/delay_robust_design.md.
 # delay_robust: preview + output lead + outer gain C_1 (c_0 = 0) bounded by kappa/tau + conditional tuning
-DELAY_ROBUST = replace(PROPOSED, outer="delay_robust", freeze="saturated_decreasing")
+DELAY_ROBUST = replace(PROPOSED, outer="delay_robust", freeze="saturated_decreasing", name="delay_robust")
 EXTENSIONS: dict[str, Design] = {
     "delay_robust": DELAY_ROBUST,
-    "delay_robust_hold": replace(DELAY_ROBUST, freeze="saturated"),  # zeta held whenever u != v
+    # zeta held whenever u != v
+    "delay_robust_hold": replace(DELAY_ROBUST, freeze="saturated", name="delay_robust_hold"),
 }
 DESIGNS: dict[str, Design] = {**VARIANTS, **EXTENSIONS}  # every registered design, by name
 
@@ -457,13 +556,16 @@ EXTENSION_LABELS = {"delay_robust": "g", "delay_robust_hold": "g2"}
 
 
 def design_of(variant: str | Design) -> Design:
-    """The design of a variant name (spec §8) or of a registered extension (:data:`EXTENSIONS`)."""
+    """The design of a variant name (spec §8), of a registered design (:data:`EXTENSIONS`,
+    :func:`~torch_adaptive.design._registry.register_design`, the ``torch_adaptive.designs`` entry points) or of
+    ``MODULE:ATTR`` (:func:`~torch_adaptive.design._registry.resolve_design`)."""
     if isinstance(variant, Design):
         return variant
-    try:
+    if isinstance(variant, str) and variant in DESIGNS:
         return DESIGNS[variant]
-    except (KeyError, TypeError):
-        raise ValueError(f"variant: unknown variant {variant!r}; expected one of {list(DESIGNS)}") from None
+    from ._registry import lookup_design  # entry points and MODULE:ATTR, read on first use
+
+    return lookup_design(variant)
 
 
 def build_controller(design: Design, params: Parameters, batch: int, dtype: torch.dtype = torch.float64):

@@ -67,7 +67,10 @@ class AblationPlan:
 
     def describe(self) -> dict:
         """The study's settings for the manifest (``[ablation]`` table)."""
-        return {"variants": list(self.variants), "plants": len(self.population), "seed": self.seed,
+        from ..design._registry import config_text
+
+        return {"variants": [config_text("design", v) for v in self.variants], "plants": len(self.population),
+                "seed": self.seed,
                 "transient": self.run.transient, "path": self.run.path,
                 "population": population_spec(self.example).describe(),
                 "tuned": {v: dict(p) for v, p in self.tuned.items()}}
@@ -79,9 +82,11 @@ def plan_ablation(example: str, out_dir, *, variants=None, n_plants: int = DEFAU
     """Draw the population and split each variant's run into chunks (nothing is simulated).
 
     Args:
-        example: ``"example1"`` or ``"example2"``.
+        example: ``"example1"``, ``"example2"``, a registered name, ``MODULE:ATTR`` or an ExampleSpec (it must
+            declare ``population``).
         out_dir: the output folder (chunks under ``chunks/<variant>/``).
-        variants: names of spec §8 (default: all, in the order of :data:`~torch_adaptive.design._variants.VARIANTS`).
+        variants: names of spec §8, registered designs, ``MODULE:ATTR`` or named :class:`Design` objects
+            (default: all of spec §8, in the order of :data:`~torch_adaptive.design._variants.VARIANTS`).
         n_plants: N >= 1.
         seed: the population's seed.
         base: nominal overrides (spec name -> value), e.g. from ``--config`` / ``--set``.
@@ -95,9 +100,12 @@ def plan_ablation(example: str, out_dir, *, variants=None, n_plants: int = DEFAU
             step ``run.dt`` longer than the delay of a plant (:func:`check_delays`).
     """
     from ..design._examples import build_example, get_example, resolve_parameters
+    from ..design._registry import design_name, example_name
     from ..design._variants import DESIGNS, VARIANTS
 
-    variants = list(VARIANTS) if variants is None else list(variants)  # default: spec §8's; any registered design
+    example = example_name(example)  # an ExampleSpec or MODULE:ATTR -> its registry name
+    # default: spec §8's; any registered design, a Design (registered by its name) or MODULE:ATTR
+    variants = list(VARIANTS) if variants is None else [design_name(v) for v in variants]
     unknown = [v for v in variants if v not in DESIGNS]
     if unknown:
         raise ValueError(f"--variants: unknown variant(s) {unknown}; expected some of {list(DESIGNS)}")

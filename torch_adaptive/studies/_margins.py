@@ -30,6 +30,27 @@ DEFAULT_GRIDS = {  # example -> (tau scales, actuator limits): the paper's point
     "example2": ("0.5:8:5", "10:80:4"),  # tau 0.09..1.44 min around 0.18; u_max 10..80 mol/L around 20
 }
 DEFAULT_PLANTS = 16
+
+
+def default_grid(example, given: bool = False) -> tuple[str, str]:
+    """The default axes (tau scales, actuator limits) ``example`` declares (``ExampleSpec.margin_grid``).
+
+    Args:
+        given: both axes are given (``--tau-scale`` and ``--u-max``): an example without a grid is then fine
+            (the returned axes, one point each, are not used).
+
+    Raises:
+        ValueError: if the example declares no grid and the axes are not given, naming the field to add.
+    """
+    from ..design._examples import get_example
+
+    spec = get_example(example)
+    if spec.margin_grid is not None:
+        return spec.margin_grid
+    if given:
+        return ("1:1:1", "1:1:1")
+    raise ValueError(f"margins: {spec.name} declares no default grid; pass --tau-scale LO:HI:N and --u-max LO:HI:N, "
+                     f"or add ExampleSpec.margin_grid = ('LO:HI:N', 'LO:HI:N') (tau scales, actuator limits)")
 DEFAULT_CHUNK = 128
 INDEX = "row"
 
@@ -131,10 +152,12 @@ def plan_margins(example: str, out_dir, *, variants=("proposed",), grid: MarginG
     import pandas as pd
 
     from ..design._examples import build_example, get_example, resolve_parameters
+    from ..design._registry import design_name, example_name
     from ..design._variants import DESIGNS
     from ._ablation import check_delays
 
-    variants = list(variants)
+    example = example_name(example)
+    variants = [design_name(v) for v in variants]
     unknown = [v for v in variants if v not in DESIGNS]
     if unknown or not variants:
         raise ValueError(f"--variants {variants}: expected one or more of {list(DESIGNS)}")
@@ -143,7 +166,7 @@ def plan_margins(example: str, out_dir, *, variants=("proposed",), grid: MarginG
     if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
         raise ValueError(f"chunk_size {chunk_size!r}: expected an integer >= 1")
     if grid is None:
-        scales, limits = DEFAULT_GRIDS[example]
+        scales, limits = default_grid(example)
         grid = MarginGrid(parse_axis(scales, "--tau-scale"), parse_axis(limits, "--u-max"))
     run = run or default_run(example)
     base = dict(base or {})

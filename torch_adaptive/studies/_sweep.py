@@ -219,6 +219,22 @@ class ChunkTask:
     chunk_dir: str = "."
     keep_trajectory: bool = False
     code: str = field(default_factory=_current_code_identity)
+    # a user's ExampleSpec / Design (registered by name in this process) travels with the task to a worker, and
+    # the source of its modules is in the key (user_code): editing the user's plant recomputes its chunks
+    example_spec: object = field(default=None, compare=False, repr=False)
+    design: object = field(default=None, compare=False, repr=False)
+    user_code: str = ""
+
+    def __post_init__(self) -> None:
+        from ..design._registry import user_code_digest, user_design, user_example
+
+        if self.example_spec is None:
+            object.__setattr__(self, "example_spec", user_example(self.example))
+        if self.design is None:
+            object.__setattr__(self, "design", user_design(self.variant))
+        if not self.user_code and (self.example_spec is not None or self.design is not None):
+            object.__setattr__(self, "user_code", user_code_digest(*(o for o in (self.example_spec, self.design)
+                                                                     if o is not None)))
 
     @property
     def size(self) -> int:
@@ -239,7 +255,7 @@ class ChunkTask:
                             "start": self.start, "stop": self.stop, "seed": self.seed,
                             "config": self.config_hash, "run": asdict(self.run), "base": self.base,
                             "sampled": {k: [float(v) for v in vals] for k, vals in self.sampled.items()},
-                            "code": self.code})
+                            "code": self.code, **({"user_code": self.user_code} if self.user_code else {})})
 
     @property
     def chunk_id(self) -> str:
@@ -294,7 +310,8 @@ def simulate_chunk(task: ChunkTask):
     for name, values in task.sampled.items():
         values = [float(v) for v in values]
         overrides[name] = torch.tensor(values * (batch // len(values)), dtype=dtype)
-    loop = build_example(task.example, task.variant, batch=batch, overrides=overrides, dtype=dtype)
+    loop = build_example(task.example_spec or task.example, task.design or task.variant, batch=batch,
+                         overrides=overrides, dtype=dtype)
     run = task.run
     result = simulate(loop, run.t_end, run.dt, record_every=run.record_every if task.has_trajectory else None,
                       transient=run.transient, path=run.path, commit=False)

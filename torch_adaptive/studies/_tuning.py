@@ -46,7 +46,43 @@ RANKED_METRICS = ("bounded", "t_div", "rms_z1", "rms_z1_late", "z1_final", "tv_u
 BEST_FILE = "best.toml"
 
 
-def design_parameters(variant: str) -> tuple[str, ...]:
+def search_space(example=None) -> dict[str, tuple[float, float]]:
+    """The log-uniform ranges of a search on ``example``: its ``ExampleSpec.tuning_ranges``, else, for an
+    order-2 example (or None), :data:`SEARCH_SPACE`.
+
+    Raises:
+        ValueError: if an example of another order declares none (naming the field to add), or a declared
+            range is not a name of the example with finite 0 < lo < hi.
+    """
+    if example is None:
+        return SEARCH_SPACE
+    from ..design._examples import get_example
+
+    spec = get_example(example)
+    if spec.tuning_ranges is None:
+        if spec.order == 2:
+            return SEARCH_SPACE
+        raise ValueError(f"tune: {spec.name} (n = {spec.order}) declares no tuning ranges; add "
+                         f"ExampleSpec.tuning_ranges = {{'K': (lo, hi), 'C_{spec.order}': (lo, hi), ...}} "
+                         f"(log-uniform ranges by spec name)")
+    defaults = spec.defaults()
+    space = {}
+    for name, bounds in dict(spec.tuning_ranges).items():
+        try:
+            lo, hi = (float(b) for b in bounds)
+        except (TypeError, ValueError):
+            raise ValueError(f"tune: {spec.name}'s ExampleSpec.tuning_ranges[{name!r}]: expected (lo, hi), got "
+                             f"{bounds!r}") from None
+        if name not in defaults:
+            raise ValueError(f"tune: {spec.name}'s ExampleSpec.tuning_ranges: {name!r} is not one of its parameters")
+        if not (0 < lo < hi and math.isfinite(hi)):
+            raise ValueError(f"tune: {spec.name}'s ExampleSpec.tuning_ranges[{name!r}] = {bounds!r}: expected "
+                             f"finite 0 < lo < hi (a log-uniform range)")
+        space[name] = (lo, hi)
+    return space
+
+
+def design_parameters(variant: str, example=None) -> tuple[str, ...]:
     """The parameters of :data:`SEARCH_SPACE` (then :data:`EXTRA_SPACE`) that ``variant``'s control laws read,
     in space order: what its parts declare (:meth:`~torch_adaptive.design._variants.Design.reads`), less what the
     variant forces (no_sigma: sigma = 0).
@@ -57,10 +93,13 @@ def design_parameters(variant: str) -> tuple[str, ...]:
     inverse (71)), K_2 (nussbaum_last_step), beta (the lambda system: not with no_lambda); the
     delay-robust designs add kappa and rho.
     """
+    from ..design._examples import get_example
     from ..design._variants import design_of
 
-    used = set(design_of(variant).reads(2))  # the search space is that of the examples (n = 2)
-    return tuple(name for name in (*SEARCH_SPACE, *EXTRA_SPACE) if name in used)
+    space = search_space(example)  # the example's declared ranges, else SEARCH_SPACE (n = 2)
+    order = 2 if example is None else get_example(example).order
+    used = set(design_of(variant).reads(order))
+    return tuple(name for name in (*space, *EXTRA_SPACE) if name in used)
 
 
 def unit_samples(n: int, seed: int, method: str = "sobol", dim: int | None = None) -> np.ndarray:
@@ -92,23 +131,26 @@ def log_uniform(unit: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return lo * (hi / lo) ** unit
 
 
-def draw_candidates(variant: str, n_samples: int, seed: int, nominal: dict, method: str = "sobol"):
+def draw_candidates(variant: str, n_samples: int, seed: int, nominal: dict, method: str = "sobol",
+                    example=None):
     """The candidate table: column ``candidate`` (0..N-1), then the variant's design parameters.
 
-    Row 0 holds ``nominal``'s values; row i >= 1 the i-th unit point mapped log-uniformly.
+    Row 0 holds ``nominal``'s values; row i >= 1 the i-th unit point mapped log-uniformly over the example's
+    :func:`search_space` (None: :data:`SEARCH_SPACE`).
     """
     import pandas as pd
 
     if not isinstance(n_samples, int) or n_samples < 1:
         raise ValueError(f"--samples {n_samples!r}: expected an integer >= 1")
-    names = design_parameters(variant)
-    unit = unit_samples(n_samples - 1, seed, method)
+    space = search_space(example)
+    names = design_parameters(variant, example)
+    unit = unit_samples(n_samples - 1, seed, method, dim=len(space))
     columns = {"candidate": np.arange(n_samples)}
-    order = list(SEARCH_SPACE)
+    order = list(space)
     for name in names:
         if name in EXTRA_SPACE:
             continue
-        lo, hi = SEARCH_SPACE[name]
+        lo, hi = space[name]
         drawn = log_uniform(unit[:, order.index(name)], lo, hi)
         columns[name] = np.concatenate([[float(nominal[name])], drawn])
     extra = [name for name in names if name in EXTRA_SPACE]
@@ -163,7 +205,7 @@ class TuningPlan:
     @property
     def parameters(self) -> tuple[str, ...]:
         """The searched parameters."""
-        return design_parameters(self.variant)
+        return design_parameters(self.variant, self.example)
 
 
 def plan_tuning(example: str, variant: str, n_samples: int, out_dir, *, seed: int = 0, method: str = "sobol",
@@ -184,17 +226,20 @@ def plan_tuning(example: str, variant: str, n_samples: int, out_dir, *, seed: in
         step: the StepChoice that gave ``run.dt`` (its accuracy line goes into the caption and manifest).
     """
     from ..design._examples import build_example, get_example, resolve_parameters
+    from ..design._registry import design_name, example_name
     from ._sweep import default_run
 
+    example, variant = example_name(example), design_name(variant)  # ExampleSpec / Design -> registry names
+    space = search_space(example)  # before any work: an example of order > 2 must declare its ranges
     run = run or default_run(example)
     base = dict(base or {})
     nominal = resolve_parameters(get_example(example), base)
     build_example(example, variant, batch=1, overrides=base)  # validates names and values before any work
-    candidates = draw_candidates(variant, n_samples, seed, nominal, method)
+    candidates = draw_candidates(variant, n_samples, seed, nominal, method, example)
     if chunk_size is None:
         chunk_size = max(1, min(128, math.ceil(n_samples / max(1, workers))))
     out = Path(out_dir) / variant
-    config_hash = stable_hash({"space": SEARCH_SPACE, "method": method, "parameters": design_parameters(variant)})
+    config_hash = stable_hash({"space": space, "method": method, "parameters": design_parameters(variant, example)})
     plan = TuningPlan(example, variant, method, seed, out, run, base, candidates, step=step)
     shared = {k: v for k, v in base.items() if k not in plan.parameters}
     for start, stop in split_rows(n_samples, chunk_size):
@@ -227,7 +272,9 @@ def best_config(plan: TuningPlan, ranked) -> dict:
     best = ranked.iloc[0]
     params = {k: float(v) for k, v in plan.base.items() if k not in plan.parameters and v is not None}
     params.update({name: float(best[name]) for name in plan.parameters})
-    return {"example": plan.example, "variant": plan.variant,
+    from ..design._registry import config_text
+
+    return {"example": config_text("example", plan.example), "variant": config_text("design", plan.variant),
             "run": {"T": plan.run.t_end, "dt": plan.run.dt, "record_every": plan.run.record_every,
                     "transient": plan.run.transient, "path": plan.run.path},
             "parameters": params,
@@ -276,7 +323,7 @@ def _toml_safe(value):
 def load_tuned(tuned_dir, example: str, variants) -> dict[str, dict]:
     """The tuned design parameters of each variant found in ``tuned_dir/<variant>/best.toml``.
 
-    Only the searched parameters of :data:`SEARCH_SPACE` and :data:`EXTRA_SPACE` are taken (the ablation draws
+    Only the searched parameters (the example's :func:`search_space`, :data:`EXTRA_SPACE`) are taken (the ablation draws
     the plant's).
 
     Returns:
@@ -287,6 +334,7 @@ def load_tuned(tuned_dir, example: str, variants) -> dict[str, dict]:
             best.toml is unreadable or was tuned for another example or variant.
     """
     from ..design._config import load_config
+    from ..design._registry import design_name, example_name
 
     root = Path(tuned_dir)
     if not root.is_dir():
@@ -297,12 +345,13 @@ def load_tuned(tuned_dir, example: str, variants) -> dict[str, dict]:
         if not path.exists():
             continue
         config = load_config(path)
-        if config.get("example", example) != example:
+        if example_name(config.get("example", example)) != example:
             raise ValueError(f"--tuned {path}: tuned for {config.get('example')!r}, not {example!r}")
-        if config.get("variant", variant) != variant:
+        if design_name(config.get("variant", variant)) != variant:
             raise ValueError(f"--tuned {path}: tuned for variant {config.get('variant')!r}, not {variant!r}")
         params = config.get("parameters", {})
-        found[variant] = {k: float(v) for k, v in params.items() if k in SEARCH_SPACE or k in EXTRA_SPACE}
+        space = search_space(example)
+        found[variant] = {k: float(v) for k, v in params.items() if k in space or k in EXTRA_SPACE}
     if not found:
         raise ValueError(f"--tuned {root}: no <variant>/{BEST_FILE} for any of {list(variants)}")
     return found
