@@ -220,6 +220,14 @@ def test_editing_the_user_module_changes_the_chunk_key(user_module, tmp_path):
     builtin = ChunkTask(study="t", example="example2", variant="proposed", index_name="plant", start=0, stop=1,
                         run=StudyRun(t_end=1.0, dt=1e-3, transient=0.0))
     assert builtin.user_code == "" and builtin.example_spec is None and builtin.design is None
+    # a spec registered from a script (library plant, no user module): its declared values are in the key
+    keys = []
+    for sigma in (6.8, 6.9):
+        _registry._REGISTRY.examples.pop("ex2_mine", None)
+        ta.register_example(replace(ta.EXAMPLE2, name="ex2_mine", params={**ta.EXAMPLE2.params, "sigma": sigma}))
+        keys.append(ChunkTask(study="t", example="ex2_mine", variant="proposed", index_name="plant", start=0,
+                              stop=1, run=StudyRun(t_end=1.0, dt=1e-3, transient=0.0)).key)
+    assert keys[0] != keys[1]
 
 
 # ------------------------------------------------------------------------------------------------ entry points

@@ -268,12 +268,35 @@ def user_modules(obj) -> list[str]:
     return out
 
 
+def _declaration(obj) -> str:
+    """The values a user ExampleSpec or Design declares, as text (its parameter tables, horizon, population,
+    the qualified names of its callables; a design's parts and forced values): a spec registered from a script
+    whose module is unknown still changes its chunks' keys when a value changes."""
+    def qualname(fn) -> str:
+        fn = getattr(fn, "func", fn)
+        return f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', type(fn).__qualname__)}"
+
+    if isinstance(obj, ExampleSpec):
+        return repr((obj.name, obj.order, sorted(obj.params.items()), sorted(obj.plant_params.items()), obj.t_end,
+                     obj.dt, obj.transient, obj.population, obj.tuning_ranges, obj.margin_grid, qualname(obj.plant),
+                     qualname(obj.reference)))
+    if isinstance(obj, Design):
+        return repr((obj.name, sorted(obj.forced.items()), obj.orders,
+                     [(p.role, p.name, p.reads, p.states, p.signals, p.orders, qualname(p.build)) for p in obj.parts]))
+    return ""
+
+
 def user_code_digest(*objects) -> str:
-    """SHA-256 (hex) of the source files of :func:`user_modules` of ``objects`` (name and content each; ""
-    when every object is the library's own), read from disk now, so that an edit changes it."""
+    """SHA-256 (hex) of what user ``objects`` declare (:func:`_declaration`) and of the source files of their
+    :func:`user_modules` (name and content each), read from disk now, so that an edit changes it; "" without
+    objects."""
     digest = hashlib.sha256()
     found = False
     for obj in objects:
+        declared = _declaration(obj)
+        if declared:
+            found = True
+            digest.update(declared.encode() + b"\0")
         for module_name in user_modules(obj):
             module = sys.modules.get(module_name)
             path = getattr(module, "__file__", None)
