@@ -96,7 +96,9 @@ def add_record_argument(parser: argparse.ArgumentParser) -> None:
 def add_example_argument(parser: argparse.ArgumentParser) -> None:
     """The positional example (optional when ``--config`` names one)."""
     parser.add_argument("example", nargs="?", default=None, metavar="{" + ",".join(EXAMPLE_NAMES) + "}",
-                        help="the paper's example (default: the config file's 'example')")
+                        help="the paper's example (default: the config file's 'example'), or MODULE:ATTR: an "
+                             "ExampleSpec of your own (imported from the working directory or the installed "
+                             "packages)")
 
 
 def complete_help(action: argparse.Action, text: Callable[[], str]) -> argparse.Action:
@@ -148,7 +150,8 @@ def add_parameter_arguments(parser: argparse.ArgumentParser) -> None:
 def add_run_arguments(parser: argparse.ArgumentParser, *, plants: bool = True) -> None:
     """``--variant``, ``--dt``, ``--T``, ``--record-every``, ``--accuracy`` (and ``--plants``)."""
     complete_help(parser.add_argument("--variant", default=None,
-                                      help="variant of spec §8 (default: the config's, else 'proposed')"),
+                                      help="variant of spec §8, or MODULE:ATTR: a Design of your own (default: "
+                                           "the config's, else 'proposed')"),
                   variant_names)
     parser.add_argument("--dt", type=positive_float, default=None,
                         help="RK4 step (default: the example's, or the one --accuracy chooses)")
@@ -202,7 +205,9 @@ class RunSetup:
     def layout(self) -> dict:
         """The resolved configuration in the TOML layout (for :func:`~torch_adaptive.design._config.write_manifest`);
         with a probe, its ``[accuracy]`` record (``rel`` makes a replay estimate the error again)."""
-        layout = {"example": self.example, "variant": self.variant,
+        from ..design._registry import config_text
+
+        layout = {"example": config_text("example", self.example), "variant": config_text("design", self.variant),
                   "run": {"T": self.T, "dt": self.dt, "record_every": self.record_every, "plants": self.plants},
                   "parameters": dict(self.params)}
         if self.step is not None:
@@ -211,20 +216,24 @@ class RunSetup:
 
 
 def resolve_example(args: argparse.Namespace, config: dict, examples=EXAMPLE_NAMES) -> str:
-    """The example: the positional one, else the config's ``example`` (the same where both are given).
+    """The example's registry name: the positional one, else the config's ``example`` (the same where both are
+    given); a built-in or registered name, an entry point, or ``MODULE:ATTR`` (an ExampleSpec of the user's).
 
     Raises:
-        ValueError: naming ``example``: none given, an unknown name (``""`` included), or two that differ.
+        ValueError: naming ``example``: none given, an unknown name (``""`` included), a ``MODULE:ATTR`` that does
+            not import or is no ExampleSpec, or two that differ.
     """
+    from ..design._registry import resolve_example as registry_example
+
     example = given((args.example, "example"), (config.get("example"), "example"))[0]
     if example is None:
-        raise ValueError(f"example: expected one of {list(examples)} (positional or 'example' in --config)")
-    if example not in examples:
-        raise ValueError(f"example: unknown example {example!r}; expected one of {list(examples)}")
+        raise ValueError(f"example: expected one of {list(examples)} or MODULE:ATTR (positional or 'example' in "
+                         "--config)")
+    name = registry_example(example).name  # a built-in or registered name, or MODULE:ATTR (an ExampleSpec)
     if args.example is not None and config.get("example") is not None and config["example"] != args.example:
         raise ValueError(f"example: {args.example!r} on the command line but {config['example']!r} in "
                          f"--config {args.config}")
-    return example
+    return name
 
 
 def resolve_run(args: argparse.Namespace) -> RunSetup:
@@ -243,7 +252,7 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
     from ..base._grid import check_whole_steps
     from ..design._config import load_config, parse_set
     from ..design._examples import resolve_config as resolve
-    from ..design._variants import DESIGNS
+    from ._common import design_argument
 
     config = load_config(args.config) if getattr(args, "config", None) else {}
     sets = parse_set(getattr(args, "sets", None) or [])
@@ -251,8 +260,7 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
     cfg = config_source(args)
     variant, where = given((getattr(args, "variant", None), "--variant"), (config.get("variant"), f"{cfg}variant"),
                            ("proposed", "variant"))
-    if variant not in DESIGNS:
-        raise ValueError(f"{where} {variant!r}: unknown variant; expected one of {list(DESIGNS)}")
+    variant = design_argument(variant, where)  # a registered name, or MODULE:ATTR (a Design)
     params = resolve(example, config, sets)
     from ..design._examples import get_example
 

@@ -141,3 +141,20 @@ def study_table(config: dict, name: str, path) -> dict:
         if key in table and (isinstance(table[key], bool) or not isinstance(table[key], kind)):
             raise ValueError(f"--config {path}: [{name}] {key} must be of type {kind.__name__}, got {table[key]!r}")
     return {k: table[k] for k in STUDY_KEYS[name] if k in table}
+
+
+def design_argument(variant, where: str) -> str:
+    """The registry name of the design ``variant`` names (a registered name, an entry point or ``MODULE:ATTR``).
+
+    Raises:
+        ValueError: one line naming ``where`` (the flag or config key the name came from).
+    """
+    from ..design._registry import resolve_design
+
+    try:
+        return resolve_design(variant).name
+    except ValueError as err:
+        prefix = f"variant: unknown variant {variant!r}; "
+        if str(err).startswith(prefix):  # the registry's label replaced by where the name was written
+            raise ValueError(f"{where} {variant!r}: unknown variant; {str(err)[len(prefix):]}") from None
+        raise

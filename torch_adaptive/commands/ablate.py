@@ -59,7 +59,8 @@ def register(subparsers) -> None:
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
     add_example_argument(parser)
     complete_help(parser.add_argument("--variants", nargs="+", default=None, metavar="VARIANT",
-                                      help="variants of spec §8 (default: all 13)"), variant_names)
+                                      help="variants of spec §8 or MODULE:ATTR (a Design) (default: all 13)"),
+                  variant_names)
     parser.add_argument("--plants", type=positive_int, default=None, metavar="N",
                         help="population size N, plant 0 nominal (default: the config's [run] plants, else 64)")
     seeds = parser.add_mutually_exclusive_group()
@@ -87,6 +88,7 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Validate everything, run the sweep, write tables, figures and the manifest; 0, or 1 if a chunk failed."""
+    from ..design._registry import design_name
     from ..design._variants import VARIANTS
     from ..studies._ablation import DEFAULT_PLANTS, plan_ablation, population_delays, probe_variant
     from ..studies._tuning import load_tuned
@@ -99,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     table = study_table(setup.config, "ablation", args.config)
     variants, where = given((args.variants, "--variants"), (table.get("variants"), f"{cfg}[ablation] variants"),
                             (list(VARIANTS), "variants"))
-    variants = check_names(variants, where)
+    variants = [design_name(v) for v in check_names(variants, where)]  # MODULE:ATTR (a Design) -> its name
     seeds = study_seeds(getattr(args, "seeds", None))
     seed = args.seed if args.seed is not None else table.get("seed", 0)
     tuned = load_tuned(args.tuned, setup.example, variants) if args.tuned else {}

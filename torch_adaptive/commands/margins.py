@@ -46,7 +46,8 @@ def register(subparsers) -> None:
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
     add_example_argument(parser)
     complete_help(parser.add_argument("--variants", nargs="+", default=None, metavar="VARIANT",
-                                      help="variants of the registry (default: proposed)"), variant_names)
+                                      help="variants of the registry or MODULE:ATTR (a Design) (default: proposed)"),
+                  variant_names)
     parser.add_argument("--tau-scale", default=None, metavar="LO:HI:N",
                         help="delay scales, N geometric values from LO to HI (default: example1 0.125:2:5, "
                              "example2 0.5:8:5)")
@@ -69,11 +70,13 @@ def register(subparsers) -> None:
 
 def plan_from_args(args: argparse.Namespace):
     """(setup, plan settings) validated from the arguments, before any work."""
-    from ..studies._margins import DEFAULT_GRIDS, DEFAULT_PLANTS, MarginGrid, parse_axis, plan_margins
+    from ..design._registry import design_name
+    from ..studies._margins import DEFAULT_PLANTS, MarginGrid, default_grid, parse_axis, plan_margins
+
     check_output_dir(args.out, "--out")
     setup = resolve_study(args, EXAMPLES)
     table = setup.config.get("margins", {})  # a config.toml written by margins repeats its map
-    scales, limits = DEFAULT_GRIDS[setup.example]
+    scales, limits = default_grid(setup.example, given=args.tau_scale is not None and args.u_max is not None)
     axes = {}
     for key, text, flag, default in (("tau_scales", args.tau_scale, "--tau-scale", scales),
                                      ("u_limits", args.u_max, "--u-max", limits)):  # flag > config > default
@@ -89,7 +92,8 @@ def plan_from_args(args: argparse.Namespace):
     n_plants = check_count(*given((args.plants, "--plants"), (table.get("plants"), f"{cfg}[margins] plants"),
                                   (DEFAULT_PLANTS, "plants")))
     chunk_size = check_count(*given((args.chunk_size, "--chunk-size"), (128, "chunk size")))
-    settings = dict(variants=check_names(variants, where), grid=MarginGrid(tau_scales, u_limits),
+    settings = dict(variants=[design_name(v) for v in check_names(variants, where)],  # MODULE:ATTR -> its name
+                    grid=MarginGrid(tau_scales, u_limits),
                     n_plants=n_plants, seed=seed, base=setup.overrides, chunk_size=chunk_size)
     plan = plan_margins(setup.example, Path(args.out), run=setup.run, **settings)  # validates
     return setup, settings, plan

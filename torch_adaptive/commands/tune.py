@@ -45,7 +45,15 @@ from . import (
     required_unless,
     variant_names,
 )
-from ._common import add_sweep_arguments, check_count, config_source, given, resolve_study, study_table
+from ._common import (
+    add_sweep_arguments,
+    check_count,
+    config_source,
+    design_argument,
+    given,
+    resolve_study,
+    study_table,
+)
 
 
 def register(subparsers) -> None:
@@ -59,7 +67,8 @@ def register(subparsers) -> None:
                     "[tune] samples in --config")
     parser.add_argument("--seed", type=int, default=None, help="seed of the sample (default: [tune] seed, else 0)")
     complete_help(parser.add_argument("--variant", default=None,
-                                      help="variant of spec §8 (default: the config's, else proposed)"), variant_names)
+                                      help="variant of spec §8, or MODULE:ATTR: a Design (default: the config's, "
+                                           "else proposed)"), variant_names)
     parser.add_argument("--method", choices=("sobol", "lhs"), default=None,
                         help="scrambled Sobol sequence (default) or Latin hypercube")
     add_parameter_arguments(parser)
@@ -77,7 +86,6 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Validate, search, write the ranked table and best.toml; 0, or 1 if a chunk failed."""
-    from ..design._variants import DESIGNS
     from ..studies._sweep import default_workers
     from ..studies._tuning import plan_tuning
 
@@ -86,8 +94,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = config_source(args)
     variant, where = given((args.variant, "--variant"), (setup.config.get("variant"), f"{cfg}variant"),
                            ("proposed", "variant"))
-    if variant not in DESIGNS:
-        raise ValueError(f"{where} {variant!r}: unknown variant; expected one of {list(DESIGNS)}")
+    variant = design_argument(variant, where)  # a registered name, or MODULE:ATTR (a Design)
     table = study_table(setup.config, "tune", args.config)
     samples, where = given((args.samples, "--samples"), (table.get("samples"), f"{cfg}[tune] samples"))
     if samples is None:

@@ -124,6 +124,7 @@ def finish_tuning(plan, outcome, started: float, *, command=None, quiet: bool = 
         (0, or 1 if a chunk failed; [(path, description)] of the files written).
     """
     from ..design._config import write_manifest
+    from ..design._registry import config_text
     from ._tuning import collect_tuning, write_tuning
 
     failures = outcome.write_failures(plan.out_dir / "failures.txt")
@@ -132,7 +133,7 @@ def finish_tuning(plan, outcome, started: float, *, command=None, quiet: bool = 
         return 1, []
     ranked = collect_tuning(plan, outcome)
     written = write_tuning(plan, ranked)
-    layout = {"example": plan.example, "variant": plan.variant,
+    layout = {"example": config_text("example", plan.example), "variant": config_text("design", plan.variant),
               "run": {"T": plan.run.t_end, "dt": plan.run.dt, "record_every": plan.run.record_every,
                       "transient": plan.run.transient, "path": plan.run.path},
               "parameters": dict(plan.base),
@@ -245,12 +246,13 @@ def finish_ablation(plan, outcome, started: float, *, command=None, quiet: bool 
         (0, or 1 if a chunk failed; [(path, description)] of the files written).
     """
     from ..design._config import write_manifest
+    from ..design._registry import config_text
     from ._ablation import collect_ablation, write_ablation
     from ._summary import mark_not_applicable
 
     frame = mark_not_applicable(collect_ablation(plan, outcome))  # n/a metrics: NaN, never 0 (spec §8(c), §9)
     written = write_ablation(plan, frame)
-    layout = {"example": plan.example,
+    layout = {"example": config_text("example", plan.example),  # MODULE:ATTR where it came from one
               "run": {"T": plan.run.t_end, "dt": plan.run.dt, "record_every": plan.run.record_every,
                       "transient": plan.run.transient, "path": plan.run.path, "plants": len(plan.population)},
               "parameters": dict(plan.overrides),
@@ -288,6 +290,7 @@ def finish_margins(plan, outcome, started: float, *, command=None, figures: bool
                    quiet: bool = False) -> tuple[int, list]:
     """Write the map and the manifest of a finished sweep; (exit status, [(path, description)])."""
     from ..design._config import write_manifest
+    from ..design._registry import config_text
     from ._margins import collect_margins, write_margins
     from ._summary import mark_not_applicable
 
@@ -297,10 +300,11 @@ def finish_margins(plan, outcome, started: float, *, command=None, figures: bool
     keys = {task.key for task in plan.all_tasks}
     failures = [f for f in outcome.failures if f[0].key in keys]
     written = write_margins(plan, frame, figures=figures) if len(frame) else []
-    layout = {"example": plan.example,
+    layout = {"example": config_text("example", plan.example),  # MODULE:ATTR where it came from one
               "run": {"T": plan.run.t_end, "dt": plan.run.dt, "transient": plan.run.transient},
               "parameters": dict(plan.base),
-              "margins": {"variants": list(plan.variants), "tau_scales": list(plan.grid.tau_scales),
+              "margins": {"variants": [config_text("design", v) for v in plan.variants],
+                          "tau_scales": list(plan.grid.tau_scales),
                           "u_limits": list(plan.grid.u_limits), "plants": plan.n_plants, "seed": plan.seed}}
     if plan.step is not None:
         layout["accuracy"] = plan.step.config_table()
