@@ -229,3 +229,11 @@ class ClosedLoop(nn.Module):
     def pushed_signal(self, signals: dict[str, Tensor]) -> Tensor:
         """The value stored in the delay queue at a grid point: the saturated u (spec §13)."""
         return signals["u"]
+
+    def pushed_design_signal(self, signals: dict[str, Tensor]) -> Tensor:
+        """The value stored under the order-4 scheme (spec §7 item 1): the designed, unsaturated v."""
+        return signals["v"]
+
+    def saturate_input(self, v: Tensor) -> Tensor:
+        """sat(v) of the actuator (2), (B,): applied to the history of v after the read (spec §7 item 1)."""
+        return self.controller.saturation(v)

@@ -129,3 +129,52 @@ def read_queue(samples: Tensor, count: Tensor, history: Tensor, rows: Tensor, dt
 
     u0, u1 = sample(k0l), sample(k1l)
     return u0 + frac * (u1 - u0)
+
+
+# ------------------------------------------------------------------------- the order-4 history (cubic_v)
+SIDE_TOLERANCE = 1e-9  # relative to dt: a step whose start has t - tau(t) >= -1e-9 dt lies on the side s >= 0
+
+
+def read_history_v(samples: Tensor, count: Tensor, history: Tensor, rows: Tensor, dt, t_query: Tensor,
+                   pending: Tensor | None, after_zero: Tensor, saturate=None) -> Tensor:
+    """u(s) = sat(vtilde(s)) of the stored v for per-plant s (B,), spec §7 "An order-4 scheme" item 1.
+
+    The (B, L) ring buffer holds v at grid points 0..count-1 (and ``pending``, v at index ``count``, for
+    stages 2-4 of the step being taken: never for its stage 1). For t_j <= s < t_{j+1} the value is the
+    4-point cubic Lagrange interpolant through t_{j-1}..t_{j+2}, shifted to the four newest nodes where
+    t_{j+2} is not stored, and to nodes t >= 0 only: s = 0 is a known discontinuity of the history, never
+    straddled by a stencil (fewer than 4 nodes, m < 4: the degree-(m - 1) interpolant). ``after_zero`` (B,)
+    bool: the side of s = 0 the current step lies on (its start); False reads ``history`` (u_pre) at every
+    stage of the step, True reads the interpolant at max(s, 0), saturated after the read by ``saturate``
+    (v -> sat(v), (B,); None: a system without saturation).
+    """
+    capacity = samples.shape[1]
+    newest = count if pending is not None else count - 1  # 0-d: index of the newest node
+    position = torch.clamp(t_query / dt, min=0.0)  # (B,) s / dt, s >= 0 on the right side
+    j = torch.floor(position)
+    start = torch.minimum(torch.clamp(j - 1, min=0.0), torch.clamp(newest - 3, min=0).to(position.dtype))
+    nodes = torch.clamp(newest + 1, max=4)  # m, 0-d: the nodes t >= 0 a stencil may use
+    w = position - start  # position in the stencil, nodes at w = 0, 1, 2, 3
+    first = start.long()
+
+    def node(i: int) -> Tensor:  # v at grid index first + i, (B,)
+        index = first + i
+        stored = samples[rows, torch.remainder(index, capacity)]
+        if pending is not None:
+            stored = torch.where(index == count, pending, stored)
+        return torch.where(index <= newest, stored, torch.zeros_like(stored))  # unused beyond m
+
+    f0, f1, f2, f3 = node(0), node(1), node(2), node(3)
+    # Newton's forward form on unit spacing, truncated to degree m - 1 (spec §7 item 1)
+    d1 = torch.where(nodes > 1, f1 - f0, torch.zeros_like(f0))
+    d2 = torch.where(nodes > 2, f2 - 2.0 * f1 + f0, torch.zeros_like(f0))
+    d3 = torch.where(nodes > 3, f3 - 3.0 * f2 + 3.0 * f1 - f0, torch.zeros_like(f0))
+    value = f0 + w * (d1 + (w - 1.0) * (0.5 * d2 + (w - 2.0) * d3 * (1 / 6)))
+    if saturate is not None:
+        value = saturate(value)  # (2): sat after the read, never of the stored samples
+    return torch.where(after_zero, value, history)
+
+
+def step_side(t_start_of_step: Tensor, tau: Tensor, dt) -> Tensor:
+    """(B,) bool: the step starting at t_k lies on the side s = t - tau(t) >= 0 of the history's jump (§7)."""
+    return t_start_of_step - tau >= -SIDE_TOLERANCE * dt

@@ -50,7 +50,17 @@ from ..base._protocols import DelaySystem, HasDiscontinuities, LowRankCapable, W
 from ..control._lowrank import LowRankStage, coefficient_rate, materialise
 from ._history import DelayLine, check_delay_on_grid, read_queue
 from ._metrics import METRIC_SIGNALS, MetricWindows, OnlineMetrics, metric_result, metric_state, metric_update
+from ._order4 import (
+    HISTORY_SCHEMES,
+    final_read,
+    make_order4_step,
+    quadrature_metrics,
+    quadrature_state,
+    quadrature_windows,
+    run_order4_torchdiffeq,
+)
 from ._results import SimResult
+from ._tableau import TABLEAUX
 
 SOLVERS = ("rk4", "euler", "midpoint")
 PATHS = ("torchdiffeq", "fused", "compiled", "auto")
@@ -170,6 +180,7 @@ class StepConfig:
     record: tuple[str, ...]  # signals recorded (in the order of the packed record rows)
     capacity: int  # queue slots L
     lowrank: bool = False  # carry the system's lowrank_states() in low rank (LOWRANK_NETWORKS)
+    quadrature: object = None  # history="cubic_v": its QuadratureWindows (the order-4 scheme, spec §7); None: linear_u
 
 
 @dataclass(frozen=True)
@@ -219,6 +230,9 @@ def _make_step(system, queue: DelayLine, cfg: StepConfig):
         d, signals = system.evaluate(t, state_fm.t(), u_delayed, **kwargs)  # a plain system: (B, N) views
         return d.t(), signals
 
+    if cfg.quadrature is not None:  # history="cubic_v": the order-4 scheme (spec §7), dense rows
+        return make_order4_step(system, queue, cfg, TABLEAUX[cfg.method], cfg.quadrature, evaluate,
+                                "quad_obs_tr" not in cfg.quadrature.keys, metric_update, _diverged)
     lowrank = _lowrank_rows(system, cfg)
     if lowrank:
         return _make_lowrank_step(system, queue, cfg, lowrank)
@@ -490,7 +504,7 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
              record_every: float | str | None = "auto", record: tuple[str, ...] | None = None,
              transient: float = 0.0, divergence_bound: float = 1e6, progress: bool | None = None,
              commit: bool = True, discontinuity: str = "step_start", threads: int | None = 1,
-             workers: int | str = "auto") -> SimResult:
+             workers: int | str = "auto", history: str = "linear_u") -> SimResult:
     """Integrate B delay systems on [t_0, t_0 + t_end] with a fixed step.
 
     Args:
@@ -518,6 +532,11 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         threads: intra-op threads during the run (default 1, see the module docstring; None: torch's).
         workers: processes the plants are split over (:mod:`torch_adaptive.sim._parallel`); ``"auto"``: two on a
             machine with two or more cores for compiled runs of >= 128 plants expected to take >= 30 s, else 1.
+        history: ``"linear_u"`` (default: the earlier scheme of spec §7, u stored, linear interpolation, grid
+            trapezoid metrics) or ``"cubic_v"`` (spec §7 "An order-4 scheme": v stored, cubic interpolation,
+            saturation after the read, s = 0 a known discontinuity, the integral metrics as quadrature states;
+            :mod:`torch_adaptive.sim._order4`; no event splits yet, paths "torchdiffeq" and "fused", a run from
+            t_0 = 0, T_tr/dt and 0.75 T/dt whole).
 
     Returns:
         A :class:`~torch_adaptive.sim._results.SimResult`.
@@ -531,6 +550,8 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         raise ValueError(f"path: unknown path {path!r}; expected one of {PATHS}")
     if discontinuity not in DISCONTINUITY_RULES:
         raise ValueError(f"discontinuity: expected one of {DISCONTINUITY_RULES}, got {discontinuity!r}")
+    if history not in HISTORY_SCHEMES:
+        raise ValueError(f"history: expected one of {HISTORY_SCHEMES}, got {history!r}")
     if not divergence_bound > 0:
         raise ValueError(f"divergence_bound: expected > 0, got {divergence_bound!r}")
     if isinstance(transient, bool) or not (isinstance(transient, (int, float)) and transient >= 0
@@ -540,6 +561,8 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
     dtype, device = state0.dtype, state0.device
     t_start = float(system.clock) if isinstance(system, WarmStartable) else 0.0
     steps, grid = _grid(t_end, dt, dtype, device, t_start)
+    if history == "cubic_v":
+        _check_order4_options(method, path, t_start, workers)
     if record_every is None:
         stride = steps
     elif record_every == "auto":
@@ -551,7 +574,7 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
     if discontinuity == "step_start":
         check_discontinuities(system, dt, t_start, t_end)
     if path == "auto":
-        path = _auto_path(system, steps)
+        path = _auto_path(system, steps) if history == "linear_u" else "fused"
     elif path == "compiled" and not getattr(system, "compilable", True):
         raise ValueError("path: 'compiled' is not available for this system (no_dsc's nested forward-mode AD "
                          "cannot be traced by torch.compile); use 'fused' or 'auto'")
@@ -564,7 +587,7 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
 
         kwargs = dict(t_end=t_end, dt=dt, method=method, path=path, record_every=record_every, record=record,
                       transient=transient, divergence_bound=divergence_bound, commit=commit,
-                      discontinuity=discontinuity, threads=1 if threads is None else threads)
+                      discontinuity=discontinuity, threads=1 if threads is None else threads, history=history)
         return simulate_in_processes(system, workers, kwargs)
     if isinstance(system, WarmStartable):
         system.restore_input_history(queue)  # a warm start continues the delay history
@@ -573,12 +596,16 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
     bar = _Progress(steps, progress)
     started = time.perf_counter()
     with torch.no_grad(), intra_op_threads(threads):
-        if path == "torchdiffeq":
+        if path == "torchdiffeq" and history == "cubic_v":
+            run = _run_order4_torchdiffeq(system, queue, grid, steps, stride, record, transient, t_end, dt, method,
+                                          divergence_bound, discontinuity, state0, bar)
+        elif path == "torchdiffeq":
             run = _run_torchdiffeq(system, queue, grid, steps, stride, record, transient, t_end, dt, method,
                                    divergence_bound, discontinuity, state0, bar)
         else:
             run = _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt, method,
-                             divergence_bound, discontinuity, state0, bar, compiled=path == "compiled")
+                             divergence_bound, discontinuity, state0, bar, compiled=path == "compiled",
+                             history=history)
             path = run.pop("path")
     bar.close()
     wall = time.perf_counter() - started
@@ -591,10 +618,31 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         t=run["t"], series=run["series"], metrics=run["metrics"], bounded=run["active"].clone(),
         t_div=run["t_div"], final_state=state,
         info=dict(dt=dt, t_end=t_end, steps=steps, method=method, path=path, wall_s=wall, batch=system.batch,
-                  dtype=str(dtype).replace("torch.", ""), discontinuity=discontinuity,
+                  dtype=str(dtype).replace("torch.", ""), discontinuity=discontinuity, history=history,
                   threads=torch.get_num_threads() if threads is None else threads,
                   rhs_evaluations=steps * {"rk4": 4, "midpoint": 2, "euler": 1}[method]),
     )
+
+
+def _check_order4_options(method: str, path: str, t_start: float, workers) -> None:
+    """What ``history="cubic_v"`` supports so far (an error naming the argument otherwise)."""
+    if path == "compiled":
+        raise ValueError("path: 'compiled' is not available with history='cubic_v' yet (the order-4 step is "
+                         "eager only); use path='fused', 'torchdiffeq' or 'auto'")
+    if t_start != 0.0:
+        raise ValueError(f"history: 'cubic_v' runs from t_0 = 0 only (s = 0 is the history's known "
+                         f"discontinuity); this system's clock is {t_start:g}: reset() it, or history='linear_u'")
+
+
+def _run_order4_torchdiffeq(system, queue, grid, steps, stride, record, transient, t_end, dt, method, bound,
+                            discontinuity, state0, bar) -> dict:
+    """The reference path under history="cubic_v" (torch_adaptive.sim._order4)."""
+    probe = system.evaluate(grid[0], state0, queue.history.clone(), **_hold_kwargs(system, discontinuity, grid[0]))
+    stage_kwargs = {} if "obs_err" in probe[1] else _stage_kwargs(system)  # obs_err: a quadrature integrand
+    return run_order4_torchdiffeq(
+        system, queue, grid, steps, stride, record, transient, t_end, dt, method, bound, state0, bar,
+        hold_kwargs=lambda t_hold: _hold_kwargs(system, discontinuity, t_hold), stage_kwargs=stage_kwargs,
+        record_names=_record_names, record_times=_record_times, diverged=_diverged)
 
 
 def _record_times(steps: int, stride: int) -> list[int]:
@@ -619,7 +667,7 @@ def _record_names(record, signals) -> tuple[str, ...]:
 
 
 def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt, method, bound, discontinuity,
-               state0, bar, compiled: bool) -> dict:
+               state0, bar, compiled: bool, history: str = "linear_u") -> dict:
     """The fused loop: one pure step function, eager or compiled (many steps a call)."""
     dtype, device, batch = state0.dtype, state0.device, state0.shape[0]
     probe_signals = _final_point(system, queue, grid[0], state0, discontinuity)  # names and shapes only
@@ -627,8 +675,10 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
     shapes = {n: tuple(probe_signals[n].shape) for n in names}
     present = tuple(n for n in METRIC_SIGNALS if n in probe_signals)
     windows = MetricWindows(dt, float(transient), 0.75 * t_end, present)
+    quadrature = (quadrature_windows(float(transient), t_end, dt, steps, tuple(probe_signals))
+                  if history == "cubic_v" else None)
     cfg = StepConfig(method, float(bound), discontinuity, present, names, queue.capacity,
-                     lowrank=bool(LOWRANK_NETWORKS))
+                     lowrank=bool(LOWRANK_NETWORKS), quadrature=quadrature)
     step = _make_step(system, queue, cfg)
     t_start = grid[0]
     # feature-major (N, B), row-major strides even for B = 1 (.contiguous() would keep the (1, N) strides)
@@ -636,6 +686,8 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
     active = ~_diverged(state0, bound)
     t_div = torch.where(active, torch.full((batch,), math.nan, dtype=dtype, device=device), t_start.expand(batch))
     metrics = metric_state(batch, windows, dtype, device)
+    if quadrature is not None:
+        metrics.update(quadrature_state(batch, quadrature, dtype, device))
     samples, count = queue.samples.clone(), queue.count.clone()
     blocks: list[Tensor] = []  # recorded (rows, W, B) blocks, in time order
     path, k = "fused", 0
@@ -687,13 +739,20 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
     queue.count.copy_(count)
     state = state_fm.t().clone()
     # the last grid point t_K = T: evaluate and account (no push)
-    signals = _final_point(system, queue, grid[-1], state, discontinuity)
+    if quadrature is None:
+        signals = _final_point(system, queue, grid[-1], state, discontinuity)
+    else:
+        _, signals = system.evaluate(grid[-1], state, final_read(system, queue, grid[-1]),
+                                     **_hold_kwargs(system, discontinuity, grid[-1]))
     metrics = metric_update(metrics, {n: signals[n] for n in present}, torch.tensor(steps * dt, dtype=dtype),
                             active, windows)
     ks = _record_times(steps, stride)  # every stride-th grid point from the loop, and t_K
     series = _unpack_record(torch.cat(blocks + [_pack_record(signals, names)[None]], dim=0), shapes)
+    result = metric_result(metrics, windows, active, t_div)
+    if quadrature is not None:
+        result = quadrature_metrics(metrics, result, quadrature, metrics["n"], dt)
     return dict(state=state, t=grid[ks].clone(), series=series, active=active, t_div=t_div,
-                metrics=metric_result(metrics, windows, active, t_div), path=path)
+                metrics=result, path=path)
 
 
 def _is_toolchain_error(err: Exception) -> bool:

@@ -1,0 +1,303 @@
+"""The order-4 scheme of spec §7 ("An order-4 scheme", normative since 2026-12-18): ``history="cubic_v"``.
+
+Three changes to the earlier scheme (``history="linear_u"``), each removing a second-order term:
+
+1. the queue stores the designed control v at the grid points (the stage-1 value of each step) and a stage
+   at time t reads u(t - tau) = sat(vtilde(t - tau)), vtilde the 4-point cubic Lagrange interpolant
+   (:func:`~torch_adaptive.sim._history.read_history_v`); s = 0 is a known discontinuity (u_pre for s < 0);
+   v_k is a node for stages 2-4 of step k, never for its stage 1;
+2. (saturation crossings and event splits: not in this module yet, see ``simulate``);
+3. the integral metrics rms_z1, rms_z1_late, int_u2, int_abs_u and rms_obs_err_tr are quadrature states
+   integrated through the same Runge-Kutta stages, each switched on by step index at its window's start
+   (a grid point); they take no part in the divergence test.
+
+The quadrature states ride in the metric accumulator (keys :data:`QUADRATURE_KEYS`), so the fused step keeps
+the interface of ``_simulate._make_step``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torchdiffeq
+from torch import Tensor
+
+from ._history import DelayLine, read_history_v, step_side
+from ._metrics import OnlineMetrics
+from ._tableau import Tableau
+
+HISTORY_SCHEMES = ("linear_u", "cubic_v")
+# quadrature state -> (integrand signal, power, window): spec §9 via §7 item 3
+QUADRATURE = {
+    "quad_z1_tr": ("z1", 2, "transient"),  # int_{T_tr}^T z_1^2 dt
+    "quad_z1_late": ("z1", 2, "late"),  # int_{0.75 T}^T z_1^2 dt
+    "quad_u2": ("u", 2, "all"),  # int_0^T u^2 dt
+    "quad_abs_u": ("u", 1, "all"),  # int_0^T |u| dt (|u| kinks where u crosses 0: lower order there)
+    "quad_obs_tr": ("obs_err", 2, "transient"),  # int_{T_tr}^T (max_i |X_i - Xhat_i|)^2 dt (max: kinks)
+}
+QUADRATURE_KEYS = tuple(QUADRATURE)
+
+
+@dataclass(frozen=True)
+class QuadratureWindows:
+    """Step indices at which the windowed quadrature states switch on (spec §7 item 3).
+
+    Attributes:
+        transient_step: k_tr = T_tr / dt (whole), or steps + 1 for a transient beyond the horizon (empty: NaN).
+        late_step: k_late = 0.75 T / dt (whole).
+        keys: the quadrature states the system's signals allow.
+    """
+
+    transient_step: int
+    late_step: int
+    keys: tuple[str, ...]
+
+
+def quadrature_windows(transient: float, t_end: float, dt: float, steps: int,
+                       present: tuple[str, ...]) -> QuadratureWindows:
+    """Validate the windows (grid points, else an error naming dt) and pick the states ``present`` allows."""
+
+    def grid_index(x: float, what: str) -> int:
+        n = round(x / dt)
+        if abs(n * dt - x) > 1e-9 * max(1.0, abs(x)):
+            raise ValueError(
+                f"dt: {what} = {x:g} is not a grid point of dt = {dt:g} ({what}/dt = {x / dt:.6g}); the order-4 "
+                f"scheme's quadrature-state metrics switch on by step index (spec §7 item 3): choose a dt "
+                f"that divides {what}, or history='linear_u'")
+        return int(n)
+
+    keys = tuple(key for key, (signal, _, _) in QUADRATURE.items() if signal in present)
+    windows = {QUADRATURE[key][2] for key in keys}  # only the windows in use must be grid points
+    k_tr = steps + 1  # a transient beyond the horizon: an empty window (NaN)
+    if "transient" in windows and transient <= t_end * (1 + 1e-12):
+        k_tr = grid_index(transient, "transient (T_tr)")
+    k_late = grid_index(0.75 * t_end, "0.75 t_end") if "late" in windows else steps + 1
+    return QuadratureWindows(k_tr, k_late, keys)
+
+
+def quadrature_state(batch: int, windows: QuadratureWindows, dtype, device=None) -> dict[str, Tensor]:
+    """The quadrature states at t_0: zeros, (B,) each."""
+    return {key: torch.zeros(batch, dtype=dtype, device=device) for key in windows.keys}
+
+
+def integrands(signals: dict[str, Tensor], k: Tensor, windows: QuadratureWindows) -> list[Tensor]:
+    """The quadrature states' integrands at one stage of step k (0-d), in ``windows.keys`` order, (B,) each."""
+    on = {"all": None, "transient": k >= windows.transient_step, "late": k >= windows.late_step}
+    out = []
+    for key in windows.keys:
+        signal, power, window = QUADRATURE[key]
+        x = signals[signal]
+        value = x * x if power == 2 else x.abs()
+        if on[window] is not None:
+            value = torch.where(on[window], value, torch.zeros_like(value))
+        out.append(value)
+    return out
+
+
+def quadrature_metrics(metrics: dict[str, Tensor], grid_metrics: dict[str, Tensor], windows: QuadratureWindows,
+                       samples: Tensor, dt: float) -> dict[str, Tensor]:
+    """Replace the grid quadratures of ``grid_metrics`` by the quadrature states (spec §9 since 2026-12-18).
+
+    ``samples`` (B,): grid points seen while the plant was bounded (its last valid index + 1); a window's
+    length is (last - k_0) dt, NaN where empty.
+    """
+    out = dict(grid_metrics)
+    last = samples - 1
+    nan = torch.full_like(last, math.nan)
+
+    def rms(key: str, first: int) -> Tensor:
+        length = (last - first) * dt
+        return torch.where(length > 0, torch.sqrt(metrics[key] / torch.where(length > 0, length, 1.0)), nan)
+
+    if "quad_z1_tr" in metrics:
+        out["rms_z1"] = rms("quad_z1_tr", windows.transient_step)
+        out["rms_z1_late"] = rms("quad_z1_late", windows.late_step)
+    if "quad_u2" in metrics:
+        out["int_u2"] = metrics["quad_u2"].clone()
+        out["int_abs_u"] = metrics["quad_abs_u"].clone()
+    if "quad_obs_tr" in metrics:
+        out["rms_obs_err_tr"] = rms("quad_obs_tr", windows.transient_step)
+    return out
+
+
+class HistoryV:
+    """How a system meets the history of v: what it stores and how the read is saturated (spec §7 item 1).
+
+    A system with ``pushed_design_signal`` (v) and ``saturate_input`` (sat) stores v and saturates after the
+    read; any other delay system (e.g. :class:`~torch_adaptive.systems._dde.LinearDDE`) stores its
+    ``pushed_signal`` and reads the cubic interpolant as it is.
+    """
+
+    def __init__(self, system) -> None:
+        self.store = getattr(system, "pushed_design_signal", system.pushed_signal)
+        self.saturate = getattr(system, "saturate_input", None)
+
+
+def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: QuadratureWindows, evaluate,
+                     skip_monitor: bool, metric_update, diverged):
+    """The fused step of the order-4 scheme, same interface as ``_simulate._make_step``'s.
+
+    ``step(k, t_start, windows, state_fm, samples, count, active, t_div, metrics) -> (state_fm, samples, count,
+    active, t_div, metrics, signals)``; ``metrics`` also carries the quadrature states. ``evaluate(t, state_fm,
+    u_delayed, t_hold, stage)`` is the simulator's stage evaluation (feature-major state; ``stage=True`` skips the
+    recording-only signals, allowed where ``skip_monitor``: no quadrature state needs the observer error),
+    ``metric_update`` and ``diverged`` the simulator's grid metrics and divergence test.
+    """
+    history, rows, capacity = queue.history, queue._rows, cfg.capacity
+    rule = HistoryV(system)
+
+    def step(k: Tensor, t_start: Tensor, windows, state_fm: Tensor, samples: Tensor, count: Tensor,
+             active: Tensor, t_div: Tensor, metrics: dict[str, Tensor]):
+        dt = windows.dt
+        steps_done = k.to(state_fm.dtype)
+        t0 = t_start + steps_done * dt  # t_k = t_0 + k dt
+        t1 = t_start + (steps_done + 1) * dt
+        after_zero = step_side(t0, system.delay(t0), dt)  # (B,) the step's side of s = 0 (§7 item 1)
+
+        def read(t: Tensor, pending: Tensor | None) -> Tensor:  # u(t - tau(t)) = sat(vtilde(t - tau)), (B,)
+            return read_history_v(samples, count, history, rows, dt, t - system.delay(t), pending, after_zero,
+                                  rule.saturate)
+
+        d0, signals = evaluate(t0, state_fm, read(t0, None), t0, stage=False)  # v_k: no node for stage 1
+        pending = rule.store(signals)  # v_k, a node for stages 2..s, pushed after the step
+        grid_metrics = {key: value for key, value in metrics.items() if key not in QUADRATURE_KEYS}
+        grid_metrics = metric_update(grid_metrics, {n: signals[n] for n in cfg.present}, steps_done * dt, active,
+                                     windows)
+
+        def masked(x: Tensor) -> Tensor:
+            return torch.where(active, x, torch.zeros_like(x))
+
+        slopes = [torch.where(active[None, :], d0, torch.zeros_like(d0))]
+        rates = [[masked(g) for g in integrands(signals, k, quad)]]  # (B,) per quadrature state
+        dt_t = t1 - t0
+        for index in range(1, tableau.stages):
+            t_stage = t1 if tableau.c[index] == 1.0 else t0 + dt_t * tableau.c[index]
+            y_stage = tableau.stage_state(index, state_fm, dt_t, slopes)
+            d, stage_signals = evaluate(t_stage, y_stage, read(t_stage, pending), t0, stage=skip_monitor)
+            slopes.append(torch.where(active[None, :], d, torch.zeros_like(d)))
+            rates.append([masked(g) for g in integrands(stage_signals, k, quad)])
+        new_state = tableau.combine(state_fm, dt_t, slopes)
+        slot = torch.remainder(count, capacity).reshape(1)
+        samples = samples.index_copy(1, slot, pending[:, None])  # push v_k (spec §7 item 1)
+        newly = diverged(new_state.t(), cfg.bound) & active  # quadrature states take no part (§7 item 3)
+        new_state = torch.where(newly[None, :], state_fm, new_state)
+        t_div = torch.where(newly, t1.expand_as(t_div), t_div)
+        kept = active & ~newly
+        for i, key in enumerate(quad.keys):
+            increment = tableau.combine(0.0, dt_t, [r[i] for r in rates])  # dt sum_i b_i g_i
+            grid_metrics[key] = metrics[key] + torch.where(kept, increment, torch.zeros_like(increment))
+        return new_state, samples, count + 1, kept, t_div, grid_metrics, signals
+
+    return step
+
+
+def final_read(system, queue: DelayLine, t_last: Tensor) -> Tensor:
+    """u(t_K - tau) at the last grid point (nodes 0..K-1, as a stage 1)."""
+    rule = HistoryV(system)
+    after_zero = step_side(t_last, system.delay(t_last), queue.dt)
+    return read_history_v(queue.samples, queue.count, queue.history, queue._rows, queue.dt,
+                          t_last - system.delay(t_last), None, after_zero, rule.saturate)
+
+
+class _Order4Func(torch.nn.Module):
+    """The torchdiffeq right-hand side of the order-4 scheme: (B, N + Q), the quadrature states appended.
+
+    The push of v_k is deferred to the next ``callback_step`` so that stage 1 of step k (torchdiffeq's first
+    call after the callback) reads nodes 0..k-1 and stages 2..s read v_k too (spec §7 item 1).
+    """
+
+    def __init__(self, system, queue: DelayLine, size: int, quad: QuadratureWindows, kwargs_of, active: Tensor):
+        super().__init__()
+        self.system, self.queue, self.size, self.quad, self.kwargs_of = system, queue, size, quad, kwargs_of
+        self.rule = HistoryV(system)
+        self.active = active
+        self.pending: Tensor | None = None  # v_k of the current step
+        self.calls = 0  # evaluations since the last callback
+        self.step_index = torch.zeros((), dtype=torch.long)
+        self.t_hold: Tensor | None = None
+        self.after_zero: Tensor | None = None
+        self.on_step = None
+
+    def read(self, t: Tensor, pending: Tensor | None) -> Tensor:
+        q = self.queue
+        return read_history_v(q.samples, q.count, q.history, q._rows, q.dt, t - self.system.delay(t), pending,
+                              self.after_zero, self.rule.saturate)
+
+    def forward(self, t: Tensor, y: Tensor) -> Tensor:
+        pending = self.pending if self.calls > 0 else None
+        self.calls += 1
+        state = y[:, :self.size]
+        dstate, signals = self.system.evaluate(t, state, self.read(t, pending), **self.kwargs_of(self.t_hold))
+        rates = integrands(signals, self.step_index, self.quad)
+        d = torch.cat([dstate] + [r[:, None] for r in rates], dim=1)
+        return torch.where(self.active[:, None], d, torch.zeros_like(d))
+
+    def callback_step(self, t0: Tensor, y0: Tensor, dt: Tensor) -> None:
+        if self.pending is not None:
+            self.queue.push(self.pending)  # v_{k-1}
+        self.t_hold = t0
+        self.after_zero = step_side(t0, self.system.delay(t0), self.queue.dt)
+        self.calls = 0
+        self.on_step(t0, y0)
+
+
+def run_order4_torchdiffeq(system, queue: DelayLine, grid: Tensor, steps: int, stride: int, record, transient: float,
+                           t_end: float, dt: float, method: str, bound: float, state0: Tensor, bar, *, hold_kwargs,
+                           stage_kwargs: dict, record_names, record_times, diverged) -> dict:
+    """The torchdiffeq path of the order-4 scheme (shared grid: no event splits)."""
+    batch, dtype, size = state0.shape[0], state0.dtype, state0.shape[1]
+    metrics = OnlineMetrics(batch, dt, t_end, transient, dtype, state0.device)
+    active = ~diverged(state0, bound)
+    t_div = torch.where(active, torch.full((batch,), math.nan, dtype=dtype), grid[0].expand(batch))
+    _, probe = system.evaluate(grid[0], state0, queue.history.clone(), **hold_kwargs(grid[0]))
+    quad = quadrature_windows(transient, t_end, dt, steps, tuple(probe))
+    func = _Order4Func(system, queue, size, quad, lambda t_hold: dict(stage_kwargs, **hold_kwargs(t_hold)), active)
+    series: dict[str, list[Tensor]] = {}
+    names: list[tuple[str, ...]] = []
+    progress = {"k": 0, "last_good": None}
+
+    def observe(k: int, signals: dict[str, Tensor]) -> None:
+        if not names:
+            names.append(record_names(record, signals))
+        metrics.update(k * dt, signals, func.active)
+        if k % stride == 0 or k == steps:
+            for n in names[0]:
+                series.setdefault(n, []).append(signals[n].clone())
+
+    def on_step(t0: Tensor, y0: Tensor) -> None:
+        k = progress["k"]
+        newly = diverged(y0[:, :size], bound) & func.active
+        if bool(newly.any()):  # freeze at the last finite state, quadrature states included (in place)
+            y0[newly] = progress["last_good"][newly]
+            t_div[newly] = grid[k]
+            func.active = func.active & ~newly
+        progress["last_good"] = y0.clone()
+        func.step_index = torch.tensor(k)
+        _, signals = system.evaluate(t0, y0[:, :size], func.read(t0, None), **hold_kwargs(t0))
+        observe(k, signals)
+        func.pending = func.rule.store(signals)
+        progress["k"] = k + 1
+        if k % 200 == 0:
+            bar.advance(min(200, steps - k))
+
+    func.on_step = on_step
+    y0 = torch.cat([state0, state0.new_zeros(batch, len(quad.keys))], dim=1)
+    solution = torchdiffeq.odeint(func, y0, grid[[0, -1]], method=method,
+                                  options={"grid_constructor": lambda f, y, t: grid})
+    end = solution[-1].clone()
+    newly = diverged(end[:, :size], bound) & func.active
+    if bool(newly.any()):
+        end[newly] = progress["last_good"][newly]
+        t_div[newly] = grid[-1]
+        func.active = func.active & ~newly
+    queue.push(func.pending)  # v_{K-1}: the queue holds nodes 0..K-1
+    state = end[:, :size].clone()
+    _, signals = system.evaluate(grid[-1], state, final_read(system, queue, grid[-1]), **hold_kwargs(grid[-1]))
+    observe(steps, signals)
+    quad_values = {key: end[:, size + i].clone() for i, key in enumerate(quad.keys)}
+    ks = record_times(steps, stride)
+    result = quadrature_metrics(quad_values, metrics.result(func.active, t_div), quad, metrics.state["n"], dt)
+    return dict(state=state, t=grid[ks].clone(), series={n: torch.stack(v) for n, v in series.items()},
+                active=func.active, t_div=t_div, metrics=result)
