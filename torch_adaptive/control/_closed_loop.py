@@ -237,3 +237,7 @@ class ClosedLoop(nn.Module):
     def saturate_input(self, v: Tensor) -> Tensor:
         """sat(v) of the actuator (2), (B,): applied to the history of v after the read (spec §7 item 1)."""
         return self.controller.saturation(v)
+
+    def input_limits(self) -> tuple[Tensor, Tensor]:
+        """(u_min, u_max) of the actuator (2), (B,) each: the levels of the saturation events (spec §7 item 2)."""
+        return self.controller.saturation.u_min, self.controller.saturation.u_max

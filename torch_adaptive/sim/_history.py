@@ -148,23 +148,9 @@ def read_history_v(samples: Tensor, count: Tensor, history: Tensor, rows: Tensor
     stage of the step, True reads the interpolant at max(s, 0), saturated after the read by ``saturate``
     (v -> sat(v), (B,); None: a system without saturation).
     """
-    capacity = samples.shape[1]
-    newest = count if pending is not None else count - 1  # 0-d: index of the newest node
     position = torch.clamp(t_query / dt, min=0.0)  # (B,) s / dt, s >= 0 on the right side
-    j = torch.floor(position)
-    start = torch.minimum(torch.clamp(j - 1, min=0.0), torch.clamp(newest - 3, min=0).to(position.dtype))
-    nodes = torch.clamp(newest + 1, max=4)  # m, 0-d: the nodes t >= 0 a stencil may use
+    start, (f0, f1, f2, f3), nodes = history_stencil(samples, count, rows, torch.floor(position), pending)
     w = position - start  # position in the stencil, nodes at w = 0, 1, 2, 3
-    first = start.long()
-
-    def node(i: int) -> Tensor:  # v at grid index first + i, (B,)
-        index = first + i
-        stored = samples[rows, torch.remainder(index, capacity)]
-        if pending is not None:
-            stored = torch.where(index == count, pending, stored)
-        return torch.where(index <= newest, stored, torch.zeros_like(stored))  # unused beyond m
-
-    f0, f1, f2, f3 = node(0), node(1), node(2), node(3)
     # Newton's forward form on unit spacing, truncated to degree m - 1 (spec §7 item 1)
     d1 = torch.where(nodes > 1, f1 - f0, torch.zeros_like(f0))
     d2 = torch.where(nodes > 2, f2 - 2.0 * f1 + f0, torch.zeros_like(f0))
@@ -178,3 +164,26 @@ def read_history_v(samples: Tensor, count: Tensor, history: Tensor, rows: Tensor
 def step_side(t_start_of_step: Tensor, tau: Tensor, dt) -> Tensor:
     """(B,) bool: the step starting at t_k lies on the side s = t - tau(t) >= 0 of the history's jump (§7)."""
     return t_start_of_step - tau >= -SIDE_TOLERANCE * dt
+
+
+def history_stencil(samples: Tensor, count: Tensor, rows: Tensor, segment: Tensor, pending: Tensor | None):
+    """The nodes of the history cubic on [t_j, t_{j+1}], j = ``segment`` (B,) (spec §7 item 1).
+
+    Returns (start (B,) float, the four node values (B,) each, m the usable nodes (0-d)): nodes
+    start..start + m - 1, t_{j-1}..t_{j+2} shifted to the newest stored (``pending``: v at index ``count``)
+    and to t >= 0; values beyond m are 0 (unused).
+    """
+    capacity = samples.shape[1]
+    newest = count if pending is not None else count - 1  # 0-d: index of the newest node
+    start = torch.minimum(torch.clamp(segment - 1, min=0.0), torch.clamp(newest - 3, min=0).to(segment.dtype))
+    nodes = torch.clamp(newest + 1, max=4)  # m: the nodes t >= 0 a stencil may use
+    first = start.long()
+
+    def node(i: int) -> Tensor:  # v at grid index first + i, (B,)
+        index = first + i
+        stored = samples[rows, torch.remainder(index, capacity)]
+        if pending is not None:
+            stored = torch.where(index == count, pending, stored)
+        return torch.where(index <= newest, stored, torch.zeros_like(stored))
+
+    return start, (node(0), node(1), node(2), node(3)), nodes

@@ -24,7 +24,8 @@ import torch
 import torchdiffeq
 from torch import Tensor
 
-from ._history import DelayLine, read_history_v, step_side
+from ._events import cubic_roots, merge_events, newton_coefficients
+from ._history import DelayLine, history_stencil, read_history_v, step_side
 from ._metrics import OnlineMetrics
 from ._tableau import Tableau
 
@@ -136,17 +137,25 @@ class HistoryV:
 
 
 def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: QuadratureWindows, evaluate,
-                     skip_monitor: bool, metric_update, diverged):
+                     skip_monitor: bool, metric_update, diverged, events: bool = False):
     """The fused step of the order-4 scheme, same interface as ``_simulate._make_step``'s.
 
     ``step(k, t_start, windows, state_fm, samples, count, active, t_div, metrics) -> (state_fm, samples, count,
-    active, t_div, metrics, signals)``; ``metrics`` also carries the quadrature states. ``evaluate(t, state_fm,
+    active, t_div, metrics, signals)``; ``metrics`` also carries the quadrature states (and, with ``events``,
+    ``events_n``: a plant's event count, ``lockstep_rhs``: the batch's extra evaluations). ``evaluate(t, state_fm,
     u_delayed, t_hold, stage)`` is the simulator's stage evaluation (feature-major state; ``stage=True`` skips the
     recording-only signals, allowed where ``skip_monitor``: no quadrature state needs the observer error),
     ``metric_update`` and ``diverged`` the simulator's grid metrics and divergence test.
+
+    ``events`` (spec §7 item 2): after a trial step, each plant's events inside the step (t - tau(t) = 0,
+    crossings of u_min/u_max by v, from the cubic through the step's stage values, and by the delayed
+    argument, from the history cubic) are located; a step with events anywhere runs max_b m_b + 1 sub-steps,
+    each plant between its own event times, padded with sub-steps of zero length; plants without events keep
+    the trial step.
     """
     history, rows, capacity = queue.history, queue._rows, cfg.capacity
     rule = HistoryV(system)
+    limits = system.input_limits() if hasattr(system, "input_limits") else None
 
     def step(k: Tensor, t_start: Tensor, windows, state_fm: Tensor, samples: Tensor, count: Tensor,
              active: Tensor, t_div: Tensor, metrics: dict[str, Tensor]):
@@ -156,41 +165,107 @@ def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: Quad
         t1 = t_start + (steps_done + 1) * dt
         after_zero = step_side(t0, system.delay(t0), dt)  # (B,) the step's side of s = 0 (§7 item 1)
 
-        def read(t: Tensor, pending: Tensor | None) -> Tensor:  # u(t - tau(t)) = sat(vtilde(t - tau)), (B,)
-            return read_history_v(samples, count, history, rows, dt, t - system.delay(t), pending, after_zero,
+        def read(t: Tensor, pending: Tensor | None, side: Tensor) -> Tensor:  # u(t - tau) = sat(vtilde), (B,)
+            return read_history_v(samples, count, history, rows, dt, t - system.delay(t), pending, side,
                                   rule.saturate)
-
-        d0, signals = evaluate(t0, state_fm, read(t0, None), t0, stage=False)  # v_k: no node for stage 1
-        pending = rule.store(signals)  # v_k, a node for stages 2..s, pushed after the step
-        grid_metrics = {key: value for key, value in metrics.items() if key not in QUADRATURE_KEYS}
-        grid_metrics = metric_update(grid_metrics, {n: signals[n] for n in cfg.present}, steps_done * dt, active,
-                                     windows)
 
         def masked(x: Tensor) -> Tensor:
             return torch.where(active, x, torch.zeros_like(x))
 
-        slopes = [torch.where(active[None, :], d0, torch.zeros_like(d0))]
-        rates = [[masked(g) for g in integrands(signals, k, quad)]]  # (B,) per quadrature state
-        dt_t = t1 - t0
-        for index in range(1, tableau.stages):
-            t_stage = t1 if tableau.c[index] == 1.0 else t0 + dt_t * tableau.c[index]
-            y_stage = tableau.stage_state(index, state_fm, dt_t, slopes)
-            d, stage_signals = evaluate(t_stage, y_stage, read(t_stage, pending), t0, stage=skip_monitor)
-            slopes.append(torch.where(active[None, :], d, torch.zeros_like(d)))
-            rates.append([masked(g) for g in integrands(stage_signals, k, quad)])
-        new_state = tableau.combine(state_fm, dt_t, slopes)
+        def slope_of(d: Tensor) -> Tensor:
+            return torch.where(active[None, :], d, torch.zeros_like(d))
+
+        d0, signals = evaluate(t0, state_fm, read(t0, None, after_zero), t0, stage=False)  # v_k: no node here
+        pending = rule.store(signals)  # v_k, a node for stages 2..s, pushed after the step
+        grid_metrics = metric_update(metrics, {n: signals[n] for n in cfg.present}, steps_done * dt, active,
+                                     windows)
+
+        def substep(a: Tensor, b: Tensor, y0: Tensor, slope1: Tensor, rates1: list[Tensor], v1: Tensor,
+                    side: Tensor):
+            """One RK step from a to b (0-d or (B,)) whose first stage is given; every read on ``side``."""
+            h = b - a
+            slopes, rates, v_stages = [slope1], [rates1], [v1]
+            for index in range(1, tableau.stages):
+                t_stage = b if tableau.c[index] == 1.0 else a + h * tableau.c[index]
+                y_stage = tableau.stage_state(index, y0, h, slopes)
+                d, stage_signals = evaluate(t_stage, y_stage, read(t_stage, pending, side), t0, stage=skip_monitor)
+                slopes.append(slope_of(d))
+                rates.append([masked(g) for g in integrands(stage_signals, k, quad)])
+                v_stages.append(rule.store(stage_signals))
+            increments = [tableau.combine(0.0, h, [r[i] for r in rates]) for i in range(len(quad.keys))]
+            return tableau.combine(y0, h, slopes), increments, v_stages  # dt sum_i b_i g_i per quadrature state
+
+        slope1, rates1 = slope_of(d0), [masked(g) for g in integrands(signals, k, quad)]
+        new_state, increments, v_stages = substep(t0, t1, state_fm, slope1, rates1, pending, after_zero)
+        if events:
+            times = _events(system, samples, count, rows, dt, t0, t1, pending, v_stages, limits)
+            n_events = (~torch.isnan(times)).sum(dim=1)  # m_b
+            most = int(n_events.max())
+            grid_metrics["events_n"] = metrics["events_n"] + torch.where(active, n_events, 0).to(state_fm.dtype)
+            if most > 0:  # max_b m_b + 1 sub-steps, each plant between its own events, zero-length padding
+                ends = torch.where(torch.isnan(times[:, :most]), t1, times[:, :most])  # (B, M)
+                bounds = torch.cat([t0.expand(ends.shape[0], 1), ends, t1.expand(ends.shape[0], 1)], dim=1)
+                y, total = state_fm, [torch.zeros_like(x) for x in increments]
+                for i in range(most + 1):
+                    a, b = bounds[:, i], bounds[:, i + 1]
+                    side = step_side(a, system.delay(a), dt)
+                    if i == 0:
+                        first, first_rates, v_first = slope1, rates1, pending
+                    else:
+                        d, sub_signals = evaluate(a, y, read(a, pending, side), t0, stage=skip_monitor)
+                        first = slope_of(d)
+                        first_rates = [masked(g) for g in integrands(sub_signals, k, quad)]
+                        v_first = rule.store(sub_signals)
+                    y, parts, _ = substep(a, b, y, first, first_rates, v_first, side)
+                    total = [x + p for x, p in zip(total, parts)]
+                split = n_events > 0
+                new_state = torch.where(split[None, :], y, new_state)
+                increments = [torch.where(split, x, p) for x, p in zip(total, increments)]
+                extra = (most + 1) * tableau.stages - 1  # the sub-steps' evaluations beyond the trial's stage 1
+                grid_metrics["lockstep_rhs"] = metrics["lockstep_rhs"] + extra
         slot = torch.remainder(count, capacity).reshape(1)
         samples = samples.index_copy(1, slot, pending[:, None])  # push v_k (spec §7 item 1)
         newly = diverged(new_state.t(), cfg.bound) & active  # quadrature states take no part (§7 item 3)
         new_state = torch.where(newly[None, :], state_fm, new_state)
         t_div = torch.where(newly, t1.expand_as(t_div), t_div)
         kept = active & ~newly
-        for i, key in enumerate(quad.keys):
-            increment = tableau.combine(0.0, dt_t, [r[i] for r in rates])  # dt sum_i b_i g_i
+        for key, increment in zip(quad.keys, increments):
             grid_metrics[key] = metrics[key] + torch.where(kept, increment, torch.zeros_like(increment))
         return new_state, samples, count + 1, kept, t_div, grid_metrics, signals
 
     return step
+
+
+def _events(system, samples: Tensor, count: Tensor, rows: Tensor, dt, t0: Tensor, t1: Tensor, pending: Tensor,
+            v_stages: list[Tensor], limits) -> Tensor:
+    """(B, E) sorted event times inside (t_k, t_{k+1}) per plant, NaN-padded (spec §7 item 2)."""
+    tau0, tau1 = system.delay(t0), system.delay(t1)
+    s0, s1 = t0 - tau0, t1 - tau1  # (B,) the delayed argument at the step's ends
+    zero_at = tau0
+    for _ in range(3):  # t* = tau(t*), a contraction (taudot < 1); exact at once for a constant delay
+        zero_at = system.delay(zero_at)
+    candidates = [torch.where((s0 < 0) & (s1 > 0), zero_at, torch.full_like(s0, float("nan")))]
+    if limits is not None:
+        levels = [x.expand_as(s0) for x in limits]
+        # current crossings: the cubic through the step's stage values of v (3/8 rule: theta = 0, 1/3, 2/3, 1)
+        c = newton_coefficients(*v_stages, 4)
+        for level in levels:
+            candidates += [t0 + (w / 3.0) * (t1 - t0)
+                           for w in cubic_roots(c, torch.zeros_like(s0), torch.full_like(s0, 3.0), level)]
+        # delayed crossings: the history cubic (nodes up to v_k) over the step's delayed arguments
+        p0, p1 = torch.clamp(s0, min=0.0) / dt, s1 / dt
+        j0 = torch.floor(p0)
+        for segment in (j0, j0 + 1):
+            start, nodes_v, nodes = history_stencil(samples, count, rows, segment, pending)
+            lo = torch.maximum(p0, segment) - start
+            hi = torch.minimum(p1, segment + 1) - start
+            valid = (hi > lo) & (s1 > 0)
+            c = newton_coefficients(*nodes_v, nodes)
+            for level in levels:
+                for w in cubic_roots(c, lo, torch.where(valid, hi, lo), level):
+                    s = (start + w) * dt  # the delayed argument at the crossing; t from s(t) linear on the step
+                    candidates.append(t0 + (s - s0) / (s1 - s0) * (t1 - t0))
+    return merge_events(torch.stack(candidates, dim=1), t0, t1, dt)
 
 
 def final_read(system, queue: DelayLine, t_last: Tensor) -> Tensor:

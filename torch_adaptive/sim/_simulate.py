@@ -181,6 +181,7 @@ class StepConfig:
     capacity: int  # queue slots L
     lowrank: bool = False  # carry the system's lowrank_states() in low rank (LOWRANK_NETWORKS)
     quadrature: object = None  # history="cubic_v": its QuadratureWindows (the order-4 scheme, spec §7); None: linear_u
+    events: bool = False  # history="cubic_v": split steps at events, per plant (spec §7 item 2)
 
 
 @dataclass(frozen=True)
@@ -232,7 +233,7 @@ def _make_step(system, queue: DelayLine, cfg: StepConfig):
 
     if cfg.quadrature is not None:  # history="cubic_v": the order-4 scheme (spec §7), dense rows
         return make_order4_step(system, queue, cfg, TABLEAUX[cfg.method], cfg.quadrature, evaluate,
-                                "quad_obs_tr" not in cfg.quadrature.keys, metric_update, _diverged)
+                                "quad_obs_tr" not in cfg.quadrature.keys, metric_update, _diverged, events=cfg.events)
     lowrank = _lowrank_rows(system, cfg)
     if lowrank:
         return _make_lowrank_step(system, queue, cfg, lowrank)
@@ -504,7 +505,7 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
              record_every: float | str | None = "auto", record: tuple[str, ...] | None = None,
              transient: float = 0.0, divergence_bound: float = 1e6, progress: bool | None = None,
              commit: bool = True, discontinuity: str = "step_start", threads: int | None = 1,
-             workers: int | str = "auto", history: str = "linear_u") -> SimResult:
+             workers: int | str = "auto", history: str = "linear_u", events: bool = False) -> SimResult:
     """Integrate B delay systems on [t_0, t_0 + t_end] with a fixed step.
 
     Args:
@@ -537,6 +538,10 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
             saturation after the read, s = 0 a known discontinuity, the integral metrics as quadrature states;
             :mod:`torch_adaptive.sim._order4`; no event splits yet, paths "torchdiffeq" and "fused", a run from
             t_0 = 0, T_tr/dt and 0.75 T/dt whole).
+        events: ``history="cubic_v"``, path ``"fused"``, method ``"rk4"`` only: split each plant's step at its
+            events (t - tau(t) = 0, crossings of the saturation limits by v and by the delayed argument; spec
+            §7 item 2); the batch runs max_b m_b + 1 sub-steps where any plant has events (zero-length padding).
+            ``info["events_per_plant"]`` counts them, ``info["rhs_evaluations"]`` includes the sub-steps.
 
     Returns:
         A :class:`~torch_adaptive.sim._results.SimResult`.
@@ -562,7 +567,10 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
     t_start = float(system.clock) if isinstance(system, WarmStartable) else 0.0
     steps, grid = _grid(t_end, dt, dtype, device, t_start)
     if history == "cubic_v":
-        _check_order4_options(method, path, t_start, workers)
+        _check_order4_options(method, path, t_start, events)
+    elif events:
+        raise ValueError("events: event splits belong to history='cubic_v' (spec §7 item 2); history='linear_u' "
+                         "is the earlier scheme, kept as it was")
     if record_every is None:
         stride = steps
     elif record_every == "auto":
@@ -587,7 +595,8 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
 
         kwargs = dict(t_end=t_end, dt=dt, method=method, path=path, record_every=record_every, record=record,
                       transient=transient, divergence_bound=divergence_bound, commit=commit,
-                      discontinuity=discontinuity, threads=1 if threads is None else threads, history=history)
+                      discontinuity=discontinuity, threads=1 if threads is None else threads, history=history,
+                      events=events)
         return simulate_in_processes(system, workers, kwargs)
     if isinstance(system, WarmStartable):
         system.restore_input_history(queue)  # a warm start continues the delay history
@@ -605,8 +614,9 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         else:
             run = _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt, method,
                              divergence_bound, discontinuity, state0, bar, compiled=path == "compiled",
-                             history=history)
+                             history=history, events=events)
             path = run.pop("path")
+    extra = run.pop("extra", {})
     bar.close()
     wall = time.perf_counter() - started
     state = run["state"]
@@ -618,14 +628,24 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         t=run["t"], series=run["series"], metrics=run["metrics"], bounded=run["active"].clone(),
         t_div=run["t_div"], final_state=state,
         info=dict(dt=dt, t_end=t_end, steps=steps, method=method, path=path, wall_s=wall, batch=system.batch,
-                  dtype=str(dtype).replace("torch.", ""), discontinuity=discontinuity, history=history,
+                  dtype=str(dtype).replace("torch.", ""), discontinuity=discontinuity,
                   threads=torch.get_num_threads() if threads is None else threads,
-                  rhs_evaluations=steps * {"rk4": 4, "midpoint": 2, "euler": 1}[method]),
+                  rhs_evaluations=steps * {"rk4": 4, "midpoint": 2, "euler": 1}[method] + extra.get("extra_rhs", 0),
+                  **({} if history == "linear_u" else dict(history=history, events=events)),
+                  **{k: v for k, v in extra.items() if k != "extra_rhs"}),
     )
 
 
-def _check_order4_options(method: str, path: str, t_start: float, workers) -> None:
+def _check_order4_options(method: str, path: str, t_start: float, events) -> None:
     """What ``history="cubic_v"`` supports so far (an error naming the argument otherwise)."""
+    if not isinstance(events, bool):
+        raise ValueError(f"events: expected True or False, got {events!r}")
+    if events and path == "torchdiffeq":
+        raise ValueError("events: per-plant step splits need path='fused' (torchdiffeq's shared grid cannot split "
+                         "per plant); compare with torchdiffeq under events=False")
+    if events and method != "rk4":
+        raise ValueError(f"events: crossings are located from the 3/8 rule's stage values; expected method='rk4', "
+                         f"got {method!r}")
     if path == "compiled":
         raise ValueError("path: 'compiled' is not available with history='cubic_v' yet (the order-4 step is "
                          "eager only); use path='fused', 'torchdiffeq' or 'auto'")
@@ -667,7 +687,7 @@ def _record_names(record, signals) -> tuple[str, ...]:
 
 
 def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt, method, bound, discontinuity,
-               state0, bar, compiled: bool, history: str = "linear_u") -> dict:
+               state0, bar, compiled: bool, history: str = "linear_u", events: bool = False) -> dict:
     """The fused loop: one pure step function, eager or compiled (many steps a call)."""
     dtype, device, batch = state0.dtype, state0.device, state0.shape[0]
     probe_signals = _final_point(system, queue, grid[0], state0, discontinuity)  # names and shapes only
@@ -678,7 +698,7 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
     quadrature = (quadrature_windows(float(transient), t_end, dt, steps, tuple(probe_signals))
                   if history == "cubic_v" else None)
     cfg = StepConfig(method, float(bound), discontinuity, present, names, queue.capacity,
-                     lowrank=bool(LOWRANK_NETWORKS), quadrature=quadrature)
+                     lowrank=bool(LOWRANK_NETWORKS), quadrature=quadrature, events=events)
     step = _make_step(system, queue, cfg)
     t_start = grid[0]
     # feature-major (N, B), row-major strides even for B = 1 (.contiguous() would keep the (1, N) strides)
@@ -688,6 +708,9 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
     metrics = metric_state(batch, windows, dtype, device)
     if quadrature is not None:
         metrics.update(quadrature_state(batch, quadrature, dtype, device))
+    if events:  # per plant: events split at; the batch: evaluations beyond steps x stages (lockstep)
+        metrics.update(events_n=torch.zeros(batch, dtype=dtype, device=device),
+                       lockstep_rhs=torch.zeros(batch, dtype=dtype, device=device))
     samples, count = queue.samples.clone(), queue.count.clone()
     blocks: list[Tensor] = []  # recorded (rows, W, B) blocks, in time order
     path, k = "fused", 0
@@ -751,8 +774,11 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
     result = metric_result(metrics, windows, active, t_div)
     if quadrature is not None:
         result = quadrature_metrics(metrics, result, quadrature, metrics["n"], dt)
+    extra = {}
+    if events:
+        extra = dict(events_per_plant=metrics["events_n"].clone(), extra_rhs=int(metrics["lockstep_rhs"][0]))
     return dict(state=state, t=grid[ks].clone(), series=series, active=active, t_div=t_div,
-                metrics=result, path=path)
+                metrics=result, path=path, extra=extra)
 
 
 def _is_toolchain_error(err: Exception) -> bool:
