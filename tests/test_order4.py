@@ -48,6 +48,15 @@ def _reference():
     return module
 
 
+def _literal_events(R) -> dict:
+    """The reference's options for the library's reading of spec §7 item 2: t* of a crossing of v from the
+    cubic through the step's stage values, and u = sat(stage v) on every stage (no branch kept)."""
+    options = {"crossing": "stages"}
+    if "keep_branch" in inspect.signature(R.simulate_reference).parameters:
+        options["keep_branch"] = False
+    return options
+
+
 # ------------------------------------------------------------------------------------------ building blocks
 @pytest.mark.parametrize("tableau", [RK38, CLASSICAL_RK4])
 def test_tableaux_have_the_rk4_stability_polynomial(tableau):
@@ -243,12 +252,12 @@ def test_quadrature_states_against_closed_forms():
 def test_example2_matches_the_reference_with_and_without_events():
     """Example 2, T = 1.44 min, dt = 0.045 (tau = 4 dt): y and the quadrature-state metrics of the fused and
     torchdiffeq paths (events off) and of the fused path with events (two crossings of u_min = 0, the
-    stage-cubic rule ``crossing="stages"``) equal the reference to 1e-12."""
+    stage-cubic rule ``crossing="stages"``, sat of the stage v on every stage) equal the reference to 1e-12."""
     R = _reference()
     T, T_tr, dt = 1.44, 0.72, 0.045
     for events, paths in ((False, ("fused", "torchdiffeq")), (True, ("fused",))):
         ref = R.simulate_reference("example2", "proposed", T=T, dt=dt, history="cubic_v", events=events,
-                                   transient=T_tr, crossing="stages")
+                                   transient=T_tr, **_literal_events(R))
         assert (len(ref["events"]) == 2) == events
         for path in paths:
             r = simulate(build_example("example2"), T, dt, path=path, history="cubic_v", events=events,
@@ -269,7 +278,7 @@ def test_batch_with_events_is_the_reference_plant_by_plant():
                  history="cubic_v", events=True, transient=T_tr, record_every=dt, record=("y",))
     for b, tau in enumerate(taus):
         ref = R.simulate_reference("example2", "proposed", T=T, dt=dt, history="cubic_v", events=True,
-                                   transient=T_tr, crossing="stages", overrides={"tau": tau})
+                                   transient=T_tr, overrides={"tau": tau}, **_literal_events(R))
         assert float(r.info["events_per_plant"][b]) == len(ref["events"])
         assert np.abs(r.series["y"][:, b].numpy() - ref["y"]).max() < 1e-12
         for key in QUAD_KEYS:
