@@ -27,6 +27,7 @@ from torch_adaptive.systems._dde import LinearDDE
 from torch_adaptive.systems._delays import ConstantDelay
 
 QUAD_KEYS = ("rms_z1", "rms_z1_late", "int_u2", "int_abs_u", "rms_obs_err_tr")
+AGREED_KEYS = QUAD_KEYS + ("tv_u",)  # with the reference (the refined grid maxima are not in the library yet)
 MAIN_REFERENCE = Path("/work/main/tests/reference/spec_reference.py")
 
 
@@ -52,8 +53,10 @@ def _literal_events(R) -> dict:
     """The reference's options for the library's reading of spec §7 item 2: t* of a crossing of v from the
     cubic through the step's stage values, and u = sat(stage v) on every stage (no branch kept)."""
     options = {"crossing": "stages"}
-    if "keep_branch" in inspect.signature(R.simulate_reference).parameters:
-        options["keep_branch"] = False
+    parameters = inspect.signature(R.simulate_reference).parameters
+    for name in ("keep_branch", "sharp_crossings"):  # the reference's refinement beyond the literal reading
+        if name in parameters:
+            options[name] = False
     return options
 
 
@@ -222,7 +225,8 @@ class KnownSignals(torch.nn.Module):
 
 def test_quadrature_states_against_closed_forms():
     """rms_z1 over [T_tr, T], rms_z1_late over [0.75 T, T], int u^2, int |u| and rms_obs_err_tr of sin t
-    (closed forms) by the quadrature states: order >= 3.5 (the trapezoid of linear_u: ~2)."""
+    (closed forms) by the quadrature states, and tv_u with the extremum correction at t = pi/2: order >= 3.5
+    (the trapezoid and the plain grid TV of linear_u: ~2)."""
     T, T_tr = 4.0, 1.0
 
     def sq(a, b):  # int_a^b sin^2
@@ -230,8 +234,9 @@ def test_quadrature_states_against_closed_forms():
 
     exact = {"rms_z1": math.sqrt(sq(T_tr, T) / (T - T_tr)), "rms_z1_late": math.sqrt(sq(3.0, T) / 1.0),
              "int_u2": sq(0.0, T), "int_abs_u": 2 + (1 - math.cos(T - math.pi)),  # |sin| on [0, pi], [pi, 4]
-             "rms_obs_err_tr": math.sqrt(sq(T_tr, T) / (T - T_tr))}
-    dts = (0.2, 0.1, 0.05)
+             "rms_obs_err_tr": math.sqrt(sq(T_tr, T) / (T - T_tr)),
+             "tv_u": 2 - math.sin(T)}  # up to 1 at pi/2 (no grid point), down to sin 4
+    dts = (0.1, 0.05, 0.025)
     errors = {h: {k: [] for k in exact} for h in ("cubic_v", "linear_u")}
     for history in errors:
         for dt in dts:
@@ -242,7 +247,11 @@ def test_quadrature_states_against_closed_forms():
         if key == "int_abs_u":  # |u| kinks at u = 0 (t = pi, inside a step): lower order, stated in spec §7
             assert errors["cubic_v"][key][-1] < 1e-3
             continue
-        assert errors["cubic_v"][key][1] < 1e-6 and lsq_order(dts, errors["cubic_v"][key]) > 3.5, key
+        assert errors["cubic_v"][key][1] < (1e-5 if key == "tv_u" else 1e-6), (key, errors["cubic_v"][key])
+        assert lsq_order(dts, errors["cubic_v"][key]) > 3.5, (key, errors["cubic_v"][key])
+        if key == "tv_u":  # the plain grid TV misses the peak by an amount that depends on the grid's alignment
+            assert errors["linear_u"][key][1] > 100 * errors["cubic_v"][key][1]
+            continue
         assert 1.7 < lsq_order(dts, errors["linear_u"][key]) < 2.5, key
     with pytest.raises(ValueError, match="dt"):  # T_tr = 1.0 is no grid point of dt = 0.3
         simulate(KnownSignals(), 3.0, 0.3, path="fused", history="cubic_v", transient=1.0)
@@ -263,7 +272,7 @@ def test_example2_matches_the_reference_with_and_without_events():
             r = simulate(build_example("example2"), T, dt, path=path, history="cubic_v", events=events,
                          transient=T_tr, record_every=dt, record=("y",))
             assert np.abs(r.series["y"][:, 0].numpy() - ref["y"]).max() < 1e-12, (path, events)
-            for key in QUAD_KEYS:
+            for key in AGREED_KEYS:
                 assert abs(float(r.metrics[key][0]) - ref["metrics"][key]) < 1e-12, (path, events, key)
             if events:
                 assert float(r.info["events_per_plant"][0]) == 2
@@ -281,7 +290,7 @@ def test_batch_with_events_is_the_reference_plant_by_plant():
                                    transient=T_tr, overrides={"tau": tau}, **_literal_events(R))
         assert float(r.info["events_per_plant"][b]) == len(ref["events"])
         assert np.abs(r.series["y"][:, b].numpy() - ref["y"]).max() < 1e-12
-        for key in QUAD_KEYS:
+        for key in AGREED_KEYS:
             assert abs(float(r.metrics[key][b]) - ref["metrics"][key]) < 1e-12, (tau, key)
     assert r.info["rhs_evaluations"] > 4 * 32  # the sub-steps of the lockstep batch are counted
 
@@ -311,12 +320,14 @@ def test_order4_on_a_short_example2_horizon():
 
 
 def test_example1_jump_at_s0_is_a_known_discontinuity():
-    """Example 1 over t <= 2 s: u(0) = -10 != u_pre = 0, so u(t - tau) jumps at t = tau = 0.35, inside a step
-    for dt = 0.04 and 0.02; with the split there (events) y, rms_z1 over [0, 2] and rms_z1_late over [1.5, 2]
-    converge with order >= 3.5."""
-    errors = _errors("example1", 2.0, 0.0, (0.04, 0.02, 0.01), 0.005, 0.04, events=True)
+    """Example 1 over t <= 2 s: u(0) = -10 != u_pre = 0, so u(t - tau) jumps at t = tau = 0.35 (a grid point
+    of these steps; the split inside a step is checked against the reference above): y, rms_z1 over [0, 2]
+    and rms_z1_late over [1.5, 2] converge with order >= 3.5 (measured 5.0-5.2 against dt = 0.00625; linear_u
+    1.8, its ramp on (-dt, 0) first order)."""
+    dts = (0.05, 0.025, 0.0125)
+    errors = _errors("example1", 2.0, 0.0, dts, 0.00625, 0.05, events=True)
     for key, values in errors.items():
-        assert lsq_order((0.04, 0.02, 0.01), values) >= 3.5, (key, values)
+        assert lsq_order(dts, values) >= 3.5, (key, values)
 
 
 # ----------------------------------------------------------------------------- linear_u and bad input

@@ -24,7 +24,7 @@ import torch
 import torchdiffeq
 from torch import Tensor
 
-from ._events import cubic_roots, merge_events, newton_coefficients
+from ._events import _stationary_points, cubic, cubic_roots, merge_events, newton_coefficients
 from ._history import DelayLine, history_stencil, read_history_v, step_side
 from ._metrics import OnlineMetrics
 from ._tableau import Tableau
@@ -123,6 +123,63 @@ def quadrature_metrics(metrics: dict[str, Tensor], grid_metrics: dict[str, Tenso
     return out
 
 
+TV_KEYS = ("tv_lag1", "tv_lag2", "tv_lag3", "tv_correction")  # u_{k-1}, u_{k-2}, u_{k-3}; the summed correction
+
+
+def tv_state(batch: int, dtype, device=None) -> dict[str, Tensor]:
+    """The lag buffer of u and the running extremum correction of tv_u (spec §7 item 3), (B,) each."""
+    return {key: torch.zeros(batch, dtype=dtype, device=device) for key in TV_KEYS}
+
+
+def tv_extremum_correction(samples: Tensor, count: Tensor, rows: Tensor, pending: Tensor, u_before: Tensor,
+                           u_centre: Tensor, u_after: Tensor, centre: Tensor, limits) -> Tensor:
+    """The change of tv_u at centre c (0-d grid index) when u_c is a strict discrete extremum (spec §7 item 3).
+
+    u* = the extremum of sat(vtilde) on [t_{c-1}, t_{c+1}], vtilde the history cubics of the two segments
+    (nodes up to ``pending`` = v at index ``count``, which must be >= c + 1); |u_c - u_{c-1}| + |u_{c+1} - u_c|
+    is replaced by |u* - u_{c-1}| + |u_{c+1} - u*|. A plateau at a limit (d1 d2 = 0) is no extremum; a segment
+    whose stencil has fewer than 4 nodes is not refined. Returns (B,), 0 where no correction applies.
+    """
+    d1, d2 = u_centre - u_before, u_after - u_centre
+    strict = d1 * d2 < 0
+    direction = torch.where(d1 > 0, 1.0, -1.0).to(u_centre.dtype)  # +1: a maximum
+    best = None
+    for first in (centre - 1, centre):  # the segments [t_{c-1}, t_c] and [t_c, t_{c+1}]
+        segment = first.to(u_centre.dtype).expand_as(u_centre)
+        start, values, nodes = history_stencil(samples, count, rows, segment, pending)
+        c = newton_coefficients(*values, nodes)
+        lo = segment - start
+        hi = lo + 1.0
+        r1, r2 = _stationary_points(c, lo, hi)
+        candidates = [cubic(c, lo), cubic(c, hi), cubic(c, r1), cubic(c, r2)]
+        scores = torch.stack([direction * x for x in candidates])  # NaN where no stationary point
+        piece = torch.nan_to_num(scores, nan=-torch.inf).amax(dim=0)
+        piece = torch.where(nodes >= 4, piece, torch.full_like(piece, -torch.inf))
+        best = piece if best is None else torch.maximum(best, piece)
+    usable = strict & torch.isfinite(best)
+    v_star = direction * best
+    u_star = v_star if limits is None else torch.minimum(torch.maximum(v_star, limits[0]), limits[1])  # (2)
+    change = (u_star - u_before).abs() + (u_after - u_star).abs() - d1.abs() - d2.abs()
+    return torch.where(usable & (centre >= 1), change, torch.zeros_like(change))
+
+
+def finish_tv(metrics: dict[str, Tensor], tv_u: Tensor, queue_samples: Tensor, count: Tensor, rows: Tensor,
+              v_last: Tensor, u_last: Tensor, active: Tensor, limits) -> Tensor:
+    """tv_u with every extremum correction: the summed ones and the last two centres K - 2, K - 1 (the queue holds
+    v_0..v_{K-1}, ``v_last``/``u_last`` are v_K, u_K of the last grid point)."""
+    last = count  # K
+    change = tv_extremum_correction(queue_samples, count, rows, v_last, metrics["tv_lag3"], metrics["tv_lag2"],
+                                    metrics["tv_lag1"], last - 2, limits)
+    change = change + tv_extremum_correction(queue_samples, count, rows, v_last, metrics["tv_lag2"],
+                                             metrics["tv_lag1"], u_last, last - 1, limits)
+    return tv_u + metrics["tv_correction"] + torch.where(active, change, torch.zeros_like(change))
+
+
+def tv_limits(system):
+    """(u_min, u_max) of the system's actuator, or None (no saturation)."""
+    return system.input_limits() if hasattr(system, "input_limits") else None
+
+
 class HistoryV:
     """How a system meets the history of v: what it stores and how the read is saturated (spec §7 item 1).
 
@@ -179,6 +236,13 @@ def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: Quad
         pending = rule.store(signals)  # v_k, a node for stages 2..s, pushed after the step
         grid_metrics = metric_update(metrics, {n: signals[n] for n in cfg.present}, steps_done * dt, active,
                                      windows)
+        if "tv_correction" in metrics:  # centre k - 2 (its two segments need v up to v_k)
+            u = signals["u"]
+            change = tv_extremum_correction(samples, count, rows, pending, metrics["tv_lag3"], metrics["tv_lag2"],
+                                            metrics["tv_lag1"], k - 2, limits)
+            grid_metrics["tv_correction"] = metrics["tv_correction"] + torch.where(active, change, 0.0)
+            grid_metrics["tv_lag3"], grid_metrics["tv_lag2"] = metrics["tv_lag2"], metrics["tv_lag1"]
+            grid_metrics["tv_lag1"] = torch.where(active, u, metrics["tv_lag1"])
 
         def substep(a: Tensor, b: Tensor, y0: Tensor, slope1: Tensor, rates1: list[Tensor], v1: Tensor,
                     side: Tensor):
@@ -332,6 +396,8 @@ def run_order4_torchdiffeq(system, queue: DelayLine, grid: Tensor, steps: int, s
     series: dict[str, list[Tensor]] = {}
     names: list[tuple[str, ...]] = []
     progress = {"k": 0, "last_good": None}
+    tv = tv_state(batch, dtype, state0.device) if "u" in probe else None
+    limits = tv_limits(system)
 
     def observe(k: int, signals: dict[str, Tensor]) -> None:
         if not names:
@@ -353,6 +419,12 @@ def run_order4_torchdiffeq(system, queue: DelayLine, grid: Tensor, steps: int, s
         _, signals = system.evaluate(t0, y0[:, :size], func.read(t0, None), **hold_kwargs(t0))
         observe(k, signals)
         func.pending = func.rule.store(signals)
+        if tv is not None:  # tv_u's extremum correction at centre k - 2 (spec §7 item 3)
+            change = tv_extremum_correction(queue.samples, queue.count, queue._rows, func.pending, tv["tv_lag3"],
+                                            tv["tv_lag2"], tv["tv_lag1"], torch.tensor(k - 2), limits)
+            tv["tv_correction"] = tv["tv_correction"] + torch.where(func.active, change, 0.0)
+            tv["tv_lag3"], tv["tv_lag2"] = tv["tv_lag2"], tv["tv_lag1"]
+            tv["tv_lag1"] = torch.where(func.active, signals["u"], tv["tv_lag1"])
         progress["k"] = k + 1
         if k % 200 == 0:
             bar.advance(min(200, steps - k))
@@ -374,5 +446,8 @@ def run_order4_torchdiffeq(system, queue: DelayLine, grid: Tensor, steps: int, s
     quad_values = {key: end[:, size + i].clone() for i, key in enumerate(quad.keys)}
     ks = record_times(steps, stride)
     result = quadrature_metrics(quad_values, metrics.result(func.active, t_div), quad, metrics.state["n"], dt)
+    if tv is not None:
+        result["tv_u"] = finish_tv(tv, result["tv_u"], queue.samples, queue.count, queue._rows,
+                                   func.rule.store(signals), signals["u"], func.active, limits)
     return dict(state=state, t=grid[ks].clone(), series={n: torch.stack(v) for n, v in series.items()},
                 active=func.active, t_div=t_div, metrics=result)

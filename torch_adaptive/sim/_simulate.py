@@ -52,12 +52,16 @@ from ._history import DelayLine, check_delay_on_grid, read_queue
 from ._metrics import METRIC_SIGNALS, MetricWindows, OnlineMetrics, metric_result, metric_state, metric_update
 from ._order4 import (
     HISTORY_SCHEMES,
+    HistoryV,
     final_read,
+    finish_tv,
     make_order4_step,
     quadrature_metrics,
     quadrature_state,
     quadrature_windows,
     run_order4_torchdiffeq,
+    tv_limits,
+    tv_state,
 )
 from ._results import SimResult
 from ._tableau import TABLEAUX
@@ -708,6 +712,8 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
     metrics = metric_state(batch, windows, dtype, device)
     if quadrature is not None:
         metrics.update(quadrature_state(batch, quadrature, dtype, device))
+        if "u" in present:  # tv_u's extremum correction (spec §7 item 3)
+            metrics.update(tv_state(batch, dtype, device))
     if events:  # per plant: events split at; the batch: evaluations beyond steps x stages (lockstep)
         metrics.update(events_n=torch.zeros(batch, dtype=dtype, device=device),
                        lockstep_rhs=torch.zeros(batch, dtype=dtype, device=device))
@@ -774,6 +780,9 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
     result = metric_result(metrics, windows, active, t_div)
     if quadrature is not None:
         result = quadrature_metrics(metrics, result, quadrature, metrics["n"], dt)
+        if "tv_correction" in metrics:
+            result["tv_u"] = finish_tv(metrics, result["tv_u"], queue.samples, queue.count, queue._rows,
+                                       HistoryV(system).store(signals), signals["u"], active, tv_limits(system))
     extra = {}
     if events:
         extra = dict(events_per_plant=metrics["events_n"].clone(), extra_rhs=int(metrics["lockstep_rhs"][0]))
