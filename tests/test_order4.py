@@ -342,6 +342,18 @@ def test_linear_u_is_the_default_and_unchanged():
         assert torch.equal(a.metrics[key], b.metrics[key]) or bool(torch.isnan(a.metrics[key]).all()), key
 
 
+def test_a_committed_cubic_v_run_leaves_a_u_history_and_refuses_a_warm_start():
+    """After a committed cubic_v run the stored input history is u_k = sat(v_k) at the grid points (what a
+    linear_u continuation reads); a second cubic_v call from t_0 > 0 is refused (s = 0 is its known jump)."""
+    loop = build_example("example2")
+    r = simulate(loop, 0.24, 0.02, path="fused", history="cubic_v", record_every=0.02, record=("u", "v"))
+    stored = loop.input_history[0, :10]
+    assert torch.equal(stored, r.series["u"][:10, 0])
+    assert bool((r.series["u"] != r.series["v"]).any())  # the run saturated (v(0) = -17.8 < u_min = 0)
+    with pytest.raises(ValueError, match="history"):
+        simulate(loop, 0.24, 0.02, path="fused", history="cubic_v")
+
+
 @pytest.mark.parametrize("options, match", [
     (dict(history="cubic"), "history"),
     (dict(events=True), "events"),  # linear_u

@@ -627,6 +627,9 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
     if commit:
         system.commit(state)
         if isinstance(system, WarmStartable):
+            saturate = HistoryV(system).saturate
+            if history == "cubic_v" and saturate is not None:  # the stored v as u_k = sat(v_k), the linear_u queue
+                queue.samples.copy_(saturate(queue.samples.t()).t())
             system.store_input_history(queue, t_start + steps * dt)
     return SimResult(
         t=run["t"], series=run["series"], metrics=run["metrics"], bounded=run["active"].clone(),
