@@ -6,10 +6,14 @@ Three changes to the earlier scheme (``history="linear_u"``), each removing a se
    at time t reads u(t - tau) = sat(vtilde(t - tau)), vtilde the 4-point cubic Lagrange interpolant
    (:func:`~torch_adaptive.sim._history.read_history_v`); s = 0 is a known discontinuity (u_pre for s < 0);
    v_k is a node for stages 2-4 of step k, never for its stage 1;
-2. (saturation crossings and event splits: not in this module yet, see ``simulate``);
+2. with ``events=True`` (fused path), each plant's step is split at its events: t - tau(t) = 0 and the
+   crossings of u_min/u_max by v (the cubic through the step's stage values) and by the delayed argument (the
+   history cubic), :mod:`torch_adaptive.sim._events`; the batch runs max_b m_b + 1 sub-steps, zero-length
+   padded. The literal reading of spec §7 item 2: u = sat(stage v) on every stage of a sub-step;
 3. the integral metrics rms_z1, rms_z1_late, int_u2, int_abs_u and rms_obs_err_tr are quadrature states
    integrated through the same Runge-Kutta stages, each switched on by step index at its window's start
-   (a grid point); they take no part in the divergence test.
+   (a grid point); they take no part in the divergence test. tv_u takes the extremum correction. The grid
+   maxima (max_z1, peak_zeta, peak_v, peak_lam, peak_obs_err) are NOT refined yet: they stay second order.
 
 The quadrature states ride in the metric accumulator (keys :data:`QUADRATURE_KEYS`), so the fused step keeps
 the interface of ``_simulate._make_step``.

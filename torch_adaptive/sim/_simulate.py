@@ -539,9 +539,9 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
             machine with two or more cores for compiled runs of >= 128 plants expected to take >= 30 s, else 1.
         history: ``"linear_u"`` (default: the earlier scheme of spec §7, u stored, linear interpolation, grid
             trapezoid metrics) or ``"cubic_v"`` (spec §7 "An order-4 scheme": v stored, cubic interpolation,
-            saturation after the read, s = 0 a known discontinuity, the integral metrics as quadrature states;
-            :mod:`torch_adaptive.sim._order4`; no event splits yet, paths "torchdiffeq" and "fused", a run from
-            t_0 = 0, T_tr/dt and 0.75 T/dt whole).
+            saturation after the read, s = 0 a known discontinuity, the integral metrics as quadrature states,
+            tv_u extremum-corrected; :mod:`torch_adaptive.sim._order4`; paths "torchdiffeq" and "fused" (not
+            "compiled" yet), a run from t_0 = 0, T_tr/dt and 0.75 T/dt whole; grid maxima not refined yet).
         events: ``history="cubic_v"``, path ``"fused"``, method ``"rk4"`` only: split each plant's step at its
             events (t - tau(t) = 0, crossings of the saturation limits by v and by the delayed argument; spec
             §7 item 2); the batch runs max_b m_b + 1 sub-steps where any plant has events (zero-length padding).
