@@ -1,0 +1,457 @@
+"""The order-4 scheme of spec §7 ("An order-4 scheme", normative since 2026-12-18): ``history="cubic_v"``.
+
+Three changes to the earlier scheme (``history="linear_u"``), each removing a second-order term:
+
+1. the queue stores the designed control v at the grid points (the stage-1 value of each step) and a stage
+   at time t reads u(t - tau) = sat(vtilde(t - tau)), vtilde the 4-point cubic Lagrange interpolant
+   (:func:`~torch_adaptive.sim._history.read_history_v`); s = 0 is a known discontinuity (u_pre for s < 0);
+   v_k is a node for stages 2-4 of step k, never for its stage 1;
+2. with ``events=True`` (fused path), each plant's step is split at its events: t - tau(t) = 0 and the
+   crossings of u_min/u_max by v (the cubic through the step's stage values) and by the delayed argument (the
+   history cubic), :mod:`torch_adaptive.sim._events`; the batch runs max_b m_b + 1 sub-steps, zero-length
+   padded. The literal reading of spec §7 item 2: u = sat(stage v) on every stage of a sub-step;
+3. the integral metrics rms_z1, rms_z1_late, int_u2, int_abs_u and rms_obs_err_tr are quadrature states
+   integrated through the same Runge-Kutta stages, each switched on by step index at its window's start
+   (a grid point); they take no part in the divergence test. tv_u takes the extremum correction. The grid
+   maxima (max_z1, peak_zeta, peak_v, peak_lam, peak_obs_err) are NOT refined yet: they stay second order.
+
+The quadrature states ride in the metric accumulator (keys :data:`QUADRATURE_KEYS`), so the fused step keeps
+the interface of ``_simulate._make_step``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torchdiffeq
+from torch import Tensor
+
+from ._events import _stationary_points, cubic, cubic_roots, merge_events, newton_coefficients
+from ._history import DelayLine, history_stencil, read_history_v, step_side
+from ._metrics import OnlineMetrics
+from ._tableau import Tableau
+
+HISTORY_SCHEMES = ("linear_u", "cubic_v")
+# quadrature state -> (integrand signal, power, window): spec §9 via §7 item 3
+QUADRATURE = {
+    "quad_z1_tr": ("z1", 2, "transient"),  # int_{T_tr}^T z_1^2 dt
+    "quad_z1_late": ("z1", 2, "late"),  # int_{0.75 T}^T z_1^2 dt
+    "quad_u2": ("u", 2, "all"),  # int_0^T u^2 dt
+    "quad_abs_u": ("u", 1, "all"),  # int_0^T |u| dt (|u| kinks where u crosses 0: lower order there)
+    "quad_obs_tr": ("obs_err", 2, "transient"),  # int_{T_tr}^T (max_i |X_i - Xhat_i|)^2 dt (max: kinks)
+}
+QUADRATURE_KEYS = tuple(QUADRATURE)
+
+
+@dataclass(frozen=True)
+class QuadratureWindows:
+    """Step indices at which the windowed quadrature states switch on (spec §7 item 3).
+
+    Attributes:
+        transient_step: k_tr = T_tr / dt (whole), or steps + 1 for a transient beyond the horizon (empty: NaN).
+        late_step: k_late = 0.75 T / dt (whole).
+        keys: the quadrature states the system's signals allow.
+    """
+
+    transient_step: int
+    late_step: int
+    keys: tuple[str, ...]
+
+
+def quadrature_windows(transient: float, t_end: float, dt: float, steps: int,
+                       present: tuple[str, ...]) -> QuadratureWindows:
+    """Validate the windows (grid points, else an error naming dt) and pick the states ``present`` allows."""
+
+    def grid_index(x: float, what: str) -> int:
+        n = round(x / dt)
+        if abs(n * dt - x) > 1e-9 * max(1.0, abs(x)):
+            raise ValueError(
+                f"dt: {what} = {x:g} is not a grid point of dt = {dt:g} ({what}/dt = {x / dt:.6g}); the order-4 "
+                f"scheme's quadrature-state metrics switch on by step index (spec §7 item 3): choose a dt "
+                f"that divides {what}, or history='linear_u'")
+        return int(n)
+
+    keys = tuple(key for key, (signal, _, _) in QUADRATURE.items() if signal in present)
+    windows = {QUADRATURE[key][2] for key in keys}  # only the windows in use must be grid points
+    k_tr = steps + 1  # a transient beyond the horizon: an empty window (NaN)
+    if "transient" in windows and transient <= t_end * (1 + 1e-12):
+        k_tr = grid_index(transient, "transient (T_tr)")
+    k_late = grid_index(0.75 * t_end, "0.75 t_end") if "late" in windows else steps + 1
+    return QuadratureWindows(k_tr, k_late, keys)
+
+
+def quadrature_state(batch: int, windows: QuadratureWindows, dtype, device=None) -> dict[str, Tensor]:
+    """The quadrature states at t_0: zeros, (B,) each."""
+    return {key: torch.zeros(batch, dtype=dtype, device=device) for key in windows.keys}
+
+
+def integrands(signals: dict[str, Tensor], k: Tensor, windows: QuadratureWindows) -> list[Tensor]:
+    """The quadrature states' integrands at one stage of step k (0-d), in ``windows.keys`` order, (B,) each."""
+    on = {"all": None, "transient": k >= windows.transient_step, "late": k >= windows.late_step}
+    out = []
+    for key in windows.keys:
+        signal, power, window = QUADRATURE[key]
+        x = signals[signal]
+        value = x * x if power == 2 else x.abs()
+        if on[window] is not None:
+            value = torch.where(on[window], value, torch.zeros_like(value))
+        out.append(value)
+    return out
+
+
+def quadrature_metrics(metrics: dict[str, Tensor], grid_metrics: dict[str, Tensor], windows: QuadratureWindows,
+                       samples: Tensor, dt: float) -> dict[str, Tensor]:
+    """Replace the grid quadratures of ``grid_metrics`` by the quadrature states (spec §9 since 2026-12-18).
+
+    ``samples`` (B,): grid points seen while the plant was bounded (its last valid index + 1); a window's
+    length is (last - k_0) dt, NaN where empty.
+    """
+    out = dict(grid_metrics)
+    last = samples - 1
+    nan = torch.full_like(last, math.nan)
+
+    def rms(key: str, first: int) -> Tensor:
+        length = (last - first) * dt
+        return torch.where(length > 0, torch.sqrt(metrics[key] / torch.where(length > 0, length, 1.0)), nan)
+
+    if "quad_z1_tr" in metrics:
+        out["rms_z1"] = rms("quad_z1_tr", windows.transient_step)
+        out["rms_z1_late"] = rms("quad_z1_late", windows.late_step)
+    if "quad_u2" in metrics:
+        out["int_u2"] = metrics["quad_u2"].clone()
+        out["int_abs_u"] = metrics["quad_abs_u"].clone()
+    if "quad_obs_tr" in metrics:
+        out["rms_obs_err_tr"] = rms("quad_obs_tr", windows.transient_step)
+    return out
+
+
+TV_KEYS = ("tv_lag1", "tv_lag2", "tv_lag3", "tv_correction")  # u_{k-1}, u_{k-2}, u_{k-3}; the summed correction
+
+
+def tv_state(batch: int, dtype, device=None) -> dict[str, Tensor]:
+    """The lag buffer of u and the running extremum correction of tv_u (spec §7 item 3), (B,) each."""
+    return {key: torch.zeros(batch, dtype=dtype, device=device) for key in TV_KEYS}
+
+
+def tv_extremum_correction(samples: Tensor, count: Tensor, rows: Tensor, pending: Tensor, u_before: Tensor,
+                           u_centre: Tensor, u_after: Tensor, centre: Tensor, limits) -> Tensor:
+    """The change of tv_u at centre c (0-d grid index) when u_c is a strict discrete extremum (spec §7 item 3).
+
+    u* = the extremum of sat(vtilde) on [t_{c-1}, t_{c+1}], vtilde the history cubics of the two segments
+    (nodes up to ``pending`` = v at index ``count``, which must be >= c + 1); |u_c - u_{c-1}| + |u_{c+1} - u_c|
+    is replaced by |u* - u_{c-1}| + |u_{c+1} - u*|. A plateau at a limit (d1 d2 = 0) is no extremum; a segment
+    whose stencil has fewer than 4 nodes is not refined. Returns (B,), 0 where no correction applies.
+    """
+    d1, d2 = u_centre - u_before, u_after - u_centre
+    strict = d1 * d2 < 0
+    direction = torch.where(d1 > 0, 1.0, -1.0).to(u_centre.dtype)  # +1: a maximum
+    best = None
+    for first in (centre - 1, centre):  # the segments [t_{c-1}, t_c] and [t_c, t_{c+1}]
+        segment = first.to(u_centre.dtype).expand_as(u_centre)
+        start, values, nodes = history_stencil(samples, count, rows, segment, pending)
+        c = newton_coefficients(*values, nodes)
+        lo = segment - start
+        hi = lo + 1.0
+        r1, r2 = _stationary_points(c, lo, hi)
+        candidates = [cubic(c, lo), cubic(c, hi), cubic(c, r1), cubic(c, r2)]
+        scores = torch.stack([direction * x for x in candidates])  # NaN where no stationary point
+        piece = torch.nan_to_num(scores, nan=-torch.inf).amax(dim=0)
+        piece = torch.where(nodes >= 4, piece, torch.full_like(piece, -torch.inf))
+        best = piece if best is None else torch.maximum(best, piece)
+    usable = strict & torch.isfinite(best)
+    v_star = direction * best
+    u_star = v_star if limits is None else torch.minimum(torch.maximum(v_star, limits[0]), limits[1])  # (2)
+    change = (u_star - u_before).abs() + (u_after - u_star).abs() - d1.abs() - d2.abs()
+    return torch.where(usable & (centre >= 1), change, torch.zeros_like(change))
+
+
+def finish_tv(metrics: dict[str, Tensor], tv_u: Tensor, queue_samples: Tensor, count: Tensor, rows: Tensor,
+              v_last: Tensor, u_last: Tensor, active: Tensor, limits) -> Tensor:
+    """tv_u with every extremum correction: the summed ones and the last two centres K - 2, K - 1 (the queue holds
+    v_0..v_{K-1}, ``v_last``/``u_last`` are v_K, u_K of the last grid point)."""
+    last = count  # K
+    change = tv_extremum_correction(queue_samples, count, rows, v_last, metrics["tv_lag3"], metrics["tv_lag2"],
+                                    metrics["tv_lag1"], last - 2, limits)
+    change = change + tv_extremum_correction(queue_samples, count, rows, v_last, metrics["tv_lag2"],
+                                             metrics["tv_lag1"], u_last, last - 1, limits)
+    return tv_u + metrics["tv_correction"] + torch.where(active, change, torch.zeros_like(change))
+
+
+def tv_limits(system):
+    """(u_min, u_max) of the system's actuator, or None (no saturation)."""
+    return system.input_limits() if hasattr(system, "input_limits") else None
+
+
+class HistoryV:
+    """How a system meets the history of v: what it stores and how the read is saturated (spec §7 item 1).
+
+    A system with ``pushed_design_signal`` (v) and ``saturate_input`` (sat) stores v and saturates after the
+    read; any other delay system (e.g. :class:`~torch_adaptive.systems._dde.LinearDDE`) stores its
+    ``pushed_signal`` and reads the cubic interpolant as it is.
+    """
+
+    def __init__(self, system) -> None:
+        self.store = getattr(system, "pushed_design_signal", system.pushed_signal)
+        self.saturate = getattr(system, "saturate_input", None)
+
+
+def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: QuadratureWindows, evaluate,
+                     skip_monitor: bool, metric_update, diverged, events: bool = False):
+    """The fused step of the order-4 scheme, same interface as ``_simulate._make_step``'s.
+
+    ``step(k, t_start, windows, state_fm, samples, count, active, t_div, metrics) -> (state_fm, samples, count,
+    active, t_div, metrics, signals)``; ``metrics`` also carries the quadrature states (and, with ``events``,
+    ``events_n``: a plant's event count, ``lockstep_rhs``: the batch's extra evaluations). ``evaluate(t, state_fm,
+    u_delayed, t_hold, stage)`` is the simulator's stage evaluation (feature-major state; ``stage=True`` skips the
+    recording-only signals, allowed where ``skip_monitor``: no quadrature state needs the observer error),
+    ``metric_update`` and ``diverged`` the simulator's grid metrics and divergence test.
+
+    ``events`` (spec §7 item 2): after a trial step, each plant's events inside the step (t - tau(t) = 0,
+    crossings of u_min/u_max by v, from the cubic through the step's stage values, and by the delayed
+    argument, from the history cubic) are located; a step with events anywhere runs max_b m_b + 1 sub-steps,
+    each plant between its own event times, padded with sub-steps of zero length; plants without events keep
+    the trial step.
+    """
+    history, rows, capacity = queue.history, queue._rows, cfg.capacity
+    rule = HistoryV(system)
+    limits = system.input_limits() if hasattr(system, "input_limits") else None
+
+    def step(k: Tensor, t_start: Tensor, windows, state_fm: Tensor, samples: Tensor, count: Tensor,
+             active: Tensor, t_div: Tensor, metrics: dict[str, Tensor]):
+        dt = windows.dt
+        steps_done = k.to(state_fm.dtype)
+        t0 = t_start + steps_done * dt  # t_k = t_0 + k dt
+        t1 = t_start + (steps_done + 1) * dt
+        after_zero = step_side(t0, system.delay(t0), dt)  # (B,) the step's side of s = 0 (§7 item 1)
+
+        def read(t: Tensor, pending: Tensor | None, side: Tensor) -> Tensor:  # u(t - tau) = sat(vtilde), (B,)
+            return read_history_v(samples, count, history, rows, dt, t - system.delay(t), pending, side,
+                                  rule.saturate)
+
+        def masked(x: Tensor) -> Tensor:
+            return torch.where(active, x, torch.zeros_like(x))
+
+        def slope_of(d: Tensor) -> Tensor:
+            return torch.where(active[None, :], d, torch.zeros_like(d))
+
+        d0, signals = evaluate(t0, state_fm, read(t0, None, after_zero), t0, stage=False)  # v_k: no node here
+        pending = rule.store(signals)  # v_k, a node for stages 2..s, pushed after the step
+        grid_metrics = metric_update(metrics, {n: signals[n] for n in cfg.present}, steps_done * dt, active,
+                                     windows)
+        if "tv_correction" in metrics:  # centre k - 2 (its two segments need v up to v_k)
+            u = signals["u"]
+            change = tv_extremum_correction(samples, count, rows, pending, metrics["tv_lag3"], metrics["tv_lag2"],
+                                            metrics["tv_lag1"], k - 2, limits)
+            grid_metrics["tv_correction"] = metrics["tv_correction"] + torch.where(active, change, 0.0)
+            grid_metrics["tv_lag3"], grid_metrics["tv_lag2"] = metrics["tv_lag2"], metrics["tv_lag1"]
+            grid_metrics["tv_lag1"] = torch.where(active, u, metrics["tv_lag1"])
+
+        def substep(a: Tensor, b: Tensor, y0: Tensor, slope1: Tensor, rates1: list[Tensor], v1: Tensor,
+                    side: Tensor):
+            """One RK step from a to b (0-d or (B,)) whose first stage is given; every read on ``side``."""
+            h = b - a
+            slopes, rates, v_stages = [slope1], [rates1], [v1]
+            for index in range(1, tableau.stages):
+                t_stage = b if tableau.c[index] == 1.0 else a + h * tableau.c[index]
+                y_stage = tableau.stage_state(index, y0, h, slopes)
+                d, stage_signals = evaluate(t_stage, y_stage, read(t_stage, pending, side), t0, stage=skip_monitor)
+                slopes.append(slope_of(d))
+                rates.append([masked(g) for g in integrands(stage_signals, k, quad)])
+                v_stages.append(rule.store(stage_signals))
+            increments = [tableau.combine(0.0, h, [r[i] for r in rates]) for i in range(len(quad.keys))]
+            return tableau.combine(y0, h, slopes), increments, v_stages  # dt sum_i b_i g_i per quadrature state
+
+        slope1, rates1 = slope_of(d0), [masked(g) for g in integrands(signals, k, quad)]
+        new_state, increments, v_stages = substep(t0, t1, state_fm, slope1, rates1, pending, after_zero)
+        if events:
+            times = _events(system, samples, count, rows, dt, t0, t1, pending, v_stages, limits)
+            n_events = (~torch.isnan(times)).sum(dim=1)  # m_b
+            most = int(n_events.max())
+            grid_metrics["events_n"] = metrics["events_n"] + torch.where(active, n_events, 0).to(state_fm.dtype)
+            if most > 0:  # max_b m_b + 1 sub-steps, each plant between its own events, zero-length padding
+                ends = torch.where(torch.isnan(times[:, :most]), t1, times[:, :most])  # (B, M)
+                bounds = torch.cat([t0.expand(ends.shape[0], 1), ends, t1.expand(ends.shape[0], 1)], dim=1)
+                y, total = state_fm, [torch.zeros_like(x) for x in increments]
+                for i in range(most + 1):
+                    a, b = bounds[:, i], bounds[:, i + 1]
+                    side = step_side(a, system.delay(a), dt)
+                    if i == 0:
+                        first, first_rates, v_first = slope1, rates1, pending
+                    else:
+                        d, sub_signals = evaluate(a, y, read(a, pending, side), t0, stage=skip_monitor)
+                        first = slope_of(d)
+                        first_rates = [masked(g) for g in integrands(sub_signals, k, quad)]
+                        v_first = rule.store(sub_signals)
+                    y, parts, _ = substep(a, b, y, first, first_rates, v_first, side)
+                    total = [x + p for x, p in zip(total, parts)]
+                split = n_events > 0
+                new_state = torch.where(split[None, :], y, new_state)
+                increments = [torch.where(split, x, p) for x, p in zip(total, increments)]
+                extra = (most + 1) * tableau.stages - 1  # the sub-steps' evaluations beyond the trial's stage 1
+                grid_metrics["lockstep_rhs"] = metrics["lockstep_rhs"] + extra
+        slot = torch.remainder(count, capacity).reshape(1)
+        samples = samples.index_copy(1, slot, pending[:, None])  # push v_k (spec §7 item 1)
+        newly = diverged(new_state.t(), cfg.bound) & active  # quadrature states take no part (§7 item 3)
+        new_state = torch.where(newly[None, :], state_fm, new_state)
+        t_div = torch.where(newly, t1.expand_as(t_div), t_div)
+        kept = active & ~newly
+        for key, increment in zip(quad.keys, increments):
+            grid_metrics[key] = metrics[key] + torch.where(kept, increment, torch.zeros_like(increment))
+        return new_state, samples, count + 1, kept, t_div, grid_metrics, signals
+
+    return step
+
+
+def _events(system, samples: Tensor, count: Tensor, rows: Tensor, dt, t0: Tensor, t1: Tensor, pending: Tensor,
+            v_stages: list[Tensor], limits) -> Tensor:
+    """(B, E) sorted event times inside (t_k, t_{k+1}) per plant, NaN-padded (spec §7 item 2)."""
+    tau0, tau1 = system.delay(t0), system.delay(t1)
+    s0, s1 = t0 - tau0, t1 - tau1  # (B,) the delayed argument at the step's ends
+    zero_at = tau0
+    for _ in range(3):  # t* = tau(t*), a contraction (taudot < 1); exact at once for a constant delay
+        zero_at = system.delay(zero_at)
+    candidates = [torch.where((s0 < 0) & (s1 > 0), zero_at, torch.full_like(s0, float("nan")))]
+    if limits is not None:
+        levels = [x.expand_as(s0) for x in limits]
+        # current crossings: the cubic through the step's stage values of v (3/8 rule: theta = 0, 1/3, 2/3, 1)
+        c = newton_coefficients(*v_stages, 4)
+        for level in levels:
+            candidates += [t0 + (w / 3.0) * (t1 - t0)
+                           for w in cubic_roots(c, torch.zeros_like(s0), torch.full_like(s0, 3.0), level)]
+        # delayed crossings: the history cubic (nodes up to v_k) over the step's delayed arguments
+        p0, p1 = torch.clamp(s0, min=0.0) / dt, s1 / dt
+        j0 = torch.floor(p0)
+        for segment in (j0, j0 + 1):
+            start, nodes_v, nodes = history_stencil(samples, count, rows, segment, pending)
+            lo = torch.maximum(p0, segment) - start
+            hi = torch.minimum(p1, segment + 1) - start
+            valid = (hi > lo) & (s1 > 0)
+            c = newton_coefficients(*nodes_v, nodes)
+            for level in levels:
+                for w in cubic_roots(c, lo, torch.where(valid, hi, lo), level):
+                    s = (start + w) * dt  # the delayed argument at the crossing; t from s(t) linear on the step
+                    candidates.append(t0 + (s - s0) / (s1 - s0) * (t1 - t0))
+    return merge_events(torch.stack(candidates, dim=1), t0, t1, dt)
+
+
+def final_read(system, queue: DelayLine, t_last: Tensor) -> Tensor:
+    """u(t_K - tau) at the last grid point (nodes 0..K-1, as a stage 1)."""
+    rule = HistoryV(system)
+    after_zero = step_side(t_last, system.delay(t_last), queue.dt)
+    return read_history_v(queue.samples, queue.count, queue.history, queue._rows, queue.dt,
+                          t_last - system.delay(t_last), None, after_zero, rule.saturate)
+
+
+class _Order4Func(torch.nn.Module):
+    """The torchdiffeq right-hand side of the order-4 scheme: (B, N + Q), the quadrature states appended.
+
+    The push of v_k is deferred to the next ``callback_step`` so that stage 1 of step k (torchdiffeq's first
+    call after the callback) reads nodes 0..k-1 and stages 2..s read v_k too (spec §7 item 1).
+    """
+
+    def __init__(self, system, queue: DelayLine, size: int, quad: QuadratureWindows, kwargs_of, active: Tensor):
+        super().__init__()
+        self.system, self.queue, self.size, self.quad, self.kwargs_of = system, queue, size, quad, kwargs_of
+        self.rule = HistoryV(system)
+        self.active = active
+        self.pending: Tensor | None = None  # v_k of the current step
+        self.calls = 0  # evaluations since the last callback
+        self.step_index = torch.zeros((), dtype=torch.long)
+        self.t_hold: Tensor | None = None
+        self.after_zero: Tensor | None = None
+        self.on_step = None
+
+    def read(self, t: Tensor, pending: Tensor | None) -> Tensor:
+        q = self.queue
+        return read_history_v(q.samples, q.count, q.history, q._rows, q.dt, t - self.system.delay(t), pending,
+                              self.after_zero, self.rule.saturate)
+
+    def forward(self, t: Tensor, y: Tensor) -> Tensor:
+        pending = self.pending if self.calls > 0 else None
+        self.calls += 1
+        state = y[:, :self.size]
+        dstate, signals = self.system.evaluate(t, state, self.read(t, pending), **self.kwargs_of(self.t_hold))
+        rates = integrands(signals, self.step_index, self.quad)
+        d = torch.cat([dstate] + [r[:, None] for r in rates], dim=1)
+        return torch.where(self.active[:, None], d, torch.zeros_like(d))
+
+    def callback_step(self, t0: Tensor, y0: Tensor, dt: Tensor) -> None:
+        if self.pending is not None:
+            self.queue.push(self.pending)  # v_{k-1}
+        self.t_hold = t0
+        self.after_zero = step_side(t0, self.system.delay(t0), self.queue.dt)
+        self.calls = 0
+        self.on_step(t0, y0)
+
+
+def run_order4_torchdiffeq(system, queue: DelayLine, grid: Tensor, steps: int, stride: int, record, transient: float,
+                           t_end: float, dt: float, method: str, bound: float, state0: Tensor, bar, *, hold_kwargs,
+                           stage_kwargs: dict, record_names, record_times, diverged) -> dict:
+    """The torchdiffeq path of the order-4 scheme (shared grid: no event splits)."""
+    batch, dtype, size = state0.shape[0], state0.dtype, state0.shape[1]
+    metrics = OnlineMetrics(batch, dt, t_end, transient, dtype, state0.device)
+    active = ~diverged(state0, bound)
+    t_div = torch.where(active, torch.full((batch,), math.nan, dtype=dtype), grid[0].expand(batch))
+    _, probe = system.evaluate(grid[0], state0, queue.history.clone(), **hold_kwargs(grid[0]))
+    quad = quadrature_windows(transient, t_end, dt, steps, tuple(probe))
+    func = _Order4Func(system, queue, size, quad, lambda t_hold: dict(stage_kwargs, **hold_kwargs(t_hold)), active)
+    series: dict[str, list[Tensor]] = {}
+    names: list[tuple[str, ...]] = []
+    progress = {"k": 0, "last_good": None}
+    tv = tv_state(batch, dtype, state0.device) if "u" in probe else None
+    limits = tv_limits(system)
+
+    def observe(k: int, signals: dict[str, Tensor]) -> None:
+        if not names:
+            names.append(record_names(record, signals))
+        metrics.update(k * dt, signals, func.active)
+        if k % stride == 0 or k == steps:
+            for n in names[0]:
+                series.setdefault(n, []).append(signals[n].clone())
+
+    def on_step(t0: Tensor, y0: Tensor) -> None:
+        k = progress["k"]
+        newly = diverged(y0[:, :size], bound) & func.active
+        if bool(newly.any()):  # freeze at the last finite state, quadrature states included (in place)
+            y0[newly] = progress["last_good"][newly]
+            t_div[newly] = grid[k]
+            func.active = func.active & ~newly
+        progress["last_good"] = y0.clone()
+        func.step_index = torch.tensor(k)
+        _, signals = system.evaluate(t0, y0[:, :size], func.read(t0, None), **hold_kwargs(t0))
+        observe(k, signals)
+        func.pending = func.rule.store(signals)
+        if tv is not None:  # tv_u's extremum correction at centre k - 2 (spec §7 item 3)
+            change = tv_extremum_correction(queue.samples, queue.count, queue._rows, func.pending, tv["tv_lag3"],
+                                            tv["tv_lag2"], tv["tv_lag1"], torch.tensor(k - 2), limits)
+            tv["tv_correction"] = tv["tv_correction"] + torch.where(func.active, change, 0.0)
+            tv["tv_lag3"], tv["tv_lag2"] = tv["tv_lag2"], tv["tv_lag1"]
+            tv["tv_lag1"] = torch.where(func.active, signals["u"], tv["tv_lag1"])
+        progress["k"] = k + 1
+        if k % 200 == 0:
+            bar.advance(min(200, steps - k))
+
+    func.on_step = on_step
+    y0 = torch.cat([state0, state0.new_zeros(batch, len(quad.keys))], dim=1)
+    solution = torchdiffeq.odeint(func, y0, grid[[0, -1]], method=method,
+                                  options={"grid_constructor": lambda f, y, t: grid})
+    end = solution[-1].clone()
+    newly = diverged(end[:, :size], bound) & func.active
+    if bool(newly.any()):
+        end[newly] = progress["last_good"][newly]
+        t_div[newly] = grid[-1]
+        func.active = func.active & ~newly
+    queue.push(func.pending)  # v_{K-1}: the queue holds nodes 0..K-1
+    state = end[:, :size].clone()
+    _, signals = system.evaluate(grid[-1], state, final_read(system, queue, grid[-1]), **hold_kwargs(grid[-1]))
+    observe(steps, signals)
+    quad_values = {key: end[:, size + i].clone() for i, key in enumerate(quad.keys)}
+    ks = record_times(steps, stride)
+    result = quadrature_metrics(quad_values, metrics.result(func.active, t_div), quad, metrics.state["n"], dt)
+    if tv is not None:
+        result["tv_u"] = finish_tv(tv, result["tv_u"], queue.samples, queue.count, queue._rows,
+                                   func.rule.store(signals), signals["u"], func.active, limits)
+    return dict(state=state, t=grid[ks].clone(), series={n: torch.stack(v) for n, v in series.items()},
+                active=func.active, t_div=t_div, metrics=result)
