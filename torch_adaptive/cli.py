@@ -23,6 +23,7 @@ import argparse
 import importlib
 import os
 import re
+import signal
 import sys
 from collections.abc import Collection, Iterator
 from contextlib import contextmanager
@@ -39,6 +40,33 @@ COMMAND_MODULES = [
     "torch_adaptive.commands.bench",
 ]
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, what a tool killed by the closed pipe of `| head` returns
+EXIT_INTERRUPTED = 130  # 128 + SIGINT (Ctrl-C)
+EXIT_TERMINATED = 143  # 128 + SIGTERM
+EXIT_DISK_FULL = 1
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that it stops the work as Ctrl-C does (finished chunks kept)."""
+
+
+def _raise_terminated(signum, frame) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a second SIGTERM ends the process at once
+    raise Terminated()
+
+
+@contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """Inside the block, SIGTERM raises :class:`Terminated` (main thread only); the old handler is restored after."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 _ROLE = re.compile(r":(?:[a-z]+:)?[a-z]+:`(?P<tilde>~?)(?P<title>[^`<]*?)\s*(?:<(?P<target>[^`>]*)>)?`")
 _LITERAL = re.compile(r"``(.+?)``")
@@ -185,7 +213,8 @@ def _commands_to_build(argv: list[str], modules: list[str]) -> list[str] | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the command line; return the exit status (0 success, 2 bad arguments, 130 interrupted).
+    """Run the command line; return the exit status (0 success, 1 a chunk failed or the disk is full, 2 bad
+    arguments, 130 interrupted by Ctrl-C, 143 terminated by SIGTERM).
 
     Output cut short by a closed pipe (``torch-adaptive check example1 | head``) ends quietly with
     status 141.
@@ -214,7 +243,12 @@ def _main(argv: list[str]) -> int:
         return code if isinstance(code, int) else (0 if code is None else 2)
     args.command_line = [PROG, *argv]
     try:
-        code = int(args.func(args) or 0)
+        with _sigterm_as_interrupt():
+            code = int(args.func(args) or 0)
+            if code == 0:
+                from .commands import finish_output
+
+                finish_output(args)
         sys.stdout.flush()
         return code
     except ValueError as err:
@@ -223,9 +257,23 @@ def _main(argv: list[str]) -> int:
         message = " ".join(str(err).split())
         print(f"{PROG}: error: {message}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except OSError as err:
+        from .design._files import DiskFullError, is_disk_full
+
+        if args.traceback or not is_disk_full(err):
+            raise
+        if not isinstance(err, DiskFullError):
+            folder = os.path.dirname(err.filename) if isinstance(err.filename, str) else "an output folder"
+            err = DiskFullError(folder or ".")
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return EXIT_DISK_FULL
+    except KeyboardInterrupt as stop:
+        if isinstance(stop, Terminated):
+            print(f"{PROG}: terminated (SIGTERM); the finished chunks are kept, a rerun reuses them",
+                  file=sys.stderr)
+            return EXIT_TERMINATED
         print(f"{PROG}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

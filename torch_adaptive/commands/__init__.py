@@ -358,3 +358,50 @@ def check_output_dir(path, flag: str = "--out"):
     except OSError as err:
         raise ValueError(f"{flag} {path}: cannot write into {ancestor} ({err.strerror or err})") from None
     return path
+
+
+# ----------------------------------------------------------------------------------- one folder, one run
+# the arguments that say how and where a run is computed, not what: left out of its settings
+RUN_SETTINGS_IGNORED = ("func", "command_line", "out", "overwrite", "traceback", "executor", "workers",
+                        "chunk_size", "progress", "figures", "no_figures", "claimed_output")
+
+
+def add_overwrite_argument(parser: argparse.ArgumentParser) -> None:
+    """``--overwrite``: replace the results of another run in ``--out`` (refused without it)."""
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the results of another run in --out whole (without it such a folder is "
+                             "refused, naming the settings that differ; the same run resumes)")
+
+
+def run_settings(args: argparse.Namespace) -> dict:
+    """What defines a command's run, for its manifest: the command and its arguments (not those of
+    :data:`RUN_SETTINGS_IGNORED`), with ``--config`` as the file's contents rather than its path."""
+    from ..design._config import load_config
+
+    settings = {key: value for key, value in sorted(vars(args).items()) if key not in RUN_SETTINGS_IGNORED}
+    if settings.get("config"):
+        settings["config"] = load_config(settings["config"])
+    return settings
+
+
+def claim_output(args: argparse.Namespace, folder=None, *, figures: bool = True, subfolders=()) -> None:
+    """Claim the output folder (``folder``, default ``--out``) for this run, before its work
+    (:func:`~torch_adaptive.design._files.claim_folder`: another run's folder is refused unless ``--overwrite``;
+    figure backend, writable subfolders and free space checked; marked incomplete until the run's manifest)."""
+    from ..design._files import claim_folder, plain_settings
+
+    folder = args.out if folder is None else folder
+    settings = plain_settings(run_settings(args))
+    claim_folder(folder, settings, overwrite=getattr(args, "overwrite", False), figures=figures,
+                 subfolders=subfolders, command=getattr(args, "command_line", None))
+    args.claimed_output = (folder, settings)
+
+
+def finish_output(args: argparse.Namespace) -> None:
+    """After a successful command: mark its claimed folder's manifest complete where the command wrote none
+    there (``ablate --seeds``: the manifests are in the seed folders)."""
+    claimed = getattr(args, "claimed_output", None)
+    if claimed is not None:
+        from ..design._files import mark_complete
+
+        mark_complete(*claimed)

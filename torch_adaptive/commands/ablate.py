@@ -40,9 +40,11 @@ from pathlib import Path
 from . import (
     add_accuracy_argument,
     add_example_argument,
+    add_overwrite_argument,
     add_parameter_arguments,
     add_record_argument,
     check_output_dir,
+    claim_output,
     complete_help,
     nonnegative_float,
     positive_float,
@@ -84,6 +86,7 @@ def register(subparsers) -> None:
     add_record_argument(parser)
     add_sweep_arguments(parser, default_chunk=64)
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    add_overwrite_argument(parser)
     parser.set_defaults(func=run)
 
 
@@ -115,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
     probed_design = {**setup.overrides, **tuned.get(probed, {})}
     delays = [tau for s in folders for tau in population_delays(setup.example, int(plants), s, setup.overrides)]
     setup.check_step(probed_design, delays)
+    claim_output(args, subfolders=("chunks", "figures"))  # another run's folder refused; checks of late failures
     # --- every input is valid: the work starts here
     step = setup.choose_step(probed, probed_design, delays)
     plans = [plan_ablation(setup.example, folder, run=setup.run_at(step), step=step, seed=s, **settings)

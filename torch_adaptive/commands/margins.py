@@ -28,8 +28,10 @@ from pathlib import Path
 from . import (
     add_accuracy_argument,
     add_example_argument,
+    add_overwrite_argument,
     add_parameter_arguments,
     check_output_dir,
+    claim_output,
     complete_help,
     positive_float,
     positive_int,
@@ -66,6 +68,7 @@ def register(subparsers) -> None:
     add_sweep_arguments(parser, default_chunk=128)
     parser.add_argument("--no-figures", action="store_true", help="skip the heatmaps")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    add_overwrite_argument(parser)
     parser.set_defaults(func=run)
 
 
@@ -112,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
     delays = plan.rows["tau"].tolist()
     probed = settings["variants"][0]
     setup.check_step(setup.overrides, delays)
+    claim_output(args, figures=not args.no_figures, subfolders=("chunks",))  # see commands.claim_output
     # --- every input is valid: the work starts here
     step = setup.choose_step(probed, setup.overrides, delays)
     plan = plan_margins(setup.example, Path(args.out), run=setup.run_at(step), step=step, **settings)
@@ -134,6 +138,7 @@ def finish_margins(plan, outcome, started: float, *, command=None, figures: bool
                    quiet: bool = False) -> tuple[int, list]:
     """Write the map and the manifest of a finished sweep; (exit status, [(path, description)])."""
     from ..design._config import write_manifest
+    from ..design._files import remove_stale_failures, write_text_atomic
     from ..studies._margins import collect_margins, write_margins
     from ..studies._summary import mark_not_applicable
 
@@ -154,7 +159,9 @@ def finish_margins(plan, outcome, started: float, *, command=None, figures: bool
                    accuracy=plan.step.describe() if plan.step is not None else None)
     if failures:
         lines = [f"{t.variant} rows {t.start}..{t.stop - 1}: {message}" for t, message, _ in failures]
-        (plan.out_dir / "failures.txt").write_text("\n".join(lines) + "\n")
+        write_text_atomic(plan.out_dir / "failures.txt", "\n".join(lines) + "\n")
+    else:
+        remove_stale_failures(plan.out_dir)
     if not quiet:
         cells = len(plan.grid.cells)
         print(f"margins {plan.example}: {len(plan.variants)} variant(s) x {cells} cells x {plan.n_plants} plants, "

@@ -29,10 +29,12 @@ import sys
 from . import (
     RunSetup,
     add_example_argument,
+    add_overwrite_argument,
     add_parameter_arguments,
     add_run_arguments,
     check_output_dir,
     choose_run_step,
+    claim_output,
     nonnegative_float,
     resolve_run,
 )
@@ -53,6 +55,7 @@ def register(subparsers) -> None:
     add_run_arguments(parser)
     add_parameter_arguments(parser)
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    add_overwrite_argument(parser)
     parser.add_argument("--transient", type=nonnegative_float, default=None,
                         help="T_tr of the metrics, < T (default: the config's [run] transient, else the example's, "
                              "5 s / 10 min, or T/4 where that leaves less than half of T, as in ablate and tune)")
@@ -105,8 +108,10 @@ def run(args: argparse.Namespace) -> int:
     if path == "compiled" and not system.compilable:
         raise ValueError(f"--config {args.config}: path 'compiled' is not available for {setup.variant} "
                          "(it cannot be traced by torch.compile); use 'fused' or 'auto'")
+    claim_output(args, figures=getattr(args, "figures", True))  # another run's folder refused; checks of late failures
     # --- all inputs valid: the work starts here
     from ..design._config import write_manifest
+    from ..design._files import atomic_target
     from ..sim._simulate import simulate
     from ..studies import _report as report
 
@@ -117,19 +122,21 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)  # only now: an error in the run leaves no empty folder behind
     frame = result.to_frame(plant=0)
     csv_path = out / f"{setup.example}.csv"
-    frame.to_csv(csv_path, index=False, float_format="%.10g")
+    with atomic_target(csv_path) as tmp:
+        frame.to_csv(tmp, index=False, float_format="%.10g")
     metrics = result.metrics_frame()
     metrics.insert(1, "example", setup.example)
     metrics.insert(2, "variant", setup.variant)
     metrics_path = out / f"{setup.example}_metrics.csv"
-    metrics.to_csv(metrics_path, index=False, float_format="%.10g")
-    write_manifest(out, run_layout(setup, result.info["path"]), command=getattr(args, "command_line", None),
-                   accuracy=setup.step.describe() if setup.step is not None else None)
+    with atomic_target(metrics_path) as tmp:
+        metrics.to_csv(tmp, index=False, float_format="%.10g")
     figures = {}
     if getattr(args, "figures", True):
         actuator = get_example(setup.example).parameters(setup.params).actuator
         figures = report.write_example_figures(frame, out, setup.example, u_min=float(actuator.u_min),
                                                u_max=float(actuator.u_max))
+    write_manifest(out, run_layout(setup, result.info["path"]), command=getattr(args, "command_line", None),
+                   accuracy=setup.step.describe() if setup.step is not None else None)  # last: the run is complete
     wall = result.info.get("wall_s", float("nan"))
     print(f"{setup.example} / {setup.variant}: {setup.plants} plant(s), T = {setup.T:g}, dt = {setup.dt:g} "
           f"({setup.steps} steps) in {wall:.1f} s; metrics after {transient_note}")

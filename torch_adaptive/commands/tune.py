@@ -39,8 +39,10 @@ from . import (
     accuracy_request,
     add_accuracy_argument,
     add_example_argument,
+    add_overwrite_argument,
     add_parameter_arguments,
     check_output_dir,
+    claim_output,
     complete_help,
     nonnegative_float,
     positive_float,
@@ -277,6 +279,7 @@ def register(subparsers) -> None:
     add_accuracy_argument(parser, default=1e-3)
     add_sweep_arguments(parser, default_chunk=None)
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder; results in DIR/<variant>/")
+    add_overwrite_argument(parser)
     parser.set_defaults(func=run)
 
 
@@ -305,6 +308,7 @@ def run(args: argparse.Namespace) -> int:
     plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method, base=setup.overrides,
                 run=setup.run, chunk_size=args.chunk_size, workers=workers)  # validates
     setup.check_step(setup.overrides)
+    claim_output(args, out / variant, figures=False, subfolders=("chunks",))  # one run a variant folder
     # --- every input is valid: the work starts here
     from ..studies._sweep import open_executor, run_sweep
 

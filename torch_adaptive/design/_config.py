@@ -295,7 +295,9 @@ def write_manifest(out_dir, resolved: dict, *, seed=None, command=None, accuracy
 
     Returns:
         The path of ``manifest.json``. ``config.toml`` beside it holds the resolved configuration
-        (None values left out) and is accepted by ``simulate --config``.
+        (None values left out) and is accepted by ``simulate --config``. Both are written atomically, the
+        manifest last (``"complete": true``, the source digest the chunks are keyed on, ``git_modified``);
+        the ``settings`` of the run's claim (:func:`~torch_adaptive.design._files.claim_folder`) are kept.
     """
     import tomli_w
 
@@ -306,17 +308,24 @@ def write_manifest(out_dir, resolved: dict, *, seed=None, command=None, accuracy
         command = sys.argv
     if not isinstance(command, str):
         command = " ".join(str(part) for part in command)
+    from ..base._provenance import git_tree_modified, package_source_digest
+    from ._files import read_manifest, write_text_atomic
+
+    previous = read_manifest(out_dir) or {}
     manifest = {
+        "complete": True,  # written last, after the run's other files (design/_files.py)
         "config": config,
         "seed": seed,
         "versions": package_versions(),
         "git_revision": git_revision(),
+        "git_modified": git_tree_modified(),  # tracked files changed since git_revision (None: no checkout)
+        "source_digest": package_source_digest(),  # the digest in the code identity the chunks are keyed on
         "command": command,
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
     }
     if accuracy is not None:
         manifest["accuracy"] = _plain(accuracy)
-    path = out_dir / MANIFEST_NAME
-    path.write_text(json.dumps(manifest, indent=2, allow_nan=True) + "\n")
-    (out_dir / CONFIG_NAME).write_text(tomli_w.dumps(_drop_none(config)))
-    return path
+    if not previous.get("complete", True) and "settings" in previous:  # the run's claim (design/_files.py)
+        manifest["settings"] = previous["settings"]
+    write_text_atomic(out_dir / CONFIG_NAME, tomli_w.dumps(_drop_none(config)))
+    return write_text_atomic(out_dir / MANIFEST_NAME, json.dumps(manifest, indent=2, allow_nan=True) + "\n")

@@ -2,7 +2,8 @@
 
 Plants never interact (no operation of the step mixes them), so a run of B plants is the same as runs of
 its parts: each worker process (forked, one intra-op thread) integrates a contiguous slice of the
-batch, and the results are concatenated along the plant axis. Processes, not threads: the compiled
+batch, and the results are concatenated along the plant axis; a worker ends with its parent, however the
+parent ends (:func:`~torch_adaptive.base._children.die_with_parent`). Processes, not threads: the compiled
 kernels hold the GIL, and intra-op threads collapse when the machine is busy (measured: 60x slower at
 B = 64 with two threads under load).
 """
@@ -18,6 +19,7 @@ import traceback
 import torch
 from torch import nn
 
+from ..base._children import die_with_parent
 from ..control._rbf import GaussianRegressor
 
 
@@ -65,7 +67,8 @@ def _to_bytes(obj) -> bytes:
     return buffer.getvalue()
 
 
-def _worker(system, index, kwargs, conn) -> None:
+def _worker(system, index, kwargs, conn, parent_pid: int | None = None) -> None:
+    die_with_parent(parent_pid)  # never outlive the parent, however it ends (kill -9 included)
     try:
         import torch._inductor.config as inductor_config
 
@@ -93,7 +96,8 @@ def simulate_in_processes(system, workers: int, kwargs: dict):
     jobs = []
     for lo, hi in zip(bounds[:-1], bounds[1:]):
         parent, child = context.Pipe(duplex=False)
-        proc = context.Process(target=_worker, args=(system, slice(lo, hi), kwargs, child), daemon=True)
+        proc = context.Process(target=_worker, args=(system, slice(lo, hi), kwargs, child, os.getpid()),
+                               daemon=True)
         proc.start()
         child.close()
         jobs.append((proc, parent))

@@ -24,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..design._files import atomic_target
 from ..design._population import population_spec, sample_population
 from ._summary import MAIN_METRICS, format_summary, population_caption, summarize_population, write_tables
 from ._sweep import ChunkTask, StudyRun, default_run, read_trajectory, split_rows, stable_hash
@@ -197,6 +198,19 @@ def nominal_trajectories(plan: AblationPlan, frame=None) -> dict:
     return out
 
 
+def missing_rows_note(plan: AblationPlan, frame) -> str:
+    """``""``, or the caption's note of the plants without a result (their chunks failed), a variant at a time:
+    a summary that rests on fewer plants than the population says so."""
+    counts = frame["variant"].value_counts() if len(frame) else {}
+    n = len(plan.population)
+    short = {v: n - int(counts.get(v, 0)) for v in plan.variants if int(counts.get(v, 0)) < n}
+    if not short:
+        return ""
+    parts = ", ".join(f"{v}: {k} of {n}" for v, k in short.items())
+    return (f"; results missing (failed chunks, see failures.txt) for {parts} plants: those rows rest on the "
+            "remaining plants only")
+
+
 def write_ablation(plan: AblationPlan, frame, *, figures: bool = True) -> list[tuple[Path, str]]:
     """Write the per-plant table, the summary (md/csv/tex) and the figures; return [(path, description)]."""
     from ..design._variants import ROW_LABELS
@@ -205,7 +219,8 @@ def write_ablation(plan: AblationPlan, frame, *, figures: bool = True) -> list[t
     out.mkdir(parents=True, exist_ok=True)
     written: list[tuple[Path, str]] = []
     per_plant = out / "per_plant.csv"
-    frame.to_csv(per_plant, index=False, float_format="%.17g")
+    with atomic_target(per_plant) as tmp:  # a temporary name, then renamed (design/_files.py)
+        frame.to_csv(tmp, index=False, float_format="%.17g")
     n = len(plan.population)
     what = f"{plan.example}, {n} plants (seed {plan.seed}), T = {plan.run.t_end:g}, dt = {plan.run.dt:g}"
     written.append((per_plant, f"{what}: every metric of every plant under every variant (long format)"))
@@ -214,6 +229,7 @@ def write_ablation(plan: AblationPlan, frame, *, figures: bool = True) -> list[t
         display = format_summary(summary, labels=ROW_LABELS)
         caption = population_caption(plan.example, n, plan.seed, t_end=plan.run.t_end, dt=plan.run.dt,
                                      transient=plan.run.transient, tuned=bool(plan.tuned))
+        caption += missing_rows_note(plan, frame)
         paths = write_tables(summary, display, out / "summary", caption, step=plan.step)
         written.append((paths["md"], f"{what}: summary a variant (mean ± std, failure rate, CVaR); "
                                      ".csv / .tex beside it"))

@@ -29,8 +29,10 @@ def _figure(rows: int = 1, cols: int = 1, width: float = 8.0, height: float = 3.
 
 
 def _save(fig, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    from ..design._files import atomic_target
+
+    with atomic_target(path) as tmp:  # a temporary name, then renamed: never a partial PNG
+        fig.savefig(tmp, dpi=110)
     return path
 
 

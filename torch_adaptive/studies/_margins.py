@@ -21,6 +21,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..design._files import atomic_target, write_text_atomic
 from ..design._population import population_spec, sample_population
 from ._summary import wilson_interval
 from ._sweep import ChunkTask, StudyRun, default_run, split_rows, stable_hash
@@ -299,8 +300,8 @@ def plot_margins(cells, path: Path, *, example: str, operating_point: tuple[floa
                 ax.legend(loc="lower right", fontsize=7)
     fig.tight_layout()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    with atomic_target(path) as tmp:  # a temporary name, then renamed: never a partial PNG
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
     return path
 
@@ -312,8 +313,10 @@ def write_margins(plan: MarginPlan, frame, *, figures: bool = True) -> list[tupl
     out = plan.out_dir
     out.mkdir(parents=True, exist_ok=True)
     cells = summarize_cells(frame)
-    frame.to_csv(out / "per_plant.csv", index=False, float_format="%.17g")
-    cells.to_csv(out / "cells.csv", index=False, float_format="%.17g")
+    with atomic_target(out / "per_plant.csv") as tmp:
+        frame.to_csv(tmp, index=False, float_format="%.17g")
+    with atomic_target(out / "cells.csv") as tmp:
+        cells.to_csv(tmp, index=False, float_format="%.17g")
     point = (1.0, plan.nominal_limits[1])
     limit_text = "u in [-u, u]" if plan.symmetric else f"u in [{plan.nominal_limits[0]:g}, u]"
     caption = with_accuracy(
@@ -325,7 +328,7 @@ def write_margins(plan: MarginPlan, frame, *, figures: bool = True) -> list[tupl
     for variant in plan.variants:
         table = margin_table(cells, variant)
         lines += [f"## {variant}", "", table.to_markdown(index=False), ""]
-    (out / "margins.md").write_text("\n".join(lines))
+    write_text_atomic(out / "margins.md", "\n".join(lines))
     written = [(out / "margins.md", f"{plan.example}: margin map (failure rate with Wilson 95 % intervals and median "
                                     "rms_z1_late a cell, a table a variant)"),
                (out / "cells.csv", f"{plan.example}: margin map, one row a (variant, cell)"),

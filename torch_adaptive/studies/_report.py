@@ -31,9 +31,11 @@ def _figure(rows: int = 1, height: float = 3.2, width: float = 7.0):
 
 
 def _save(fig, path) -> Path:
+    from ..design._files import atomic_target
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    with atomic_target(path) as tmp:  # a temporary name, then renamed: never a partial PNG
+        fig.savefig(tmp, dpi=120)
     return path
 
 
@@ -264,11 +266,14 @@ def write_table(df, path_stem, caption: str | None = None, *, float_format: str 
     stem.parent.mkdir(parents=True, exist_ok=True)
     paths = {ext: stem.with_name(stem.name + "." + ext) for ext in ("md", "csv", "tex")}
     markdown = df.to_markdown(index=False, floatfmt=float_format.lstrip("%"))
-    paths["md"].write_text((f"{caption}\n\n" if caption else "") + markdown + "\n")
-    df.to_csv(paths["csv"], index=False)
+    from ..design._files import atomic_target, write_text_atomic
+
+    write_text_atomic(paths["md"], (f"{caption}\n\n" if caption else "") + markdown + "\n")
+    with atomic_target(paths["csv"]) as tmp:
+        df.to_csv(tmp, index=False)
     try:
         latex = df.to_latex(index=False, caption=caption, float_format=lambda v: float_format % v)
     except ImportError:
         latex = _latex_fallback(df, caption, float_format)
-    paths["tex"].write_text(latex)
+    write_text_atomic(paths["tex"], latex)
     return paths

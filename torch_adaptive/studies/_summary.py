@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..design._files import atomic_target, write_text_atomic
 from ._accuracy import with_accuracy
 
 MAIN_METRICS = ("rms_z1", "rms_z1_late", "max_z1", "tv_u", "int_u2", "frac_sat", "peak_obs_err")
@@ -322,9 +323,10 @@ def write_tables(numeric, display, path_stem, caption: str | None = None, *, ste
     caption = with_accuracy(caption, step)
     if step is not None:
         numeric = numeric.assign(dt=step.dt, numerical_error=step.error, error_meets_rel=step.meets)
-    numeric.to_csv(paths["csv"], index=False, float_format="%.17g")
-    paths["md"].write_text((f"{caption}\n\n" if caption else "") + display.to_markdown(index=False) + "\n")
-    paths["tex"].write_text(to_latex(display, caption))
+    with atomic_target(paths["csv"]) as tmp:  # each file: a temporary name, then renamed (design/_files.py)
+        numeric.to_csv(tmp, index=False, float_format="%.17g")
+    write_text_atomic(paths["md"], (f"{caption}\n\n" if caption else "") + display.to_markdown(index=False) + "\n")
+    write_text_atomic(paths["tex"], to_latex(display, caption))
     return paths
 
 

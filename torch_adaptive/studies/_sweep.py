@@ -24,8 +24,11 @@ to ``<chunk_dir>/<start>-<stop>_<key>.csv``, and reads every chunk back from dis
   keep full float64 precision (``%.17g``, read back exactly by :func:`read_csv_exact`);
 * a diverging plant is just a row with ``bounded = False`` (the simulator freezes it), and a
   chunk that raises is reported in :attr:`SweepOutcome.failures` while the others finish;
-* Ctrl-C (KeyboardInterrupt) stops at once: the queued chunks are cancelled, a process pool's
-  workers are terminated (:func:`stop_executor_now`), the finished chunks stay on disk.
+* Ctrl-C (KeyboardInterrupt; SIGTERM, which the CLI turns into one) stops at once: the queued chunks are
+  cancelled, a process pool's workers are terminated (:func:`stop_executor_now`), the finished chunks stay on
+  disk; however the main process ends (kill -9 included), its workers end with it (:func:`init_process_worker`);
+* before any chunk is computed, every chunk folder is checked writable and its device's free space against the
+  chunks' estimate, and chunks of other code identities are removed with a note (:func:`prepare_chunk_dirs`).
 
 Executors (:func:`open_executor`): ``"process"`` (default; a ``ProcessPoolExecutor`` with the
 ``spawn`` start method, one worker per core, one torch thread per worker), ``"thread"`` and
@@ -53,10 +56,12 @@ from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
+from ..base._children import die_with_parent
+from ..base._provenance import PACKAGE_ROOT, package_source_digest, source_digest  # noqa: F401 - re-exported
+from ..design._files import check_free_space, check_writable, remove_stale_failures, write_text_atomic
 from ._accuracy import default_record_every, is_multiple
 
 EXECUTORS = ("process", "thread", "serial", "dask")
-PACKAGE_ROOT = Path(__file__).resolve().parents[1]  # torch_adaptive/, whose source is hashed into every chunk key
 STUDY_DT = {"example1": 1e-3, "example2": 1e-2}  # spec §7: dt = 1e-2 is adequate for Example 2 studies
 
 
@@ -142,19 +147,6 @@ def stable_hash(payload) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def source_digest(root: Path) -> str:
-    """SHA-256 (hex) of the ``*.py`` files under ``root``: their paths (relative, sorted) and contents.
-
-    Each file contributes ``path NUL sha256(content)``, so a renamed, added, removed or edited
-    file changes the digest, while ``__pycache__`` and other non-source files do not.
-    """
-    digest = hashlib.sha256()
-    for path in sorted(root.rglob("*.py"), key=lambda p: p.relative_to(root).as_posix()):
-        digest.update(path.relative_to(root).as_posix().encode() + b"\0")
-        digest.update(hashlib.sha256(path.read_bytes()).digest())
-    return digest.hexdigest()
-
-
 def _distribution_version(name: str) -> str:
     """The installed version of a distribution ("unknown" if it has no metadata)."""
     from importlib.metadata import PackageNotFoundError, version
@@ -175,7 +167,7 @@ def code_identity() -> str:
     """
     from .._version import __version__
 
-    return (f"torch_adaptive {__version__} source {source_digest(PACKAGE_ROOT)} "
+    return (f"torch_adaptive {__version__} source {package_source_digest()} "
             f"torch {_distribution_version('torch')} torchdiffeq {_distribution_version('torchdiffeq')}")
 
 
@@ -323,11 +315,9 @@ def _csv_text(frame) -> str:
 
 
 def _write_text_atomic(text: str, path: Path) -> None:
-    """Write text to a temporary file, then rename it into place (a reader never sees a partial file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(text.encode())
-    os.replace(tmp, path)
+    """Write text to a temporary file, then rename it into place (a reader never sees a partial file; a full
+    disk removes the temporary file and is a one-line :class:`~torch_adaptive.design._files.DiskFullError`)."""
+    write_text_atomic(path, text)
 
 
 def read_csv_exact(path):
@@ -517,14 +507,15 @@ class SweepOutcome:
         return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
 
     def write_failures(self, path: Path) -> Path | None:
-        """Write the failed chunks and their tracebacks (None if there are none)."""
+        """Write the failed chunks and their tracebacks (None if there are none: a stale file of an earlier run
+        is then removed)."""
         if not self.failures:
+            if path.name == "failures.txt":
+                remove_stale_failures(path.parent)
             return None
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with open(path, "w") as stream:
-            for task, message, trace in self.failures:
-                stream.write(f"{task.study} {task.example} {task.variant} rows {task.start}..{task.stop - 1}: "
-                             f"{message}\n{trace}\n")
+        write_text_atomic(path, "".join(f"{task.study} {task.example} {task.variant} rows {task.start}.."
+                                        f"{task.stop - 1}: {message}\n{trace}\n"
+                                        for task, message, trace in self.failures))
         return path
 
 
@@ -536,6 +527,62 @@ def _cost(task: ChunkTask) -> float:
     design = DESIGNS.get(task.variant)
     per_step = 8.0 if design is not None and not design.compilable else 1.0
     return task.run.steps * per_step * (1.0 + task.size / 128)
+
+
+# ----------------------------------------------------------------------------------- before the work
+CSV_FIELD_BYTES = 24  # a %.17g float and its comma
+CHUNK_RECORD_BYTES = 4096  # a chunk's check record (JSON)
+
+
+def estimate_chunk_bytes(task: ChunkTask) -> int:
+    """An upper estimate of the bytes of a chunk's files: its metrics rows (about 48 columns), its check record
+    and, when kept, the recorded trajectory of row 0 (about 32 columns a sample)."""
+    size = task.size * 48 * CSV_FIELD_BYTES + CHUNK_RECORD_BYTES
+    if task.has_trajectory:
+        samples = int(task.run.t_end / task.run.record_every) + 2
+        size += samples * 32 * CSV_FIELD_BYTES
+    return size
+
+
+def remove_foreign_chunks(chunk_dir: Path, code: str) -> int:
+    """Remove the chunks of ``chunk_dir`` computed by other code (their check record names another code
+    identity): never read, they would only pile up. Returns how many were removed."""
+    removed = 0
+    for record_path in sorted(Path(chunk_dir).glob("*.check.json")):
+        try:
+            recorded = json.loads(record_path.read_text()).get("code")
+        except (OSError, ValueError, AttributeError):
+            continue  # unreadable: load_chunk reports it when a task meets it
+        if recorded is None or recorded == code:
+            continue
+        stem = record_path.name[: -len(".check.json")]
+        for path in (record_path, chunk_dir / f"{stem}.csv", chunk_dir / f"{stem}.trajectory.csv"):
+            path.unlink(missing_ok=True)
+        removed += 1
+    return removed
+
+
+def prepare_chunk_dirs(tasks: Sequence[ChunkTask], *, log=None) -> None:
+    """Before any chunk is computed: every chunk folder writable (created), the free space enough for the chunks
+    not on disk, and the chunks of other code identities removed (a one-line note a folder, to ``log``).
+
+    Raises:
+        ValueError: naming the folder that cannot be written, or that lacks the space.
+    """
+    by_dir: dict[Path, list[ChunkTask]] = {}
+    for task in tasks:
+        by_dir.setdefault(Path(task.chunk_dir), []).append(task)
+    for chunk_dir, own in by_dir.items():
+        check_writable(chunk_dir, "chunk folder")
+        codes = {task.code for task in own}
+        if len(codes) == 1 and chunk_dir.is_dir():
+            removed = remove_foreign_chunks(chunk_dir, codes.pop())
+            if removed and log is not None:
+                log(f"removed {removed} chunk(s) of other code from {chunk_dir} (never read: the code changed)")
+    needed = sum(estimate_chunk_bytes(t) for t in tasks if not t.path.exists())
+    for chunk_dir in by_dir:
+        check_free_space(chunk_dir, needed, "chunk folder")
+        chunk_dir.mkdir(parents=True, exist_ok=True)
 
 
 # ----------------------------------------------------------------------------------- thread safety
@@ -574,14 +621,17 @@ def run_sweep(tasks: Sequence[ChunkTask], executor: Executor | None = None, *, p
         A :class:`SweepOutcome`; a chunk that raised is in ``failures`` and the others are complete.
 
     Raises:
-        KeyboardInterrupt: on Ctrl-C, after cancelling the chunks not started (the finished ones
-            are on disk; the executor's owner stops the running ones, see :func:`stop_executor_now`).
+        ValueError: before any chunk is computed, if a chunk folder cannot be written or its device lacks the
+            space the chunks need (:func:`prepare_chunk_dirs`).
+        KeyboardInterrupt: on Ctrl-C (or SIGTERM, from the CLI), after cancelling the chunks not started (the
+            finished ones are on disk; the executor's owner stops the running ones, see :func:`stop_executor_now`).
     """
     from tqdm.auto import tqdm
 
     keys = [t.key for t in tasks]
     if len(set(keys)) != len(keys):
         raise ValueError("tasks: two chunks have the same key (duplicate row ranges?)")
+    prepare_chunk_dirs(tasks, log=lambda line: print(f"{desc}: {line}", file=sys.stderr))
     outcome = SweepOutcome()
     todo = []
     for task in tasks:
@@ -695,14 +745,24 @@ def init_worker(threads: int = 1) -> None:
     torch.set_num_threads(threads)
 
 
-def init_process_worker(threads: int = 1) -> None:
-    """Process-pool worker initializer: :func:`init_worker`, and SIGINT ignored.
+def init_process_worker(threads: int = 1, parent_pid: int | None = None) -> None:
+    """Process-pool worker initializer: :func:`init_worker`, SIGINT ignored, and the worker ends with its parent.
 
     Ctrl-C reaches the whole process group; the parent handles it (it terminates the workers,
     :func:`stop_executor_now`), so a worker neither prints a KeyboardInterrupt traceback nor goes on
-    with the chunks already queued to it.
+    with the chunks already queued to it. However the parent ends (kill -9 included) the worker gets
+    SIGTERM (:func:`~torch_adaptive.base._children.die_with_parent`), so no idle worker is left behind; nor
+    is the pool's resource tracker, which exits when the last process holding its pipe has.
     """
+    die_with_parent(parent_pid)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    init_worker(threads)
+
+
+def init_dask_worker(threads: int = 1) -> None:
+    """Dask worker setup (``client.run``): :func:`init_worker`, and the worker process ends with the process that
+    started it (its nanny's, the main process)."""
+    die_with_parent()
     init_worker(threads)
 
 
@@ -741,7 +801,8 @@ def open_executor(kind: str = "process", workers: int | None = None) -> Iterator
 
         context = multiprocessing.get_context("spawn")  # no fork of a process that has torch's threads
         with _shut_down_on_exit(ProcessPoolExecutor(max_workers=workers, mp_context=context,
-                                                    initializer=init_process_worker)) as pool:
+                                                    initializer=init_process_worker,
+                                                    initargs=(1, os.getpid()))) as pool:
             yield pool
 
 
@@ -786,5 +847,5 @@ def dask_executor(workers: int) -> Iterator[Executor]:
 
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                       silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
-        client.run(init_worker)
+        client.run(init_dask_worker)
         yield client.get_executor()

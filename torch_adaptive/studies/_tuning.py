@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..design._files import atomic_target, write_text_atomic
 from ._sweep import ChunkTask, StudyRun, split_rows, stable_hash
 
 SEARCH_SPACE: dict[str, tuple[float, float]] = {
@@ -242,7 +243,8 @@ def write_tuning(plan: TuningPlan, ranked, *, top: int = 20) -> list[tuple[Path,
 
     plan.out_dir.mkdir(parents=True, exist_ok=True)
     csv_path, md_path, best_path = plan.out_dir / "ranked.csv", plan.out_dir / "ranked.md", plan.out_dir / BEST_FILE
-    ranked.to_csv(csv_path, index=False, float_format="%.17g")
+    with atomic_target(csv_path) as tmp:
+        ranked.to_csv(tmp, index=False, float_format="%.17g")
     from ._summary import NOT_APPLICABLE, not_applicable, share_text
 
     shown = ranked.head(top)
@@ -256,9 +258,9 @@ def write_tuning(plan: TuningPlan, ranked, *, top: int = 20) -> list[tuple[Path,
                + (f"; n/a: {plan.variant} has no signal for {', '.join(missing)}." if missing else "."))
     if plan.step is not None:
         caption += f" Step: {plan.step.caption()} (candidate 0)."
-    md_path.write_text(caption + "\n\n" + shown.to_markdown(index=False, floatfmt=".4g") + "\n")
+    write_text_atomic(md_path, caption + "\n\n" + shown.to_markdown(index=False, floatfmt=".4g") + "\n")
     config = best_config(plan, ranked)
-    best_path.write_text(tomli_w.dumps(_toml_safe(config)))
+    write_text_atomic(best_path, tomli_w.dumps(_toml_safe(config)))
     return [(csv_path, f"{plan.example} / {plan.variant}: every candidate ranked by rms_z1 (full precision)"),
             (md_path, f"{plan.example} / {plan.variant}: the best {len(shown)} candidates"),
             (best_path, f"{plan.example} / {plan.variant}: the best set as a config (simulate --config, "
