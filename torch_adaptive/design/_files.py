@@ -13,7 +13,8 @@ A run claims its folder before the work (:func:`claim_folder`):
 2. what could fail late is checked: the figure backend (matplotlib importable, drawing on the Agg canvas),
    the writability of every subfolder, the free space (``shutil.disk_usage``) against the run's estimate;
 3. only then the folder changes: with ``overwrite`` its old contents are removed whole, stale temporary
-   files of killed runs are removed, and the manifest is written marked incomplete (``"complete": false``).
+   files of killed runs and an earlier ``failures.txt`` are removed, and the manifest is written marked
+   incomplete (``"complete": false``).
 
 :func:`~torch_adaptive.design._config.write_manifest` writes the complete manifest last, after the tables
 and figures, carrying the claimed settings; so a late failure leaves a manifest marked incomplete, never new
@@ -284,5 +285,6 @@ def claim_folder(folder, settings: dict, *, overwrite: bool = False, flag: str =
     if other:
         _clear_folder(folder)
     remove_stale_temporaries(folder)
+    remove_stale_failures(folder)  # the run writes its own, if a chunk fails
     mark_incomplete(folder, settings, command)
     return folder
