@@ -252,6 +252,9 @@ def _main(argv: list[str]) -> int:
         sys.stdout.flush()
         return code
     except ValueError as err:
+        from .commands import abandon_output
+
+        abandon_output(args)  # a folder created for this run holds nothing yet: removed
         if args.traceback:
             raise
         message = " ".join(str(err).split())

@@ -384,17 +384,45 @@ def run_settings(args: argparse.Namespace) -> dict:
     return settings
 
 
-def claim_output(args: argparse.Namespace, folder=None, *, figures: bool = True, subfolders=()) -> None:
+def study_settings(command: str, tasks, run) -> dict:
+    """What defines a study's run: the command, T, dt and T_tr, and a digest of its chunk keys without the code
+    identity (:func:`~torch_adaptive.studies._sweep.run_identity`: rows, variants, parameters, seeds, settings),
+    so that a replay through the written config.toml resumes the run, while a code change alone does not make
+    it another run (its chunks are recomputed)."""
+    from ..studies._sweep import run_identity
+
+    return {"command": command, "T": run.t_end, "dt": run.dt, "transient": run.transient,
+            "record_every": run.record_every, "chunks": run_identity(tasks)}
+
+
+def check_output(args: argparse.Namespace, folder=None, *, figures: bool = True, subfolders=()) -> None:
+    """Before any work: check what could fail late in the output folder (``folder``, default ``--out``): the figure
+    backend, the writability of every subfolder, the free space; change nothing (the claim comes later:
+    :func:`claim_output`)."""
+    from ..design._files import claim_folder
+
+    claim_folder(args.out if folder is None else folder, None, figures=figures, subfolders=subfolders)
+
+
+def claim_output(args: argparse.Namespace, folder=None, *, figures: bool = True, subfolders=(),
+                 settings: dict | None = None) -> None:
     """Claim the output folder (``folder``, default ``--out``) for this run, before its work
     (:func:`~torch_adaptive.design._files.claim_folder`: another run's folder is refused unless ``--overwrite``;
-    figure backend, writable subfolders and free space checked; marked incomplete until the run's manifest)."""
+    figure backend, writable subfolders and free space checked; marked incomplete until the run's manifest).
+
+    Args:
+        settings: what defines the run (a study's: :func:`study_settings`); default :func:`run_settings`.
+    """
+    from pathlib import Path
+
     from ..design._files import claim_folder, plain_settings
 
-    folder = args.out if folder is None else folder
-    settings = plain_settings(run_settings(args))
+    folder = Path(args.out if folder is None else folder)
+    settings = plain_settings(run_settings(args) if settings is None else settings)
+    created = not folder.exists()
     claim_folder(folder, settings, overwrite=getattr(args, "overwrite", False), figures=figures,
                  subfolders=subfolders, command=getattr(args, "command_line", None))
-    args.claimed_output = (folder, settings)
+    args.claimed_output = (folder, settings, created)
 
 
 def finish_output(args: argparse.Namespace) -> None:
@@ -404,4 +432,16 @@ def finish_output(args: argparse.Namespace) -> None:
     if claimed is not None:
         from ..design._files import mark_complete
 
-        mark_complete(*claimed)
+        mark_complete(*claimed[:2])
+
+
+def abandon_output(args: argparse.Namespace) -> None:
+    """After a command refused its arguments late (a ``ValueError`` after the claim): remove the folder the claim
+    created if nothing but its manifest is in it, so that an error leaves no empty run folder behind."""
+    claimed = getattr(args, "claimed_output", None)
+    if claimed is not None and claimed[2]:
+        folder = claimed[0]
+        if folder.is_dir() and {p.name for p in folder.iterdir()} <= {"manifest.json"}:
+            import shutil
+
+            shutil.rmtree(folder)

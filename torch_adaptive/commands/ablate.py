@@ -43,12 +43,14 @@ from . import (
     add_overwrite_argument,
     add_parameter_arguments,
     add_record_argument,
+    check_output,
     check_output_dir,
     claim_output,
     complete_help,
     nonnegative_float,
     positive_float,
     positive_int,
+    study_settings,
     variant_names,
 )
 from .tune import add_sweep_arguments, resolve_study, study_table
@@ -118,11 +120,13 @@ def run(args: argparse.Namespace) -> int:
     probed_design = {**setup.overrides, **tuned.get(probed, {})}
     delays = [tau for s in folders for tau in population_delays(setup.example, int(plants), s, setup.overrides)]
     setup.check_step(probed_design, delays)
-    claim_output(args, subfolders=("chunks", "figures"))  # another run's folder refused; checks of late failures
+    check_output(args, subfolders=("chunks", "figures"))  # what could fail late: checked before the work
     # --- every input is valid: the work starts here
     step = setup.choose_step(probed, probed_design, delays)
     plans = [plan_ablation(setup.example, folder, run=setup.run_at(step), step=step, seed=s, **settings)
              for s, folder in folders.items()]
+    claim_output(args, subfolders=("chunks", "figures"),  # another run's folder refused (before the sweep)
+                 settings=study_settings("ablate", [t for plan in plans for t in plan.all_tasks], plans[0].run))
     command = getattr(args, "command_line", None)
     if not seeds:
         return execute_ablation(plans[0], args.executor, args.workers, command=command)

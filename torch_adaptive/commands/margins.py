@@ -30,11 +30,13 @@ from . import (
     add_example_argument,
     add_overwrite_argument,
     add_parameter_arguments,
+    check_output,
     check_output_dir,
     claim_output,
     complete_help,
     positive_float,
     positive_int,
+    study_settings,
     variant_names,
 )
 
@@ -115,10 +117,12 @@ def run(args: argparse.Namespace) -> int:
     delays = plan.rows["tau"].tolist()
     probed = settings["variants"][0]
     setup.check_step(setup.overrides, delays)
-    claim_output(args, figures=not args.no_figures, subfolders=("chunks",))  # see commands.claim_output
+    check_output(args, figures=not args.no_figures, subfolders=("chunks",))  # what could fail late
     # --- every input is valid: the work starts here
     step = setup.choose_step(probed, setup.overrides, delays)
     plan = plan_margins(setup.example, Path(args.out), run=setup.run_at(step), step=step, **settings)
+    claim_output(args, figures=not args.no_figures, subfolders=("chunks",),  # another run's folder refused
+                 settings=study_settings("margins", plan.all_tasks, plan.run))
     return execute_margins(plan, args.executor, args.workers, command=getattr(args, "command_line", None),
                            figures=not args.no_figures)
 

@@ -41,6 +41,7 @@ from . import (
     add_example_argument,
     add_overwrite_argument,
     add_parameter_arguments,
+    check_output,
     check_output_dir,
     claim_output,
     complete_help,
@@ -48,6 +49,7 @@ from . import (
     positive_float,
     positive_int,
     required_unless,
+    study_settings,
     variant_names,
 )
 
@@ -308,7 +310,7 @@ def run(args: argparse.Namespace) -> int:
     plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method, base=setup.overrides,
                 run=setup.run, chunk_size=args.chunk_size, workers=workers)  # validates
     setup.check_step(setup.overrides)
-    claim_output(args, out / variant, figures=False, subfolders=("chunks",))  # one run a variant folder
+    check_output(args, out / variant, figures=False, subfolders=("chunks",))  # what could fail late
     # --- every input is valid: the work starts here
     from ..studies._sweep import open_executor, run_sweep
 
@@ -316,6 +318,8 @@ def run(args: argparse.Namespace) -> int:
     plan = plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method,
                        base=setup.overrides, run=setup.run_at(step), chunk_size=args.chunk_size, workers=workers,
                        step=step)
+    claim_output(args, out / variant, figures=False, subfolders=("chunks",),  # one run a variant folder
+                 settings=study_settings("tune", plan.tasks, plan.run))
 
     started = time.perf_counter()
     with open_executor(args.executor, workers) as executor:

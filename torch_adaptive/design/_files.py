@@ -239,13 +239,14 @@ def mark_complete(folder, settings: dict) -> bool:
     return True
 
 
-def claim_folder(folder, settings: dict, *, overwrite: bool = False, flag: str = "--out", figures: bool = True,
+def claim_folder(folder, settings: dict | None, *, overwrite: bool = False, flag: str = "--out", figures: bool = True,
                  subfolders: Sequence[str] = (), needed_bytes: float = MIN_FREE_BYTES, command=None) -> Path:
     """Claim ``folder`` for the run ``settings`` before its work (the steps in the module docstring).
 
     Args:
         folder: the run's output folder (created if missing).
-        settings: what defines the run (JSON-serialisable; compared with the manifest's ``settings``).
+        settings: what defines the run (JSON-serialisable; compared with the manifest's ``settings``); None:
+            run the checks only, change nothing.
         overwrite: replace another run's results (the folder's contents are removed whole).
         flag: how messages name the folder. figures: the run draws figures (the backend is checked).
         subfolders: subfolders the run will write (checked with the existing ones).
@@ -259,10 +260,13 @@ def claim_folder(folder, settings: dict, *, overwrite: bool = False, flag: str =
         ValueError: naming ``flag``: another run's folder (and no ``overwrite``), a failed check.
     """
     folder = Path(folder)
-    settings = plain_settings(settings)
     check_writable(folder, flag)
-    manifest = read_manifest(folder) if folder.is_dir() else None
-    other = manifest is not None and manifest.get("settings") != settings
+    if settings is None:  # checks only: the claim itself comes later
+        manifest, other = None, False
+    else:
+        settings = plain_settings(settings)
+        manifest = read_manifest(folder) if folder.is_dir() else None
+        other = manifest is not None and manifest.get("settings") != settings
     if other and not overwrite:
         if "unreadable" in manifest:
             why = f"its {MANIFEST_NAME} is unreadable ({manifest['unreadable']})"
@@ -280,6 +284,8 @@ def claim_folder(folder, settings: dict, *, overwrite: bool = False, flag: str =
     for name in subfolders:
         check_writable(folder / name, flag)
     check_free_space(folder, needed_bytes, flag)
+    if settings is None:
+        return folder
     # --- every check passed: the folder changes from here on
     folder.mkdir(parents=True, exist_ok=True)
     if other:

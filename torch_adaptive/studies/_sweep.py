@@ -259,6 +259,12 @@ class ChunkTask:
         return self.keep_trajectory and self.start == 0
 
 
+def run_identity(tasks: Sequence[ChunkTask]) -> str:
+    """A digest of the chunk keys of a study without their code identity: two runs with the same identity compute
+    the same rows with the same settings (one run, resumed), whatever code computes them."""
+    return stable_hash(sorted(replace(task, code="").key for task in tasks))
+
+
 def split_rows(n_rows: int, chunk_size: int) -> list[tuple[int, int]]:
     """[(start, stop)] covering 0..n_rows-1 in chunks of ``chunk_size`` (the last may be shorter)."""
     if n_rows < 1 or chunk_size < 1:
