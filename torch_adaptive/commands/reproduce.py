@@ -41,7 +41,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import add_accuracy_argument, check_output_dir, positive_int
+from . import add_accuracy_argument, add_overwrite_argument, check_output_dir, claim_output, positive_int
 
 EXAMPLES = ("example1", "example2")
 TUNED_DESIGNS = ("proposed", "multi_nussbaum")
@@ -86,6 +86,7 @@ def register(subparsers) -> None:
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="small populations and short horizons (CI, minutes)")
     parser.add_argument("--out", default="reports", metavar="DIR", help="output folder (default: reports)")
+    add_overwrite_argument(parser)
     parser.add_argument("--executor", choices=EXECUTORS, default="process", help="where study chunks run")
     parser.add_argument("--workers", type=positive_int, default=None, metavar="W", help="workers (default: one a core)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the populations and searches (default 0)")
@@ -118,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
     check_output_dir(out, "--out")
     plan_studies(out, settings, seed=args.seed, workers=workers)  # validates before any work
     requests = step_requests(settings, seed=args.seed, accuracy=accuracy, quick=args.quick)  # checked too
+    claim_output(args, subfolders=("chunks",))  # another run's folder refused (--quick or not, seed, REL)
     # --- the work starts here
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
