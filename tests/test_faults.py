@@ -412,3 +412,16 @@ def test_chunks_of_other_code_are_removed_with_a_note_never_read(tmp_path, capsy
     assert err.count("removed 2 chunk(s) of other code") == 1 and len(err.strip().splitlines()) == 1, err
     codes = {json.loads(p.read_text())["code"] for p in tmp_path.glob("*.check.json")}
     assert codes == {sweep.code_identity()} and len(list(tmp_path.glob("*.csv"))) == 2
+
+
+def test_a_summary_missing_rows_says_so_in_its_caption(tmp_path):
+    """Before: "14/14 bounded" under a "16 plants" caption, with no word of the two plants whose chunk failed."""
+    from torch_adaptive.studies._ablation import missing_rows_note, plan_ablation
+
+    plan = plan_ablation("example2", tmp_path, variants=["proposed", "no_sigma"], n_plants=16, run=RUN,
+                         chunk_size=8)
+    full = pd.DataFrame({"variant": ["proposed"] * 16 + ["no_sigma"] * 16, "plant": list(range(16)) * 2})
+    assert missing_rows_note(plan, full) == ""
+    short = full.drop(index=[30, 31])  # no_sigma's plants 14 and 15: their chunk failed
+    note = missing_rows_note(plan, short)
+    assert "results missing" in note and "no_sigma: 2 of 16" in note and "proposed" not in note, note
