@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..base._grid import is_multiple
+from ..design._files import write_text_atomic
 from . import _workprecision as wp
 
 W2_DT = 2e-3
@@ -389,16 +390,16 @@ def run_benchmarks(out_dir: Path | str, *, quick: bool = False, progress: bool =
     targets = _targets(studies, throughput, info, settings)
     frames = [s.frame for s in studies.values()] + [throughput, pd.DataFrame(
         [dict(section="target", **{k: v for k, v in t.items() if k != "note"}) for t in targets])]
-    pd.concat(frames, ignore_index=True).to_csv(out_dir / "benchmarks.csv", index=False)
+    write_text_atomic(out_dir / "benchmarks.csv", pd.concat(frames, ignore_index=True).to_csv(index=False))
     cx = pd.DataFrame(complexity)
-    cx.to_csv(out_dir / "benchmarks_complexity.csv", index=False)
+    write_text_atomic(out_dir / "benchmarks_complexity.csv", cx.to_csv(index=False))
     figures = {}
     for example, study in studies.items():
         marks = (ACCURACY, wp.common_error(study.curves()))
         figures[example] = wp.plot_work_precision(study, out_dir / f"benchmarks_wp_{example}.png", marks).name
     _plot(throughput, cx, out_dir / "benchmarks.png")
     text = _markdown(studies, throughput, cx, targets, info, settings, figures)
-    (out_dir / "benchmarks.md").write_text(text)
+    write_text_atomic(out_dir / "benchmarks.md", text)
     return out_dir / "benchmarks.md"
 
 

@@ -375,3 +375,90 @@ def check_output_dir(path, flag: str = "--out"):
     except OSError as err:
         raise ValueError(f"{flag} {path}: cannot write into {ancestor} ({err.strerror or err})") from None
     return path
+
+
+# ----------------------------------------------------------------------------------- one folder, one run
+# the arguments that say how and where a run is computed, not what: left out of its settings
+RUN_SETTINGS_IGNORED = ("func", "command_line", "out", "overwrite", "traceback", "executor", "workers",
+                        "chunk_size", "progress", "figures", "no_figures", "claimed_output")
+
+
+def add_overwrite_argument(parser: argparse.ArgumentParser) -> None:
+    """``--overwrite``: replace the results of another run in ``--out`` (refused without it)."""
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the results of another run in --out whole (without it such a folder is "
+                             "refused, naming the settings that differ; the same run resumes)")
+
+
+def run_settings(args: argparse.Namespace) -> dict:
+    """What defines a command's run, for its manifest: the command and its arguments (not those of
+    :data:`RUN_SETTINGS_IGNORED`), with ``--config`` as the file's contents rather than its path."""
+    from ..design._config import load_config
+
+    settings = {key: value for key, value in sorted(vars(args).items()) if key not in RUN_SETTINGS_IGNORED}
+    if settings.get("config"):
+        settings["config"] = load_config(settings["config"])
+    return settings
+
+
+def study_settings(command: str, tasks, run) -> dict:
+    """What defines a study's run: the command, T, dt and T_tr, and a digest of its chunk keys without the code
+    identity (:func:`~torch_adaptive.studies._sweep.run_identity`: rows, variants, parameters, seeds, settings),
+    so that a replay through the written config.toml resumes the run, while a code change alone does not make
+    it another run (its chunks are recomputed)."""
+    from ..studies._sweep import run_identity
+
+    return {"command": command, "T": run.t_end, "dt": run.dt, "transient": run.transient,
+            "record_every": run.record_every, "chunks": run_identity(tasks)}
+
+
+def check_output(args: argparse.Namespace, folder=None, *, figures: bool = True, subfolders=()) -> None:
+    """Before any work: check what could fail late in the output folder (``folder``, default ``--out``): the figure
+    backend, the writability of every subfolder, the free space; change nothing (the claim comes later:
+    :func:`claim_output`)."""
+    from ..design._files import claim_folder
+
+    claim_folder(args.out if folder is None else folder, None, figures=figures, subfolders=subfolders)
+
+
+def claim_output(args: argparse.Namespace, folder=None, *, figures: bool = True, subfolders=(),
+                 settings: dict | None = None) -> None:
+    """Claim the output folder (``folder``, default ``--out``) for this run, before its work
+    (:func:`~torch_adaptive.design._files.claim_folder`: another run's folder is refused unless ``--overwrite``;
+    figure backend, writable subfolders and free space checked; marked incomplete until the run's manifest).
+
+    Args:
+        settings: what defines the run (a study's: :func:`study_settings`); default :func:`run_settings`.
+    """
+    from pathlib import Path
+
+    from ..design._files import claim_folder, plain_settings
+
+    folder = Path(args.out if folder is None else folder)
+    settings = plain_settings(run_settings(args) if settings is None else settings)
+    created = not folder.exists()
+    claim_folder(folder, settings, overwrite=getattr(args, "overwrite", False), figures=figures,
+                 subfolders=subfolders, command=getattr(args, "command_line", None))
+    args.claimed_output = (folder, settings, created)
+
+
+def finish_output(args: argparse.Namespace) -> None:
+    """After a successful command: mark its claimed folder's manifest complete where the command wrote none
+    there (``ablate --seeds``: the manifests are in the seed folders)."""
+    claimed = getattr(args, "claimed_output", None)
+    if claimed is not None:
+        from ..design._files import mark_complete
+
+        mark_complete(*claimed[:2])
+
+
+def abandon_output(args: argparse.Namespace) -> None:
+    """After a command refused its arguments late (a ``ValueError`` after the claim): remove the folder the claim
+    created if nothing but its manifest is in it, so that an error leaves no empty run folder behind."""
+    claimed = getattr(args, "claimed_output", None)
+    if claimed is not None and claimed[2]:
+        folder = claimed[0]
+        if folder.is_dir() and {p.name for p in folder.iterdir()} <= {"manifest.json"}:
+            import shutil
+
+            shutil.rmtree(folder)

@@ -27,11 +27,15 @@ from ..studies._pipeline import execute_margins
 from . import (
     add_accuracy_argument,
     add_example_argument,
+    add_overwrite_argument,
     add_parameter_arguments,
+    check_output,
     check_output_dir,
+    claim_output,
     complete_help,
     positive_float,
     positive_int,
+    study_settings,
     variant_names,
 )
 from ._common import add_sweep_arguments, check_count, check_names, config_source, given, resolve_study
@@ -65,6 +69,7 @@ def register(subparsers) -> None:
     add_sweep_arguments(parser, default_chunk=128)
     parser.add_argument("--no-figures", action="store_true", help="skip the heatmaps")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    add_overwrite_argument(parser)
     parser.set_defaults(func=run)
 
 
@@ -120,9 +125,12 @@ def run(args: argparse.Namespace) -> int:
     delays = plan.rows["tau"].tolist()
     probed = settings["variants"][0]
     setup.check_step(setup.overrides, delays)
+    check_output(args, figures=not args.no_figures, subfolders=("chunks",))  # what could fail late
     # --- every input is valid: the work starts here
     step = setup.choose_step(probed, setup.overrides, delays)
     plan = plan_margins(setup.example, Path(args.out), run=setup.run_at(step), step=step, **settings)
+    claim_output(args, figures=not args.no_figures, subfolders=("chunks",),  # another run's folder refused
+                 settings=study_settings("margins", plan.all_tasks, plan.run))
     return execute_margins(plan, args.executor, args.workers, command=getattr(args, "command_line", None),
                            figures=not args.no_figures)
 

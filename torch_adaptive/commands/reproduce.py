@@ -40,6 +40,7 @@ import sys
 import time
 from pathlib import Path
 
+from ..design._files import write_text_atomic
 from ..studies._reproduce import (
     EXAMPLES,
     FULL,
@@ -52,7 +53,7 @@ from ..studies._reproduce import (
     studies_step,
     tuned_population_step,
 )
-from . import add_accuracy_argument, check_output_dir, positive_int
+from . import add_accuracy_argument, add_overwrite_argument, check_output_dir, claim_output, positive_int
 
 
 def register(subparsers) -> None:
@@ -64,6 +65,7 @@ def register(subparsers) -> None:
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="small populations and short horizons (CI, minutes)")
     parser.add_argument("--out", default="reports", metavar="DIR", help="output folder (default: reports)")
+    add_overwrite_argument(parser)
     parser.add_argument("--executor", choices=EXECUTORS, default="process", help="where study chunks run")
     parser.add_argument("--workers", type=positive_int, default=None, metavar="W", help="workers (default: one a core)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the populations and searches (default 0)")
@@ -83,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
     check_output_dir(out, "--out")
     plan_studies(out, settings, seed=args.seed, workers=workers)  # validates before any work
     requests = step_requests(settings, seed=args.seed, accuracy=accuracy, quick=args.quick)  # checked too
+    claim_output(args, subfolders=("chunks",))  # another run's folder refused (--quick or not, seed, REL)
     # --- the work starts here
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
@@ -115,7 +118,7 @@ def _write_timing(out: Path, wall_s: float, steps: list, *, quick: bool) -> Path
     path = out / "reproduce_timing.json"
     record = {"wall_s": wall_s, "quick": quick, "git": git_revision(),
               "steps": [{"name": s.name, "status": s.status, "wall_s": s.wall_s} for s in steps]}
-    path.write_text(json.dumps(record, indent=1) + "\n")
+    write_text_atomic(path, json.dumps(record, indent=1) + "\n")
     return path
 
 
@@ -290,5 +293,5 @@ def write_index(out: Path, steps: list[Step], settings: ReproduceSettings, *, qu
             lines.append(f"- [{rel}]({rel}): {description}")
     lines.append("")
     index = out / "README.md"
-    index.write_text("\n".join(lines))
+    write_text_atomic(index, "\n".join(lines))
     return index

@@ -36,13 +36,17 @@ from ..studies._pipeline import finish_tuning
 from . import (
     add_accuracy_argument,
     add_example_argument,
+    add_overwrite_argument,
     add_parameter_arguments,
+    check_output,
     check_output_dir,
+    claim_output,
     complete_help,
     nonnegative_float,
     positive_float,
     positive_int,
     required_unless,
+    study_settings,
     variant_names,
 )
 from ._common import (
@@ -81,6 +85,7 @@ def register(subparsers) -> None:
     add_accuracy_argument(parser, default=1e-3)
     add_sweep_arguments(parser, default_chunk=None)
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder; results in DIR/<variant>/")
+    add_overwrite_argument(parser)
     parser.set_defaults(func=run)
 
 
@@ -111,6 +116,7 @@ def run(args: argparse.Namespace) -> int:
     plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method, base=setup.overrides,
                 run=setup.run, chunk_size=args.chunk_size, workers=workers)  # validates
     setup.check_step(setup.overrides)
+    check_output(args, out / variant, figures=False, subfolders=("chunks",))  # what could fail late
     # --- every input is valid: the work starts here
     from ..studies._sweep import open_executor, run_sweep
 
@@ -118,6 +124,8 @@ def run(args: argparse.Namespace) -> int:
     plan = plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method,
                        base=setup.overrides, run=setup.run_at(step), chunk_size=args.chunk_size, workers=workers,
                        step=step)
+    claim_output(args, out / variant, figures=False, subfolders=("chunks",),  # one run a variant folder
+                 settings=study_settings("tune", plan.tasks, plan.run))
 
     started = time.perf_counter()
     with open_executor(args.executor, workers) as executor:

@@ -290,6 +290,7 @@ def finish_margins(plan, outcome, started: float, *, command=None, figures: bool
                    quiet: bool = False) -> tuple[int, list]:
     """Write the map and the manifest of a finished sweep; (exit status, [(path, description)])."""
     from ..design._config import write_manifest
+    from ..design._files import remove_stale_failures, write_text_atomic
     from ..design._registry import config_text
     from ._margins import collect_margins, write_margins
     from ._summary import mark_not_applicable
@@ -312,7 +313,9 @@ def finish_margins(plan, outcome, started: float, *, command=None, figures: bool
                    accuracy=plan.step.describe() if plan.step is not None else None)
     if failures:
         lines = [f"{t.variant} rows {t.start}..{t.stop - 1}: {message}" for t, message, _ in failures]
-        (plan.out_dir / "failures.txt").write_text("\n".join(lines) + "\n")
+        write_text_atomic(plan.out_dir / "failures.txt", "\n".join(lines) + "\n")
+    else:
+        remove_stale_failures(plan.out_dir)
     if not quiet:
         cells = len(plan.grid.cells)
         print(f"margins {plan.example}: {len(plan.variants)} variant(s) x {cells} cells x {plan.n_plants} plants, "

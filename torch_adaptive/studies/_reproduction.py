@@ -21,6 +21,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from ..design._files import write_text_atomic
 from ._accuracy import default_record_every, with_accuracy
 
 SHOWN_METRICS = ("bounded", "t_div", "rms_z1", "max_z1", "rms_z1_late", "z1_final", "int_abs_u", "int_u2",
@@ -503,5 +504,5 @@ def write_reproduction_report(out_dir: Path, *, quick: bool = False, progress: b
         "design steps 2 and 4, so neither result is covered by its stability argument.")
     add("")
     path = out_dir / "reproduction.md"
-    path.write_text("\n".join(L) + "\n")
+    write_text_atomic(path, "\n".join(L) + "\n")  # a temporary name, then renamed
     return path

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..design._files import atomic_target, write_text_atomic
 from ._accuracy import with_accuracy
 from ._table_text import mean_std_text
 
@@ -328,10 +329,11 @@ def write_tables(numeric, display, path_stem, caption: str | None = None, *, ste
     caption = with_accuracy(caption, step)
     if step is not None:
         numeric = numeric.assign(dt=step.dt, numerical_error=step.error, error_meets_rel=step.meets)
-    numeric.to_csv(paths["csv"], index=False, float_format="%.17g")
-    paths["md"].write_text((f"{caption}\n\n" if caption else "") + display.to_markdown(index=False) + "\n"
-                           + "".join(f"\n{note}\n" for note in notes))
-    paths["tex"].write_text(to_latex(display, caption, notes))
+    with atomic_target(paths["csv"]) as tmp:  # each file: a temporary name, then renamed (design/_files.py)
+        numeric.to_csv(tmp, index=False, float_format="%.17g")
+    write_text_atomic(paths["md"], (f"{caption}\n\n" if caption else "") + display.to_markdown(index=False) + "\n"
+                      + "".join(f"\n{note}\n" for note in notes))
+    write_text_atomic(paths["tex"], to_latex(display, caption, notes))
     return paths
 
 

@@ -14,6 +14,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from ..design._files import write_text_atomic
+
 SECTION = "## Verdicts on the paper's claims"
 TRACKS = 0.1  # rms z_1 after the transient at or below which a run "tracks" (issue 10's Example 1 target)
 DESIGNS = ("proposed", "multi_nussbaum")
@@ -374,5 +376,5 @@ def write_verdicts(out: Path) -> Path:
     text = path.read_text()
     if SECTION in text:
         text = text[:text.index(SECTION)].rstrip() + "\n"
-    path.write_text(text.rstrip() + "\n\n" + "\n".join(verdict_lines(out)) + "\n")
+    write_text_atomic(path, text.rstrip() + "\n\n" + "\n".join(verdict_lines(out)) + "\n")
     return path
