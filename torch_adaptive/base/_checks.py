@@ -47,8 +47,9 @@ def as_numeric(value, dtype: torch.dtype, name: str, expected: str = "a number",
         raise TypeError(f"{name}: expected {expected}, got {value!r} ({type(value).__name__})")
     try:
         return torch.as_tensor(value, dtype=dtype, device=device)
-    except (TypeError, ValueError, RuntimeError) as err:
-        raise TypeError(f"{name}: expected {expected}, got {value!r} ({err})") from None
+    except (TypeError, ValueError, RuntimeError, OverflowError) as err:  # OverflowError: an int beyond a float
+        shown = repr(value) if len(repr(value)) <= 80 else repr(value)[:77] + "..."
+        raise TypeError(f"{name}: expected {expected}, got {shown} ({err})") from None
 
 
 def per_plant(value, batch: int, dtype: torch.dtype, name: str, device=None) -> Tensor:

@@ -157,6 +157,15 @@ def add_run_arguments(parser: argparse.ArgumentParser, *, plants: bool = True) -
     if plants:
         parser.add_argument("--plants", type=positive_int, default=None, metavar="N",
                             help="run N copies of the nominal plant in one batch (default 1)")
+    add_allow_large_argument(parser)
+
+
+def add_allow_large_argument(parser: argparse.ArgumentParser) -> None:
+    """``--allow-large``: run although the estimate of the memory needed exceeds what is available
+    (:mod:`torch_adaptive.sim._budget`; checked before any work)."""
+    parser.add_argument("--allow-large", dest="allow_large", action="store_true",
+                        help="run even where the memory estimate (checked before any work) exceeds what this "
+                             "machine has available")
 
 
 @dataclass
@@ -209,7 +218,9 @@ class RunSetup:
 
 
 def _whole_steps(T: float, dt: float, what: str) -> int:
-    steps = round(T / dt)
+    from ..sim._budget import step_count
+
+    steps = step_count(T, dt, what)  # T / dt; a ratio that overflows is an error naming T and dt
     if steps < 1 or abs(steps * dt - T) > 1e-9 * max(1.0, T):
         raise ValueError(f"{what}={T:g}: expected a whole number of steps dt={dt:g} ({T / dt:g} steps)")
     return steps
@@ -321,6 +332,28 @@ def choose_run_step(setup: RunSetup, *, log=print) -> RunSetup:
                          dt=setup.dt if setup.dt_given else None, record_every=setup.record_every_given,
                          fallback_dt=get_example(setup.example).dt, log=log)
     return setup.with_step(choice)
+
+
+def check_study_args(tasks, args: argparse.Namespace, **rows) -> None:
+    """Sizes before work (:mod:`torch_adaptive.studies._sizes`), ``--allow-large`` the override: with ``tasks``, a
+    study's chunks in memory (a chunk times the chunks ``--executor``/``--workers`` run at once) and on disk under
+    ``--out``; with ``tasks`` None, before planning, its ``rows=``, ``variants=`` and ``rows_flag=``."""
+    from ..studies._sizes import check_study, check_study_rows, concurrent_chunks
+
+    workers = concurrent_chunks(getattr(args, "executor", "process"), getattr(args, "workers", None))
+    if tasks is None:
+        check_study_rows(workers=workers, chunk_size=getattr(args, "chunk_size", None), out_dir=args.out,
+                         allow_large=getattr(args, "allow_large", False), **rows)
+        return
+    check_study(tasks, workers=workers, out_dir=args.out, allow_large=getattr(args, "allow_large", False))
+
+
+def ready_study(plans: list, args: argparse.Namespace) -> list:
+    """The final plans of a study (at the chosen step): sizes checked again, chunks marked ``--allow-large``."""
+    from ..studies._sizes import allow_large
+
+    check_study_args([task for plan in plans for task in getattr(plan, "all_tasks", plan.tasks)], args)
+    return [allow_large(plan) for plan in plans] if getattr(args, "allow_large", False) else plans
 
 
 def check_output_dir(path, flag: str = "--out"):

@@ -43,10 +43,12 @@ from . import (
     add_parameter_arguments,
     add_record_argument,
     check_output_dir,
+    check_study_args,
     complete_help,
     nonnegative_float,
     positive_float,
     positive_int,
+    ready_study,
     variant_names,
 )
 from .tune import add_sweep_arguments, resolve_study, study_table
@@ -109,8 +111,11 @@ def run(args: argparse.Namespace) -> int:
     settings = dict(variants=variants, n_plants=int(plants), base=setup.overrides, tuned=tuned,
                     chunk_size=args.chunk_size)
     folders = {s: out / f"seed_{s}" for s in seeds} if seeds else {seed: out}
-    for s, folder in folders.items():
-        plan_ablation(setup.example, folder, run=setup.run, seed=s, **settings)  # validates
+    check_study_args(None, args, rows=int(plants) * len(folders), variants=len(variants),
+                     rows_flag="--plants")  # before planning
+    checked = [plan_ablation(setup.example, folder, run=setup.run, seed=s, **settings)  # validates
+               for s, folder in folders.items()]
+    check_study_args([task for plan in checked for task in plan.all_tasks], args)  # sizes before work
     probed = probe_variant(variants)
     probed_design = {**setup.overrides, **tuned.get(probed, {})}
     delays = [tau for s in folders for tau in population_delays(setup.example, int(plants), s, setup.overrides)]
@@ -119,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
     step = setup.choose_step(probed, probed_design, delays)
     plans = [plan_ablation(setup.example, folder, run=setup.run_at(step), step=step, seed=s, **settings)
              for s, folder in folders.items()]
+    plans = ready_study(plans, args)  # sizes at the chosen step; --allow-large
     command = getattr(args, "command_line", None)
     if not seeds:
         return execute_ablation(plans[0], args.executor, args.workers, command=command)

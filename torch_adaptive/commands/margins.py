@@ -30,9 +30,11 @@ from . import (
     add_example_argument,
     add_parameter_arguments,
     check_output_dir,
+    check_study_args,
     complete_help,
     positive_float,
     positive_int,
+    ready_study,
     variant_names,
 )
 
@@ -87,6 +89,9 @@ def plan_from_args(args: argparse.Namespace):
                     grid=MarginGrid(tau_scales, u_limits),
                     n_plants=args.plants or table.get("plants") or DEFAULT_PLANTS,
                     seed=seed, base=setup.overrides, chunk_size=args.chunk_size or 128)
+    if isinstance(settings["n_plants"], int) and isinstance(settings["variants"], list):  # before planning
+        check_study_args(None, args, rows=settings["n_plants"] * len(settings["grid"].cells),
+                         variants=len(settings["variants"]), rows_flag="--plants")
     plan = plan_margins(setup.example, Path(args.out), run=setup.run, **settings)  # validates
     return setup, settings, plan
 
@@ -109,12 +114,14 @@ def run(args: argparse.Namespace) -> int:
     from ..studies._margins import plan_margins
 
     setup, settings, plan = plan_from_args(args)
+    check_study_args(plan.all_tasks, args)  # sizes before work
     delays = plan.rows["tau"].tolist()
     probed = settings["variants"][0]
     setup.check_step(setup.overrides, delays)
     # --- every input is valid: the work starts here
     step = setup.choose_step(probed, setup.overrides, delays)
     plan = plan_margins(setup.example, Path(args.out), run=setup.run_at(step), step=step, **settings)
+    plan = ready_study([plan], args)[0]  # sizes at the chosen step; --allow-large
     return execute_margins(plan, args.executor, args.workers, command=getattr(args, "command_line", None),
                            figures=not args.no_figures)
 

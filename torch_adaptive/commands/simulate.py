@@ -95,6 +95,10 @@ def run(args: argparse.Namespace) -> int:
     """Validate everything, simulate, write the outputs; return 0."""
     setup, transient_note = resolve_simulation(args)
     out = check_output_dir(args.out, "--out")
+    from ..studies._sizes import check_run
+
+    check_run(setup.example, setup.variant, setup.params, plants=setup.plants, t_end=setup.T, dt=setup.dt,
+              record_every=setup.record_every, allow_large=args.allow_large)  # sizes before work
     from ..design._config import recorded_path
 
     path = recorded_path(setup.config) or "auto"
@@ -113,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     setup = choose_run_step(setup)  # the accuracy probe (nothing without --accuracy)
     progress = getattr(args, "progress", True) and setup.steps >= PROGRESS_MIN_STEPS
     result = simulate(system, setup.T, setup.dt, record_every=setup.record_every, transient=setup.transient,
-                      record=record_for(setup.variant), progress=progress, path=path)
+                      record=record_for(setup.variant), progress=progress, path=path, allow_large=args.allow_large)
     out.mkdir(parents=True, exist_ok=True)  # only now: an error in the run leaves no empty folder behind
     frame = result.to_frame(plant=0)
     csv_path = out / f"{setup.example}.csv"

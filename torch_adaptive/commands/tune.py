@@ -38,13 +38,16 @@ from dataclasses import dataclass
 from . import (
     accuracy_request,
     add_accuracy_argument,
+    add_allow_large_argument,
     add_example_argument,
     add_parameter_arguments,
     check_output_dir,
+    check_study_args,
     complete_help,
     nonnegative_float,
     positive_float,
     positive_int,
+    ready_study,
     required_unless,
     variant_names,
 )
@@ -63,6 +66,7 @@ def add_sweep_arguments(parser: argparse.ArgumentParser, *, default_chunk: int |
                         help="where chunks run: process pool (default), thread pool, serial, or a local dask cluster")
     parser.add_argument("--workers", type=positive_int, default=None, metavar="W",
                         help="workers (default: one a core)")
+    add_allow_large_argument(parser)
 
 
 @dataclass
@@ -213,6 +217,9 @@ def resolve_study(args: argparse.Namespace, examples=EXAMPLES) -> StudySetup:
     horizon = float(spec.t_end if t_end is None else t_end)
     transient, _ = resolve_transient(config, horizon, spec.transient, getattr(args, "transient", None),
                                      source=f"--config {args.config}" if getattr(args, "config", None) else "--config")
+    from ..sim._budget import step_count
+
+    step_count(horizon, float(dt or STUDY_DT.get(example, spec.dt)), "T")  # T / dt overflowing: named, before work
     provisional = dt
     if dt is None:  # the study's default step if the grid allows it, else the finest compatible candidate
         rules = check_request(example, overrides, horizon, transient, accuracy, record_every=record_every)
@@ -302,8 +309,10 @@ def run(args: argparse.Namespace) -> int:
     if method not in ("sobol", "lhs"):
         raise ValueError(f"--method {method!r}: expected 'sobol' or 'lhs'")
     workers = args.workers or default_workers()
-    plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method, base=setup.overrides,
-                run=setup.run, chunk_size=args.chunk_size, workers=workers)  # validates
+    check_study_args(None, args, rows=int(samples), variants=1, rows_flag="--samples")  # before planning
+    checked = plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method,
+                          base=setup.overrides, run=setup.run, chunk_size=args.chunk_size, workers=workers)  # validates
+    check_study_args(checked.tasks, args)  # sizes before work
     setup.check_step(setup.overrides)
     # --- every input is valid: the work starts here
     from ..studies._sweep import open_executor, run_sweep
@@ -312,6 +321,7 @@ def run(args: argparse.Namespace) -> int:
     plan = plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method,
                        base=setup.overrides, run=setup.run_at(step), chunk_size=args.chunk_size, workers=workers,
                        step=step)
+    plan = ready_study([plan], args)[0]  # sizes at the chosen step; --allow-large
 
     started = time.perf_counter()
     with open_executor(args.executor, workers) as executor:

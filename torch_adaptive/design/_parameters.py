@@ -33,6 +33,7 @@ Value = Any  # a number (every plant) or a (B,) torch.Tensor (one a plant)
 
 REQUIRED = None  # ParameterInfo.default of a parameter every table must give
 RULES = ("positive", "nonnegative", "finite", "count", "module")  # "module": checked by the module it builds
+MAX_COUNT = 2 ** 31 - 1  # a "count" (RBF nodes per axis) beyond this overflows the grid's index (torch.linspace)
 
 
 @dataclass(frozen=True)
@@ -245,8 +246,9 @@ def check_value(name: str, value, info: ParameterInfo | None, source: str = "") 
     rule = "finite" if info is None else info.rule
     if rule == "count":
         number = float(tensor)
-        if number != int(number) or number < 1:
-            raise ValueError(f"{label}: expected a whole number of RBF nodes per axis >= 1, got {value!r}")
+        if number != int(number) or not 1 <= number <= MAX_COUNT:  # 1e308 nodes: refused here, named
+            raise ValueError(f"{label}: expected a whole number of RBF nodes per axis from 1 to 2**31 - 1, got "
+                             f"{number:g}")
     elif rule in ("positive", "nonnegative"):
         ok = tensor > 0 if rule == "positive" else tensor >= 0
         if not bool(ok.all()):

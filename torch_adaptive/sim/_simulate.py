@@ -48,6 +48,7 @@ from torch import Tensor
 
 from ..base._protocols import DelaySystem, HasDiscontinuities, LowRankCapable, WarmStartable
 from ..control._lowrank import LowRankStage, coefficient_rate, materialise
+from ._budget import check_fits, delay_slots, estimate_run, record_width_bound, step_count
 from ._history import DelayLine, check_delay_on_grid, read_queue
 from ._metrics import METRIC_SIGNALS, MetricWindows, OnlineMetrics, metric_result, metric_state, metric_update
 from ._results import SimResult
@@ -74,14 +75,24 @@ STAGES = {"euler": 1, "midpoint": 2, "rk4": 4}
 
 
 def _grid(t_end: float, dt: float, dtype: torch.dtype, device, t_start: float = 0.0) -> tuple[int, Tensor]:
+    steps = _grid_steps(t_end, dt)
+    return steps, _grid_times(steps, dt, dtype, device, t_start)
+
+
+def _grid_steps(t_end: float, dt: float) -> int:
+    """K = T / dt, checked: positive finite T and dt, a whole number of steps, no overflow (sim/_budget.py)."""
     if not (isinstance(dt, (int, float)) and dt > 0 and math.isfinite(dt)):
         raise ValueError(f"dt: expected a positive finite step, got {dt!r}")
     if not (isinstance(t_end, (int, float)) and t_end > 0 and math.isfinite(t_end)):
         raise ValueError(f"t_end: expected a positive finite horizon, got {t_end!r}")
-    steps = round(t_end / dt)
+    steps = step_count(t_end, dt, "t_end")  # K = T / dt; a ratio that overflows names t_end and dt
     if steps < 1 or abs(steps * dt - t_end) > 1e-9 * max(1.0, t_end):
         raise ValueError(f"t_end: expected a whole number of steps dt={dt}, got t_end={t_end} ({t_end / dt} steps)")
-    return steps, t_start + torch.arange(steps + 1, dtype=dtype, device=device) * dt  # t_k = t_0 + k dt
+    return steps
+
+
+def _grid_times(steps: int, dt: float, dtype: torch.dtype, device, t_start: float = 0.0) -> Tensor:
+    return t_start + torch.arange(steps + 1, dtype=dtype, device=device) * dt  # t_k = t_0 + k dt
 
 
 def queue_slots(max_delay: float, dt: float) -> int:
@@ -490,7 +501,7 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
              record_every: float | str | None = "auto", record: tuple[str, ...] | None = None,
              transient: float = 0.0, divergence_bound: float = 1e6, progress: bool | None = None,
              commit: bool = True, discontinuity: str = "step_start", threads: int | None = 1,
-             workers: int | str = "auto") -> SimResult:
+             workers: int | str = "auto", allow_large: bool = False) -> SimResult:
     """Integrate B delay systems on [t_0, t_0 + t_end] with a fixed step.
 
     Args:
@@ -518,6 +529,8 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         threads: intra-op threads during the run (default 1, see the module docstring; None: torch's).
         workers: processes the plants are split over (:mod:`torch_adaptive.sim._parallel`); ``"auto"``: two on a
             machine with two or more cores for compiled runs of >= 128 plants expected to take >= 30 s, else 1.
+        allow_large: run even where the estimate of the run's memory (:mod:`torch_adaptive.sim._budget`) exceeds
+            what the machine has available (default: a ValueError with the estimate, before any allocation).
 
     Returns:
         A :class:`~torch_adaptive.sim._results.SimResult`.
@@ -533,21 +546,32 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         raise ValueError(f"discontinuity: expected one of {DISCONTINUITY_RULES}, got {discontinuity!r}")
     if not divergence_bound > 0:
         raise ValueError(f"divergence_bound: expected > 0, got {divergence_bound!r}")
+    if not isinstance(allow_large, bool):
+        raise TypeError(f"allow_large: expected True or False, got {allow_large!r}")
     if isinstance(transient, bool) or not (isinstance(transient, (int, float)) and transient >= 0
                                            and math.isfinite(transient)):
         raise ValueError(f"transient: expected a finite T_tr >= 0, got {transient!r}")
     state0 = system.pack()
     dtype, device = state0.dtype, state0.device
     t_start = float(system.clock) if isinstance(system, WarmStartable) else 0.0
-    steps, grid = _grid(t_end, dt, dtype, device, t_start)
+    steps = _grid_steps(t_end, dt)  # the grid itself once the run's size is checked
     if record_every is None:
         stride = steps
     elif record_every == "auto":
         stride = max(1, math.ceil(DEFAULT_RECORD_EVERY / dt - 1e-9))
     else:
-        stride = round(record_every / dt)
+        stride = step_count(record_every, dt, "record_every")  # record_every / dt, no overflow
         if stride < 1 or abs(stride * dt - record_every) > 1e-9 * max(1.0, record_every):
             raise ValueError(f"record_every: expected a positive multiple of dt={dt}, got {record_every!r}")
+    # sizes before work (sim/_budget.py): counts and memory from the arguments, before the grid and the queue
+    delay_slots(system.delay.max_delay, dt)  # tau / dt overflowing: an error naming tau
+    check_fits(estimate_run(
+        batch=system.batch, state_size=state0.shape[1], t_end=t_end, dt=dt, max_delay=system.delay.max_delay,
+        record_stride=stride, record_width=record_width_bound(system, record, DEFAULT_RECORD),
+        stages=STAGES[method], itemsize=state0.element_size(), queue_slots=queue_slots(system.delay.max_delay, dt),
+        substeps=1, tape_bytes_per_step=0),  # sub-steps (the order-4 scheme) and a tape (gradients): none yet
+        allow_large=allow_large, what="simulate: the run")
+    grid = _grid_times(steps, dt, dtype, device, t_start)
     if discontinuity == "step_start":
         check_discontinuities(system, dt, t_start, t_end)
     if path == "auto":
@@ -564,7 +588,8 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
 
         kwargs = dict(t_end=t_end, dt=dt, method=method, path=path, record_every=record_every, record=record,
                       transient=transient, divergence_bound=divergence_bound, commit=commit,
-                      discontinuity=discontinuity, threads=1 if threads is None else threads)
+                      discontinuity=discontinuity, threads=1 if threads is None else threads,
+                      allow_large=True)  # the whole batch was checked here
         return simulate_in_processes(system, workers, kwargs)
     if isinstance(system, WarmStartable):
         system.restore_input_history(queue)  # a warm start continues the delay history

@@ -60,6 +60,8 @@ import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+from ..sim._budget import MAX_COUNT  # the most steps a grid may have (no torch)
+
 PROBED_METRICS = ("rms_z1", "rms_z1_late", "max_z1", "z1_final", "int_abs_u", "int_u2", "tv_u", "peak_lam",
                   "peak_zeta", "rms_obs_err_tr")
 FLOOR_METRIC = {"z1_final": "rms_z1_late"}  # metric -> the plant's metric whose dt/2 value floors its denominator
@@ -89,6 +91,8 @@ class AccuracyWarning(UserWarning):
 # ------------------------------------------------------------------------------------------------ grid
 def is_multiple(value: float, dt: float) -> bool:
     """Whether ``value`` is a whole number (>= 1) of steps ``dt`` (to :data:`GRID_TOLERANCE`)."""
+    if not value / dt <= MAX_COUNT:  # inf or beyond an exact grid index: not a usable multiple
+        return False
     steps = round(value / dt)
     return steps >= 1 and abs(steps * dt - value) <= GRID_TOLERANCE * max(1.0, abs(value))
 

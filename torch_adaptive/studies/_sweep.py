@@ -203,6 +203,8 @@ class ChunkTask:
         keep_trajectory: keep the recorded series of row 0 (the nominal plant) when it is in range.
         code: the code identity the chunk is computed with (default: :func:`code_identity` of the
             process that creates the task).
+        allow_large: simulate even where the chunk's memory estimate exceeds what is available (``--allow-large``;
+            not part of the key: it changes no number).
     """
 
     study: str
@@ -219,6 +221,7 @@ class ChunkTask:
     chunk_dir: str = "."
     keep_trajectory: bool = False
     code: str = field(default_factory=_current_code_identity)
+    allow_large: bool = False
 
     @property
     def size(self) -> int:
@@ -297,7 +300,7 @@ def simulate_chunk(task: ChunkTask):
     loop = build_example(task.example, task.variant, batch=batch, overrides=overrides, dtype=dtype)
     run = task.run
     result = simulate(loop, run.t_end, run.dt, record_every=run.record_every if task.has_trajectory else None,
-                      transient=run.transient, path=run.path, commit=False)
+                      transient=run.transient, path=run.path, commit=False, allow_large=task.allow_large)
     metrics = result.metrics_frame().iloc[:task.size].copy()
     metrics = metrics.rename(columns={"plant": task.index_name})
     metrics[task.index_name] += task.start
