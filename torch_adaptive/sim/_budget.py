@@ -13,9 +13,9 @@ W rows, J stages (itemsize b bytes), as the fused step allocates it (``sim/_simu
   derivatives of the tableau, the frozen-plant ``where`` and the evaluation's temporaries (the RBF bases of
   the networks are (r, B), like the weights they multiply);
 * queue: :data:`QUEUE_COPIES` x B L b (the queue's buffer, the run's clone and the copy each push makes);
-* grid: (K + 1) b (the time grid t_k), and ``K`` sub-steps' bookkeeping where a scheme splits steps
-  (``substeps``: sub-steps a step, 1 today; the order-4 scheme's event sub-steps multiply the stage work,
-  not the stored arrays, so they enter the states part);
+* grid: (K + 1) b (the time grid t_k = t_0 + k dt);
+* sub-steps: ``substeps`` a step (1 today; the order-4 scheme of spec §7 splits a plant's step at its events,
+  coming from another helper) multiply the work and the tape, not the stored arrays;
 * record: :data:`RECORD_COPIES` x P W B b (the recorded rows, their stacked blocks, the concatenated record)
   and :data:`POINT_OVERHEAD_BYTES` a point (its tensor objects);
 * fixed: :data:`FIXED_BYTES` (the run's Python objects and allocator arenas, what dominates at B = 1);
@@ -23,17 +23,18 @@ W rows, J stages (itemsize b bytes), as the fused step allocates it (``sim/_simu
 * tape: ``tape_bytes_per_step`` x K where gradients are asked for (0 today: ``simulate`` runs under
   ``torch.no_grad``; the helper who adds gradients through the loop passes its per-step tape here).
 
-Measured (2026-12-18, this machine, Example 2 ``proposed``, T = 40, dt = 0.04, default recording every 0.04,
-``path="fused"``; real = peak RSS (``resource.getrusage`` maxrss) minus RSS before ``simulate``, in a fresh
-process each; estimate = :attr:`RunSize.total_bytes`):
+Measured (2026-12-18, the shared 2-core development machine, Example 2 ``proposed``, T = 40, dt = 0.04 (1,000
+steps), default recording (every 2 steps: 501 points; W bounded as 25 rows, 14 real), ``path="fused"``; real = peak
+RSS (``resource.getrusage`` maxrss) minus the RSS just before ``simulate``, a fresh process each;
+estimate = :attr:`RunSize.total_bytes`, MiB):
 
-    B = 1: estimate 1.6 MB, real 1.4 MB (ratio estimate / real 1.2)
-    B = 64: estimate 12.1 MB, real 7.6 MB (1.6)
-    B = 1024: estimate 176 MB, real 100 MB (1.8)
+    B = 1:    estimate   4.8, real   3.0 (ratio estimate / real 1.6)
+    B = 64:   estimate  25.5, real  15.0 (1.7)
+    B = 1024: estimate 341.1, real 192.8 (1.8)
 
 so the estimate is on the safe side within a factor of 2 (``tests/test_sizes.py`` counts the bytes of a small
-case by hand). The process's own baseline (Python, torch: ~0.4 GB RSS) is not part of the estimate: it is
-already counted as used in the available memory the check compares with.
+case by hand). The process's own baseline (Python, torch, the built loop: 0.29 GB RSS measured) is not part of
+the estimate: it is already counted as used in the available memory the check compares with.
 """
 
 from __future__ import annotations
