@@ -247,7 +247,7 @@ def check_value(name: str, value, info: ParameterInfo | None, source: str = "") 
     if rule == "count":
         number = float(tensor)
         if number != int(number) or not 1 <= number <= MAX_COUNT:  # 1e308 nodes: refused here, named
-            raise ValueError(f"{label}: expected a whole number of RBF nodes per axis from 1 to 2**31 - 1, got "
+            raise ValueError(f"{label}: expected a whole number of RBF nodes per axis >= 1 and <= 2**31 - 1, got "
                              f"{number:g}")
     elif rule in ("positive", "nonnegative"):
         ok = tensor > 0 if rule == "positive" else tensor >= 0
