@@ -6,12 +6,19 @@ imports torch.
 
 from __future__ import annotations
 
+import math
+
 GRID_TOLERANCE = 1e-9  # relative: a / dt is "whole" within this (of max(1, |a|))
+
+MAX_STEPS = 2**53  # step counts beyond this are not exact in float64
 
 
 def whole_steps(value: float, dt: float) -> int | None:
     """``value / dt`` as an int where it is a whole number >= 1 (within :data:`GRID_TOLERANCE`), else None."""
-    steps = round(value / dt)
+    ratio = value / dt
+    if not math.isfinite(ratio) or abs(ratio) > MAX_STEPS:  # no int for it (round(inf) overflows)
+        return None
+    steps = round(ratio)
     if steps >= 1 and abs(steps * dt - value) <= GRID_TOLERANCE * max(1.0, abs(value)):
         return steps
     return None

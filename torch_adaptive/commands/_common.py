@@ -54,7 +54,7 @@ def check_names(values, name: str) -> list[str]:
 def add_sweep_arguments(parser: argparse.ArgumentParser, *, default_chunk: int | None) -> None:
     """``--chunk-size``, ``--executor`` and ``--workers`` (shared by ablate, margins and tune)."""
     from ..studies._sweep import EXECUTORS
-    from . import positive_int
+    from . import add_allow_large_argument, positive_int
 
     chunk_help = f"rows a chunk (default {default_chunk})" if default_chunk else \
         "rows a chunk (default: N / workers, at most 128)"
@@ -63,6 +63,7 @@ def add_sweep_arguments(parser: argparse.ArgumentParser, *, default_chunk: int |
                         help="where chunks run: process pool (default), thread pool, serial, or a local dask cluster")
     parser.add_argument("--workers", type=positive_int, default=None, metavar="W",
                         help="workers (default: one a core)")
+    add_allow_large_argument(parser)
 
 
 def resolve_study(args: argparse.Namespace, examples=EXAMPLES) -> StudySetup:
@@ -109,6 +110,9 @@ def resolve_study(args: argparse.Namespace, examples=EXAMPLES) -> StudySetup:
     horizon = float(spec.t_end if t_end is None else t_end)
     transient, _ = resolve_transient(config, horizon, spec.transient, getattr(args, "transient", None),
                                      source=f"--config {args.config}" if getattr(args, "config", None) else "--config")
+    from ..sim._budget import step_count
+
+    step_count(horizon, float(dt or STUDY_DT.get(example, spec.dt)), "T")  # T / dt overflowing: named, before work
     provisional = dt
     if dt is None:  # the study's default step if the grid allows it, else the finest compatible candidate
         rules = check_request(example, overrides, horizon, transient, accuracy, record_every=record_every)

@@ -43,11 +43,13 @@ from . import (
     add_record_argument,
     check_output,
     check_output_dir,
+    check_study_args,
     claim_output,
     complete_help,
     nonnegative_float,
     positive_float,
     positive_int,
+    ready_study,
     study_settings,
     variant_names,
 )
@@ -114,8 +116,11 @@ def run(args: argparse.Namespace) -> int:
     settings = dict(variants=variants, n_plants=int(plants), base=setup.overrides, tuned=tuned,
                     chunk_size=args.chunk_size)
     folders = {s: out / f"seed_{s}" for s in seeds} if seeds else {seed: out}
-    for s, folder in folders.items():
-        plan_ablation(setup.example, folder, run=setup.run, seed=s, **settings)  # validates
+    check_study_args(None, args, rows=int(plants) * len(folders), variants=len(variants),
+                     rows_flag="--plants")  # before planning
+    checked = [plan_ablation(setup.example, folder, run=setup.run, seed=s, **settings)  # validates
+               for s, folder in folders.items()]
+    check_study_args([task for plan in checked for task in plan.all_tasks], args)  # sizes before work
     probed = probe_variant(variants)
     probed_design = {**setup.overrides, **tuned.get(probed, {})}
     delays = [tau for s in folders for tau in population_delays(setup.example, int(plants), s, setup.overrides)]
@@ -125,6 +130,7 @@ def run(args: argparse.Namespace) -> int:
     step = setup.choose_step(probed, probed_design, delays)
     plans = [plan_ablation(setup.example, folder, run=setup.run_at(step), step=step, seed=s, **settings)
              for s, folder in folders.items()]
+    plans = ready_study(plans, args)  # sizes at the chosen step; --allow-large
     claim_output(args, subfolders=("chunks", "figures"),  # another run's folder refused (before the sweep)
                  settings=study_settings("ablate", [t for plan in plans for t in plan.all_tasks], plans[0].run))
     command = getattr(args, "command_line", None)

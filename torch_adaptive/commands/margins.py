@@ -31,10 +31,12 @@ from . import (
     add_parameter_arguments,
     check_output,
     check_output_dir,
+    check_study_args,
     claim_output,
     complete_help,
     positive_float,
     positive_int,
+    ready_study,
     study_settings,
     variant_names,
 )
@@ -100,6 +102,9 @@ def plan_from_args(args: argparse.Namespace):
     settings = dict(variants=[design_name(v) for v in check_names(variants, where)],  # MODULE:ATTR -> its name
                     grid=MarginGrid(tau_scales, u_limits),
                     n_plants=n_plants, seed=seed, base=setup.overrides, chunk_size=chunk_size)
+    if isinstance(settings["n_plants"], int) and isinstance(settings["variants"], list):  # before planning
+        check_study_args(None, args, rows=settings["n_plants"] * len(settings["grid"].cells),
+                         variants=len(settings["variants"]), rows_flag="--plants")
     plan = plan_margins(setup.example, Path(args.out), run=setup.run, **settings)  # validates
     return setup, settings, plan
 
@@ -122,6 +127,7 @@ def run(args: argparse.Namespace) -> int:
     from ..studies._margins import plan_margins
 
     setup, settings, plan = plan_from_args(args)
+    check_study_args(plan.all_tasks, args)  # sizes before work
     delays = plan.rows["tau"].tolist()
     probed = settings["variants"][0]
     setup.check_step(setup.overrides, delays)
@@ -129,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
     # --- every input is valid: the work starts here
     step = setup.choose_step(probed, setup.overrides, delays)
     plan = plan_margins(setup.example, Path(args.out), run=setup.run_at(step), step=step, **settings)
+    plan = ready_study([plan], args)[0]  # sizes at the chosen step; --allow-large
     claim_output(args, figures=not args.no_figures, subfolders=("chunks",),  # another run's folder refused
                  settings=study_settings("margins", plan.all_tasks, plan.run))
     return execute_margins(plan, args.executor, args.workers, command=getattr(args, "command_line", None),

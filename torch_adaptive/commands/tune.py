@@ -40,11 +40,13 @@ from . import (
     add_parameter_arguments,
     check_output,
     check_output_dir,
+    check_study_args,
     claim_output,
     complete_help,
     nonnegative_float,
     positive_float,
     positive_int,
+    ready_study,
     required_unless,
     study_settings,
     variant_names,
@@ -113,8 +115,10 @@ def run(args: argparse.Namespace) -> int:
     if method not in ("sobol", "lhs"):
         raise ValueError(f"{where} {method!r}: expected 'sobol' or 'lhs'")
     workers = default_workers() if args.workers is None else args.workers
-    plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method, base=setup.overrides,
-                run=setup.run, chunk_size=args.chunk_size, workers=workers)  # validates
+    check_study_args(None, args, rows=int(samples), variants=1, rows_flag="--samples")  # before planning
+    checked = plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method,
+                          base=setup.overrides, run=setup.run, chunk_size=args.chunk_size, workers=workers)  # validates
+    check_study_args(checked.tasks, args)  # sizes before work
     setup.check_step(setup.overrides)
     check_output(args, out / variant, figures=False, subfolders=("chunks",))  # what could fail late
     # --- every input is valid: the work starts here
@@ -124,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
     plan = plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method,
                        base=setup.overrides, run=setup.run_at(step), chunk_size=args.chunk_size, workers=workers,
                        step=step)
+    plan = ready_study([plan], args)[0]  # sizes at the chosen step; --allow-large
     claim_output(args, out / variant, figures=False, subfolders=("chunks",),  # one run a variant folder
                  settings=study_settings("tune", plan.tasks, plan.run))
 

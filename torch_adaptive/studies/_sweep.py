@@ -195,6 +195,8 @@ class ChunkTask:
         keep_trajectory: keep the recorded series of row 0 (the nominal plant) when it is in range.
         code: the code identity the chunk is computed with (default: :func:`code_identity` of the
             process that creates the task).
+        allow_large: simulate even where the chunk's memory estimate exceeds what is available (``--allow-large``;
+            not part of the key: it changes no number).
     """
 
     study: str
@@ -216,6 +218,7 @@ class ChunkTask:
     example_spec: object = field(default=None, compare=False, repr=False)
     design: object = field(default=None, compare=False, repr=False)
     user_code: str = ""
+    allow_large: bool = field(default=False, compare=False)  # sizes checked by the study (--allow-large)
 
     def __post_init__(self) -> None:
         from ..design._registry import user_code_digest, user_design, user_example
@@ -312,7 +315,7 @@ def simulate_chunk(task: ChunkTask):
                          overrides=overrides, dtype=dtype)
     run = task.run
     result = simulate(loop, run.t_end, run.dt, record_every=run.record_every if task.has_trajectory else None,
-                      transient=run.transient, path=run.path, commit=False)
+                      transient=run.transient, path=run.path, commit=False, allow_large=task.allow_large)
     metrics = result.metrics_frame().iloc[:task.size].copy()
     metrics = metrics.rename(columns={"plant": task.index_name})
     metrics[task.index_name] += task.start
