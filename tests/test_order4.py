@@ -9,10 +9,8 @@ from the spec alone: ``history="cubic_v"``, ``events=``), and convergence orders
 
 from __future__ import annotations
 
-import importlib.util
 import inspect
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,7 +26,6 @@ from torch_adaptive.systems._delays import ConstantDelay
 
 QUAD_KEYS = ("rms_z1", "rms_z1_late", "int_u2", "int_abs_u", "rms_obs_err_tr")
 AGREED_KEYS = QUAD_KEYS + ("tv_u",)  # with the reference (the refined grid maxima are not in the library yet)
-MAIN_REFERENCE = Path("/work/main/tests/reference/spec_reference.py")
 
 
 def lsq_order(dts, errors) -> float:
@@ -36,17 +33,10 @@ def lsq_order(dts, errors) -> float:
 
 
 def _reference():
-    """The numpy reference with the order-4 scheme: this checkout's, else the lead's (not merged yet)."""
-    from reference import spec_reference as local
+    """The numpy reference (tests/reference/spec_reference.py) with the order-4 scheme."""
+    from reference import spec_reference
 
-    if "events" in inspect.signature(local.simulate_reference).parameters and hasattr(local, "CROSSING_RULES"):
-        return local
-    if not MAIN_REFERENCE.exists():
-        pytest.skip("tests/reference/spec_reference.py has no history='cubic_v' with events= yet")
-    spec = importlib.util.spec_from_file_location("spec_reference_order4", MAIN_REFERENCE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return spec_reference
 
 
 def _literal_events(R) -> dict:

@@ -44,7 +44,7 @@ Batch (:func:`simulate_reference_batch`): the same numerics on B plants at once,
 quantity a (B,) numpy array (states (B, 317) or (B, 25), RBF bases (B, r), per-plant delay reads from
 a (L, B) ring buffer; no Python loop over plants, no reduction across plants). ``params`` maps names
 to a scalar or a (B,) array; accepted are this module's names (:data:`_PARAMS`, :data:`_ALIASES`) and
-the library's (torch_adaptive/examples.py, plants.py): ``g1, b2, a2, d1_amp, d2_amp`` (Example 1: x_2dot
+the library's (torch_adaptive/design/_examples.py, systems/_plants.py): ``g1, b2, a2, d1_amp, d2_amp`` (Example 1: x_2dot
 = b2 u(t - tau)/(a2 + tanh(1 + x_1)) - ..., sign(G_2) = sign(b2)), ``V1, V2, Fi, F1, F2, kr1, kr2, d2,
 d1_step, t_step`` (Example 2), ``tau, x0_1, x0_2, xhat0_1, xhat0_2, zeta0, W_f_0`` (= W_2(0)), ``W0,
 W_s1_0, W_1_0, W_S_0, W_H_0, u_min, u_max, u_pre, lo, hi, width`` and the design names ``K, K_2, C_1,
@@ -55,8 +55,98 @@ population that varies K should set K_2 explicitly when it is compared with the 
 holds the spec §9 metrics per plant, computed on every grid point (trapezoid rule; see
 :class:`_BatchMetrics`).
 
+Order-4 scheme (spec §7 "An order-4 scheme", normative since 2026-12-18): ``history="cubic_v"`` in both
+simulators; ``history="linear_u"`` is everything above, bit for bit, and stays the default
+(:data:`DEFAULT_HISTORY`) until the library has the new scheme. With cubic_v:
+
+* History (item 1): the ring buffer holds v (stage-1 value at each grid point; v_k is a node for stages 2-4
+  of step k and later, never for stage 1 of step k); u(t - tau) = sat(vtilde(t - tau)), vtilde the cubic
+  Lagrange interpolant through t_{j-1}..t_{j+2} (the four newest nodes where t_{j+2} is not stored;
+  :func:`_segment`). s < 0 reads u_pre; for s >= 0 only nodes t >= 0 (degree m - 1 with m < 4 nodes). Each
+  (sub-)step lies on one side of t - tau = 0 (a plant's step is split there when tau/dt is not whole) and
+  reads that side's rule on all its stages, so the jump at s = 0 is treated as known.
+* Events (item 2, ``events=True``, default :data:`DEFAULT_EVENTS`): saturation crossings of v (roots of the
+  cubic through the step's stage values, found on a trial step; ``crossing="history"`` takes the cubic
+  through v_{k-3}..v_k instead where it has a root), delayed crossings (roots of vtilde(t - tau) = bound on
+  the history cubics the read uses) and t - tau = 0 split the plant's step into sub-steps. The batch runs
+  max_b m_b + 1 sub-steps for all plants (per-plant times, zero-length padding) in a step where any plant
+  has an event and keeps the sub-stepped result only for those plants; the single path finds roots with
+  np.polyfit / np.roots, the batch with a vectorised bracketing bisection (:func:`_cubic_roots`).
+  ``events=False`` keeps only the known splits (t - tau = 0, and t_s + tau with ``break_at_load_step``).
+* Metrics (item 3): rms_z1, rms_z1_late, int_u2, int_abs_u, rms_obs_err_tr are quadrature states through
+  the RK stages, switched on by step index (T_tr/dt and 0.75 T/dt must be whole: ValueError naming dt);
+  tv_u with the extremum correction and the grid maxima refined by the cubic through neighbouring samples
+  (:class:`_Order4Metrics`). int_abs_u (kink where u crosses 0) and rms_obs_err_tr (max over i) are lower
+  order where those kinks occur; Example 2 has neither (u >= 0).
+* ``tableau``: ``"rk38"`` (default, the 3/8 rule) or ``"rk4"`` (classical).
+
+Two additions the spec does not state, each an option, because the scheme as written is not order 4:
+
+* ``sharp_crossings`` (default True): a sub-step next to a crossing of v evaluates u on one branch of sat
+  (u_min, v or u_max, classified at the sub-step's midpoint by the same cubic that gave t*) on all its
+  stages, and t* gets one Newton correction t* -= (v(t*) - bound)/v' from v at the sub-step boundary (the
+  step is then redone). Without it, the stage of the sub-step that ends at t* sees v = bound + O(h^2)
+  (internal stages are second order) and sat() clips that error on one side only, which breaks the RK
+  error cancellation: an O(h^3) local error whose size depends on where t* falls in the step (measured:
+  errors / dt^4 scattering 0.1..13 over dt = 0.04..0.01, growing like 1/dt). Even with the branch kept,
+  the error of the crossing time costs ~|v'| delta^2/2 with |v'| ~ 50-100 at Example 2's crossings, and the
+  stage-cubic root alone (delta ~ 1.5e-4 at dt = 0.02) made int_u2 5e-7; the Newton step removes that.
+* ``break_at_load_step`` (default False, as the spec): Example 2's load step t_s is a known discontinuity of
+  the v history too: v has a corner at t_s (the state derivative jumps), so stencils, the history cubic
+  for crossings and the metrics' extremum refinement never mix samples on both sides of t_s, and a step is
+  split at t_s + tau (where u(t - tau) kinks). Without it, every run over the load step is second order in
+  y (errors after t = 20 quadruple per halving) and first order in tv_u (the refinement overshoots the
+  corner of u at t_s).
+
+Measured (relative errors |m - m*| / max(|m*|, 1e-6), y: max over the 0.08-min grid relative to max |y*|;
+worst over plants 0-7 of the seed-0 population (tau 0.097-0.27); reference: the same full scheme at dt =
+0.0025, whose own error is <= 5e-10; LS order over dt = 0.08..0.005 or 0.01). Example 2, T = 40, T_tr = 10:
+
+    scheme (all 3/8 rule)                          dt=0.08   0.04     0.02     0.01     0.005    order
+    full: cubic_v, events, sharp, break_at_load  W2 worst  2.0e-4   1.2e-5   7.4e-7   4.3e-8   2.3e-9   4.09
+        y                                                   7.7e-5   4.0e-6   2.4e-7   1.4e-8   8.1e-10  4.12
+        per metric (worst plant): rms_z1 3.92, rms_z1_late 4.09, int_u2 3.95, int_abs_u 3.98, tv_u 3.93,
+        rms_obs_err_tr 4.21, max_z1 4.62, peak_zeta 3.94, peak_lam 3.85, z1_final 4.09 (peak_v, peak_obs_err:
+        the initial values, exact); nominal plant alone W2 worst 1.2e-5 at dt = 0.08, 5.2e-7 at 0.04
+    full, classical RK4                          W2 worst  1.7e-4   1.2e-5   7.8e-7   4.8e-8            3.93
+    full without events                          W2 worst  3.8e-4   3.0e-5   5.7e-6   4.0e-6            2.22
+    break only (sharp_crossings=False)           W2 worst  1.7e-4   9.6e-6   1.9e-6   1.8e-7   1.3e-8   3.30
+    spec as written (no break, no sharp)         W2 worst  2.2e-3   1.1e-3   5.7e-4   2.9e-4   1.5e-4   0.99
+        (tv_u first order; y 7.7e-5 .. 1.5e-7, order 2.2; the other metrics order ~2.1)
+    linear_u                                     W2 worst  1.7e-3   3.2e-4   9.1e-5   2.7e-5            1.96
+
+    ("W2 worst": max over rms_z1, rms_z1_late, tv_u, int_u2, y.)
+
+Example 1, T = 2 s (T_tr = 0: rms_z1 over [0, 2], rms_z1_late over [1.5, 2]), nominal plant and population
+plants 1-7 (tau 0.25-0.48, tau/dt mostly not whole), reference dt = 0.0015625: cubic_v with events: y
+1.3e-4, 7.0e-6, 5.6e-7 at dt = 0.025, 0.0125, 0.00625 (order 4.8 over 0.05..0.00625), every metric order
+4.0-5.0 (dt = 0.05 is at the edge of stability for some plants: int_u2 off by 1e2 there); without events
+order 2-3; linear_u (against its own fine run) order 1.1-1.6 (y 8.0e-2 .. 4.7e-3): the ramp on (-dt, 0) is
+first order, as the spec says.
+
+Remaining lower-order term (not removed): v is C^1 at a crossing (v'' jumps), and the cubic stencils that
+straddle t* interpolate with O(dt^2) error where the delayed read passes t* (at t* + tau); that is an
+O(dt^3) term whose size depends on where t* falls. On most plants it is invisible; on a perturbed plant
+(k_r1 x 0.8, k_r2 / 0.8, x_0 x 0.6, tau = 0.27, T = 3.2) I(t) and int_u2 are third order (error ratios 8 per
+halving after t* + tau, int_u2 1.8e-7 at dt = 0.02), y stays order 4. Removing it needs one-sided stencils
+at each crossing (a non-uniform node at t*, and the breakpoints t* + tau, t_s + tau propagated).
+
+tau/dt in [1.25, 1.6] (spec §7's closing paragraph): on the nominal plant the full scheme gives W2 worst
+1.0e-3 at dt = 0.125 (tau/dt = 1.44) with the 3/8 rule and 2.3e-4 with classical RK4, as the spec says; but
+at dt = 0.125 the 3/8 rule gives ~1e-3 for every tau from 0.14 to 0.4 (tau/dt 1.12-3.2; classical 3.1e-4 ..
+7.6e-5), and at dt = 0.08 tau/dt from 1.125 to 3.4 gives 1.1-4.7e-5 for both tableaux (4x worse only
+at tau/dt <= 1.375). The large errors belong to dt ~ 0.125 (|lambda dt| = 1.26 on the observer mode), not to
+tau/dt; the classical tableau is 3-13x better at dt = 0.125, 2x worse at dt = 0.16 (6.8e-4 vs 1.4e-3 on the
+nominal plant) and equal at dt <= 0.1.
+
+Cost (wall on a shared 2-core machine): one plant (Example 2, T = 40, dt = 0.02): linear_u 1.35 s; cubic_v
+events off 2.82 s, on 3.62 s (8064 instead of 8001 rhs evaluations, +0.8 %; 6 events); the extra wall is the
+Python cost of the quadrature states and metrics on one plant. Batch of 32 population plants (dt = 0.04):
+linear_u 5.05 s, cubic_v events off 7.22 s (4041 batched evaluations), on 11.41 s (5102, +26 %; 8.1 events per
+plant, 98 of 1000 steps split). In a batch, events cost whole sub-steps for all plants.
+
 Run ``python tests/reference/spec_reference.py`` for a short self-check (Example 2, T = 4 min, and a
-batch of 3 plants against 3 single runs).
+batch of 3 plants against 3 single runs, under both schemes).
 """
 
 from __future__ import annotations
@@ -216,7 +306,7 @@ _ALIASES = {
     "Xhat(0)": "xhat0",
     "xhat_0": "xhat0",
     "x_0": "x0",
-    # the library's names (torch_adaptive/examples.py, plants.py) where they differ from the ones here
+    # the library's names (torch_adaptive/design/_examples.py, systems/_plants.py) where they differ from the ones here
     "g1": "g_1",
     "b2": "b_2",
     "a2": "a_2",
@@ -298,6 +388,19 @@ def _sign(a: float) -> float:
 
 def _sat(v: float, lo: float, hi: float) -> float:
     return min(max(v, lo), hi)
+
+
+def _branch(v: float, branch: int, lo: float, hi: float) -> float:
+    """One branch of sat (spec §7 item 2, order-4 scheme): a sub-step between saturation crossings keeps
+    its branch on every stage: -1 -> lo, +1 -> hi, 0 -> v (unsaturated), 2 -> sat(v)."""
+    if branch == 2:
+        return _sat(v, lo, hi)
+    return lo if branch < 0 else (hi if branch > 0 else v)
+
+
+def _branch_np(v, branch, lo, hi):
+    """:func:`_branch` per plant ((B,) branch codes)."""
+    return np.where(branch == 2, np.clip(v, lo, hi), np.where(branch < 0, lo, np.where(branch > 0, hi, v)))
 
 
 class _Grid:
@@ -432,7 +535,7 @@ def _make_observer_rhs(P, variant, plant_rhs, ref, grid):
     cross = variant == "cross_z1sq"
     ch_hat_i = variant == "CH_hatI"
 
-    def rhs(t, s, u_del, want_signals=False, t_d=None):
+    def rhs(t, s, u_del, want_signals=False, t_d=None, u_branch=None):
         x1, x2 = s[0], s[1]
         xh1, xh2 = s[2], s[3]
         W1, W2, WH, Ws1, WS = s[_W1], s[_W2], s[_WH], s[_WS1], s[_WS]
@@ -506,12 +609,12 @@ def _make_observer_rhs(P, variant, plant_rhs, ref, grid):
             beta2 = M + beta * lam + Hh * tdu
             v = N(zeta2) * beta2
             dzeta2 = z2 * beta2 / K2
-            u = _sat(v, umin, umax)
+            u = _sat(v, umin, umax) if u_branch is None else _branch(v, u_branch, umin, umax)
             dlam = -beta * lam + Hh * (u - v)
         else:
             den = Hh * Hh + vt
             v = -Hh / den * M - tdu - beta * lam * _sign(Hh)
-            u = _sat(v, umin, umax)
+            u = _sat(v, umin, umax) if u_branch is None else _branch(v, u_branch, umin, umax)
             dlam = vt / den * M - beta * abs(Hh) * lam
             if sat_comp:
                 dlam += Hh * (u - v)
@@ -574,7 +677,7 @@ def _make_multi_rhs(P, plant_rhs, ref, grid, sign_g2):
     W0, umin, umax = P["W0"], P["u_min"], P["u_max"]
     N, _ = _nussbaum("z2cos")
 
-    def rhs(t, s, u_del, want_signals=False, t_d=None):
+    def rhs(t, s, u_del, want_signals=False, t_d=None, u_branch=None):
         x1, x2 = s[0], s[1]
         Ws1, W2 = s[_MWS1], s[_MW2]
         zeta1, zeta2, om2 = s[_MZ1], s[_MZ2], s[_MOM2]
@@ -594,7 +697,7 @@ def _make_multi_rhs(P, plant_rhs, ref, grid, sign_g2):
         beta2 = (C2 + 3.0) * z2 + W2 @ Sx - domega2
         N2 = N(zeta2)
         v = N2 * beta2
-        u = _sat(v, umin, umax)
+        u = _sat(v, umin, umax) if u_branch is None else _branch(v, u_branch, umin, umax)
         dzeta2 = z2 * beta2 / K2
 
         dWs1 = gs1 * z1 * Ss1 - sgs1 * (Ws1 - W0)
@@ -706,6 +809,13 @@ def simulate_reference(
     record_every: int = 1,
     overrides: dict | None = None,
     discontinuity: str = "step_start",
+    history: str | None = None,
+    events: bool | None = None,
+    tableau: str | None = None,
+    transient: float | None = None,
+    crossing: str | None = None,
+    break_at_load_step: bool | None = None,
+    sharp_crossings: bool | None = None,
 ) -> dict[str, np.ndarray]:
     """Simulate one closed loop of spec §11 with the variant of §8; RK4 3/8 rule, fixed step.
 
@@ -720,12 +830,28 @@ def simulate_reference(
         discontinuity: how Example 2's load step d_1 is read inside a step: ``"step_start"`` (spec §7
             since 2026-12-15: at the step's start time t_k for every stage; t_s must be a grid point)
             or ``"stage"`` (at each stage time: stage 4 of the step into t_s already sees the step).
+        history: ``"linear_u"`` (default, :data:`DEFAULT_HISTORY`: the scheme before 2026-12-18, bit for bit)
+            or ``"cubic_v"`` (spec §7 "An order-4 scheme"; see the module docstring).
+        events: cubic_v only (default :data:`DEFAULT_EVENTS`): split steps at saturation crossings of v and
+            of the delayed input (spec §7 item 2). The split at t - tau = 0 is part of cubic_v either way.
+        tableau: cubic_v only: ``"rk38"`` (default) or ``"rk4"`` (classical).
+        transient: cubic_v only: T_tr of the metrics (default 5 s / 10 min; T_tr/dt and 0.75 T/dt whole).
+        crossing: cubic_v only: ``"history"`` (default) or ``"stages"``, where t* of a crossing of v comes from.
+        break_at_load_step: cubic_v only (default :data:`DEFAULT_BREAK_AT_LOAD_STEP`): treat Example 2's load
+            step t_s like s = 0 in the v history (one-sided stencils, a split at t_s + tau, one-sided extremum
+            refinement of the metrics); not in the spec (see the module docstring for why it matters).
+        sharp_crossings: cubic_v with events only (default :data:`DEFAULT_SHARP_CROSSINGS`): a sub-step next
+            to a crossing of v evaluates u on one branch of sat (u_min, v or u_max) on all its stages instead of
+            sat(stage v), and t* gets one Newton correction from v at the sub-step boundary (the step is then
+            redone); the spec says neither; False is the literal reading (see the module docstring).
 
     Returns:
         dict of arrays: ``t, y, y_ref, v, u, zeta, zeta2, nussbaum, nussbaum2, lambda, z1, z2, hhat, I``
         of shape ``(T_rec,)``, ``x`` and ``xhat`` of shape ``(T_rec, 2)``, and ``diverged_at`` (0-d,
         NaN when bounded). ``x`` is the plant state in original coordinates; ``xhat`` is the observer
-        state (estimate of X), or the measured X for ``multi_nussbaum``.
+        state (estimate of X), or the measured X for ``multi_nussbaum``. With ``history="cubic_v"`` also
+        ``metrics`` (spec §9, floats keyed as :data:`BATCH_METRIC_KEYS`), ``events`` (the event times
+        at which steps were split) and ``rhs_evals`` (right-hand-side evaluations).
     """
     if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r}; expected one of {VARIANTS}")
@@ -741,6 +867,12 @@ def simulate_reference(
     tau, u_pre = float(P["tau"]), float(P["u_pre"])
     if tau < dt:
         raise ValueError(f"the delay line needs tau >= dt (tau = {tau}, dt = {dt})")
+    history, events, tableau, crossing, brk, keep = _scheme_options(history, events, tableau, crossing,
+                                                                    break_at_load_step, sharp_crossings)
+    if history == "cubic_v":  # spec §7 "An order-4 scheme"
+        T_tr = float(P["T_tr"] if transient is None else transient)
+        return _simulate_single_order4(example, variant, P, T, dt, T_tr, record_every, discontinuity, events,
+                                       tableau, crossing, brk, keep)
 
     if example == "example2":
         plant_rhs, ref, sign_g2 = _plant_example2(P, _load_step_time(example, P["t_step"], dt, T, discontinuity))
@@ -955,11 +1087,14 @@ def _batch_plant_example1(P):
     g1, b2, a2, d1a, d2a = P["g_1"], P["b_2"], P["a_2"], P["d_1_amp"], P["d_2_amp"]
 
     def rhs(t, x1, x2, u_del, t_d):  # smooth disturbances at the stage time t
-        dx1 = g1 * x2 - x1 / (1.0 + x1**4) + d1a * math.sin(t / 3.0)
-        dx2 = b2 * u_del / (a2 + np.tanh(1.0 + x1)) - x2 * np.exp(-x1 * x1) - d2a * math.cos(t / 6.0)
+        sin, cos = (np.sin, np.cos) if np.ndim(t) else (math.sin, math.cos)  # per-plant times (cubic_v)
+        dx1 = g1 * x2 - x1 / (1.0 + x1**4) + d1a * sin(t / 3.0)
+        dx2 = b2 * u_del / (a2 + np.tanh(1.0 + x1)) - x2 * np.exp(-x1 * x1) - d2a * cos(t / 6.0)
         return dx1, dx2
 
     def ref(t):
+        if np.ndim(t):
+            return np.cos(t), -np.sin(t), -np.cos(t)
         return math.cos(t), -math.sin(t), -math.cos(t)
 
     return rhs, ref, np.sign(b2)
@@ -1008,7 +1143,7 @@ def _make_observer_rhs_batch(P, variant, plant_rhs, ref, grid, B):
     ch_hat_i = variant == "CH_hatI"
     zeros = np.zeros(B)
 
-    def rhs(t, s, u_del, want_signals=False, t_d=None):
+    def rhs(t, s, u_del, want_signals=False, t_d=None, u_branch=None):
         x1, x2, xh1, xh2 = s[:, 0], s[:, 1], s[:, 2], s[:, 3]
         W1, W2, WH, Ws1, WS = s[:, _W1], s[:, _W2], s[:, _WH], s[:, _WS1], s[:, _WS]
         zeta, lam, om2, I, zeta2 = s[:, _ZETA], s[:, _LAM], s[:, _OM2], s[:, _I], s[:, _ZETA2]
@@ -1076,12 +1211,12 @@ def _make_observer_rhs_batch(P, variant, plant_rhs, ref, grid, B):
             beta2 = M + beta * lam + Hh * tdu
             v = N(zeta2) * beta2
             dzeta2 = z2 * beta2 / K2
-            u = np.clip(v, umin, umax)
+            u = np.clip(v, umin, umax) if u_branch is None else _branch_np(v, u_branch, umin, umax)
             dlam = -beta * lam + Hh * (u - v)
         else:
             den = Hh * Hh + vt
             v = -Hh / den * M - tdu - beta * lam * np.sign(Hh)
-            u = np.clip(v, umin, umax)
+            u = np.clip(v, umin, umax) if u_branch is None else _branch_np(v, u_branch, umin, umax)
             dlam = vt / den * M - beta * np.abs(Hh) * lam
             if sat_comp:
                 dlam = dlam + Hh * (u - v)
@@ -1139,7 +1274,7 @@ def _make_multi_rhs_batch(P, plant_rhs, ref, grid, sign_g2, B):
     N, _ = _nussbaum_np("z2cos")
     zeros = np.zeros(B)
 
-    def rhs(t, s, u_del, want_signals=False, t_d=None):
+    def rhs(t, s, u_del, want_signals=False, t_d=None, u_branch=None):
         x1, x2 = s[:, 0], s[:, 1]
         Ws1, W2 = s[:, _MWS1], s[:, _MW2]
         zeta1, zeta2, om2 = s[:, _MZ1], s[:, _MZ2], s[:, _MOM2]
@@ -1159,7 +1294,7 @@ def _make_multi_rhs_batch(P, plant_rhs, ref, grid, sign_g2, B):
         beta2 = (C2 + 3.0) * z2 + _bdot(W2, Sx) - domega2
         N2 = N(zeta2)
         v = N2 * beta2
-        u = np.clip(v, umin, umax)
+        u = np.clip(v, umin, umax) if u_branch is None else _branch_np(v, u_branch, umin, umax)
         dzeta2 = z2 * beta2 / K2
 
         dWs1 = (gs1 * z1)[:, None] * Ss1 - sgs1c * (Ws1 - W0c)
@@ -1337,6 +1472,12 @@ def simulate_reference_batch(
     record_every: int = 1,
     discontinuity: str = "step_start",
     transient: float | None = None,
+    history: str | None = None,
+    events: bool | None = None,
+    tableau: str | None = None,
+    crossing: str | None = None,
+    break_at_load_step: bool | None = None,
+    sharp_crossings: bool | None = None,
 ) -> dict:
     """Simulate B closed loops of spec §11 at once (numpy arrays of shape (B,) for every per-plant
     quantity, no loop over plants); same numerics as :func:`simulate_reference`.
@@ -1355,6 +1496,9 @@ def simulate_reference_batch(
         discontinuity: ``"step_start"`` (default, spec §7) or ``"stage"``, as in :func:`simulate_reference`;
             per-plant ``t_step`` values must each be grid points under ``step_start``.
         transient: T_tr of the metrics (default: 5 s / 10 min).
+        history, events, tableau, crossing, break_at_load_step, sharp_crossings: as in :func:`simulate_reference`
+            (``history="cubic_v"``: the
+            order-4 scheme of spec §7, vectorised over plants, events included).
 
     Returns:
         dict: ``t`` (n_rec,); signals ``y, y_ref, u, v, z1, z2, zeta, nussbaum`` (n_rec, B), plus
@@ -1363,7 +1507,9 @@ def simulate_reference_batch(
         ``metrics``: dict of (B,) arrays keyed as :data:`BATCH_METRIC_KEYS` (spec §9 on every grid point).
         A plant whose new state is non-finite or has max |entry| > 1e6 is frozen at its last finite
         state; its ``diverged_at`` is the time of the offending state, its recorded samples from that
-        time on are NaN, and its metrics stop at its last finite state.
+        time on are NaN, and its metrics stop at its last finite state. With ``history="cubic_v"`` also
+        ``n_events`` (B,) (event times at which each plant's steps were split), ``rhs_evals`` (batched
+        right-hand-side evaluations, each over all B plants) and ``split_steps`` (steps run as sub-steps).
     """
     if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r}; expected one of {VARIANTS}")
@@ -1380,6 +1526,11 @@ def simulate_reference_batch(
     tau, u_pre = P["tau"], P["u_pre"]
     if np.any(tau < dt):
         raise ValueError(f"the delay line needs tau >= dt (min tau = {tau.min()}, dt = {dt})")
+    history, events, tableau, crossing, brk, keep = _scheme_options(history, events, tableau, crossing,
+                                                                    break_at_load_step, sharp_crossings)
+    if history == "cubic_v":  # spec §7 "An order-4 scheme"
+        return _simulate_batch_order4(example, variant, P, B, T, dt, T_tr, record_every, discontinuity, events,
+                                      tableau, crossing, brk, keep)
     if P["pre_history"] not in ("step", "interp"):
         raise ValueError(f"pre_history must be 'step' or 'interp', got {P['pre_history']!r}")
     interp_pre = P["pre_history"] == "interp"
@@ -1489,6 +1640,915 @@ def simulate_reference_batch(
 
 
 # ------------------------------------------------------------------------------------------------
+# The order-4 scheme (spec §7 "An order-4 scheme", normative since 2026-12-18): history of v saturated
+# after the read, events, metrics by quadrature states. ``history="linear_u"`` is the scheme above.
+# ------------------------------------------------------------------------------------------------
+
+HISTORY_SCHEMES = ("linear_u", "cubic_v")
+DEFAULT_HISTORY = "linear_u"  # the library has only linear_u so far; flip to "cubic_v" together with it
+DEFAULT_EVENTS = True  # cubic_v: split steps at saturation crossings (spec §7 item 2); linear_u has none
+TABLEAUX = ("rk38", "rk4")  # spec §7: the 3/8 rule (torchdiffeq's rk4) or classical RK4
+CROSSING_RULES = ("history", "stages")  # where t* of a crossing of v comes from (see the docstring)
+DEFAULT_CROSSING = "stages"
+DEFAULT_BREAK_AT_LOAD_STEP = False  # True: the load step is a known discontinuity of the v history too
+DEFAULT_SHARP_CROSSINGS = True  # crossings of v: one branch of sat per sub-step, t* Newton-corrected
+_EVENT_TOL = 1e-9  # relative to dt: events this close to a step end or to each other are merged
+_C = {"rk38": (0.0, _ONE_THIRD, _TWO_THIRDS, 1.0), "rk4": (0.0, 0.5, 0.5, 1.0)}  # stage abscissae
+_N_QUAD = 5  # quadrature states (spec §7 item 3): z1^2 on [T_tr, T], z1^2 on [0.75 T, T], u^2, |u|, obs^2
+
+
+def _scheme_options(history, events, tableau, crossing, break_at_load_step, sharp_crossings=None):
+    """Validate the scheme options; returns (history, events, tableau, crossing, break_at_load_step,
+    sharp_crossings) with the defaults filled in."""
+    history = DEFAULT_HISTORY if history is None else history
+    if history not in HISTORY_SCHEMES:
+        raise ValueError(f"history must be one of {HISTORY_SCHEMES}, got {history!r}")
+    if history == "linear_u":
+        if (events or (tableau not in (None, "rk38")) or crossing is not None or break_at_load_step
+                or sharp_crossings is not None):
+            raise ValueError("events, tableau, crossing, break_at_load_step and sharp_crossings belong to "
+                             "history='cubic_v'; history='linear_u' is the earlier scheme (3/8 rule, no events) "
+                             "kept bit for bit")
+        return history, False, "rk38", None, False, False
+    events = DEFAULT_EVENTS if events is None else bool(events)
+    tableau = "rk38" if tableau is None else tableau
+    crossing = DEFAULT_CROSSING if crossing is None else crossing
+    if tableau not in TABLEAUX:
+        raise ValueError(f"tableau must be one of {TABLEAUX}, got {tableau!r}")
+    if crossing not in CROSSING_RULES:
+        raise ValueError(f"crossing must be one of {CROSSING_RULES}, got {crossing!r}")
+    brk = DEFAULT_BREAK_AT_LOAD_STEP if break_at_load_step is None else bool(break_at_load_step)
+    keep = DEFAULT_SHARP_CROSSINGS if sharp_crossings is None else bool(sharp_crossings)
+    return history, events, tableau, crossing, brk, keep
+
+
+def _window_steps(T, dt, T_tr, n_steps):
+    """Step indices at which the windowed quadrature states switch on (spec §7 item 3): T_tr/dt and
+    0.75 T/dt must be whole (ValueError naming dt); a T_tr beyond T gives an empty window (NaN)."""
+
+    def grid_index(x, what):
+        n = round(x / dt)
+        if abs(n * dt - x) > 1e-9 * max(1.0, abs(x)):
+            raise ValueError(
+                f"dt = {dt:g}: {what} = {x:g} is not a grid point ({what}/dt = {x / dt:g}); the quadrature-state "
+                f"metrics of the order-4 scheme (spec §7 item 3) switch on by step index, so {what}/dt must be whole")
+        return int(n)
+
+    if T_tr < 0:
+        raise ValueError(f"T_tr = {T_tr:g} must be >= 0")
+    k_tr = grid_index(T_tr, "T_tr") if T_tr <= T * (1 + 1e-12) else n_steps + 1
+    return k_tr, grid_index(0.75 * T, "0.75 T")
+
+
+def _stage_input(tableau, s, h, ks):
+    """State at which stage len(ks) + 1 is evaluated (spec §7: 3/8 rule or classical RK4)."""
+    i = len(ks)
+    if tableau == "rk38":  # the expressions of the linear_u loop
+        if i == 1:
+            return s + h * ks[0] * _ONE_THIRD
+        if i == 2:
+            return s + h * (ks[1] - ks[0] * _ONE_THIRD)
+        return s + h * (ks[0] - ks[1] + ks[2])
+    if i == 1:
+        return s + (0.5 * h) * ks[0]
+    if i == 2:
+        return s + (0.5 * h) * ks[1]
+    return s + h * ks[2]
+
+
+def _combine(tableau, s, h, ks):
+    """s + h sum_i b_i k_i (3/8 rule: b = (1, 3, 3, 1)/8; classical: (1, 2, 2, 1)/6)."""
+    if tableau == "rk38":
+        return s + (ks[0] + 3 * (ks[1] + ks[2]) + ks[3]) * h * 0.125
+    return s + (ks[0] + 2 * (ks[1] + ks[2]) + ks[3]) * (h / 6.0)
+
+
+def _lagrange_eq(f, w):
+    """The interpolant through f[0..m-1] (m <= 4 values or arrays) at the unit-spaced positions 0..m-1,
+    evaluated at w (spec §7 item 1: 4-point cubic Lagrange; degree m - 1 with m < 4 nodes)."""
+    m = len(f)
+    if m == 4:
+        w1, w2, w3 = w - 1.0, w - 2.0, w - 3.0
+        return (-(w1 * w2 * w3) * f[0] + 3.0 * (w * w2 * w3) * f[1] - 3.0 * (w * w1 * w3) * f[2]
+                + (w * w1 * w2) * f[3]) / 6.0
+    out = 0.0
+    for i in range(m):
+        wi = 1.0
+        for j in range(m):
+            if j != i:
+                wi = wi * (w - j) / (i - j)
+        out = out + wi * f[i]
+    return out
+
+
+def _newton_mono(f):
+    """Monomial coefficients (c0, c1, c2, c3) in w (unit spacing from the first node) of the interpolant
+    through the m <= 4 equispaced values f (arrays of one shape), from Newton's forward differences."""
+    m = len(f)
+    zero = f[0] * 0.0
+    d1 = f[1] - f[0] if m > 1 else zero
+    d2 = f[2] - 2.0 * f[1] + f[0] if m > 2 else zero
+    d3 = f[3] - 3.0 * f[2] + 3.0 * f[1] - f[0] if m > 3 else zero
+    return f[0], d1 - 0.5 * d2 + d3 / 3.0, 0.5 * (d2 - d3), d3 / 6.0
+
+
+def _newton_mono_m(f, m):
+    """:func:`_newton_mono` through the first m (per entry, 1..4) of the four values f: the degree m - 1
+    interpolant (Newton's form truncated; the unused values must be finite)."""
+    zero = f[0] * 0.0
+    d1 = np.where(m > 1, f[1] - f[0], zero)
+    d2 = np.where(m > 2, f[2] - 2.0 * f[1] + f[0], zero)
+    d3 = np.where(m > 3, f[3] - 3.0 * f[2] + 3.0 * f[1] - f[0], zero)
+    return f[0], d1 - 0.5 * d2 + d3 / 3.0, 0.5 * (d2 - d3), d3 / 6.0
+
+
+def _poly(c, w):
+    return ((c[3] * w + c[2]) * w + c[1]) * w + c[0]
+
+
+def _segment(j, newest, k_break=None):
+    """Stencil (first node st, node count m <= 4) for the interval [t_j, t_{j+1}] of a grid history whose
+    newest node is ``newest`` (spec §7 item 1): the nodes t_{j-1}..t_{j+2}, shifted to the four newest where
+    t_{j+2} is not stored, and never mixing nodes on both sides of a known discontinuity: s = 0 (nodes
+    t >= 0 only) and, with ``k_break`` (the load step's grid index, see ``break_at_load_step``), t_s: nodes
+    <= t_s for j < k_break, >= t_s for j >= k_break. Fewer than 4 nodes in a segment: all of them (degree
+    m - 1). Works on ints and on (B,) integer arrays."""
+    lo, hi = 0, newest
+    if k_break is not None:
+        right = j >= k_break
+        lo = np.where(right, k_break, 0)
+        hi = np.where(right, newest, np.minimum(newest, k_break))
+    m = np.minimum(hi - lo + 1, 4)
+    st = np.clip(j - 1, lo, np.maximum(hi - 3, lo))
+    if np.ndim(st) == 0:
+        return int(st), int(m)
+    return st, m
+
+
+def _critical_points(c, wa, wb):
+    """The (up to two) stationary points of the cubic c inside (wa, wb), ascending, NaN where none."""
+    a, b, cc = 3.0 * c[3], 2.0 * c[2], c[1]
+    with np.errstate(all="ignore"):
+        disc = b * b - 4.0 * a * cc
+        sq = np.sqrt(np.where(disc >= 0, disc, np.nan))
+        q = -0.5 * (b + np.copysign(sq, b))
+        r1 = np.where(a != 0, q / a, np.where(b != 0, -cc / b, np.nan))
+        r2 = np.where((a != 0) & (q != 0), cc / q, np.nan)
+        r = np.stack([np.where((r1 > wa) & (r1 < wb), r1, np.nan), np.where((r2 > wa) & (r2 < wb), r2, np.nan)])
+    return np.sort(r, axis=0)  # NaN last
+
+
+def _cubic_extreme(c, wa, wb, d):
+    """P(w*) where w* maximises d P over [wa, wb] (d = +-1 per entry): endpoints and stationary points."""
+    r = _critical_points(c, wa, wb)
+    cand = np.stack([_poly(c, wa + 0.0 * c[0]), _poly(c, wb + 0.0 * c[0]), _poly(c, r[0]), _poly(c, r[1])])
+    return d * np.nanmax(d * cand, axis=0)
+
+
+def _cubic_roots(c, wa, wb, level, iters=64):
+    """Roots of P(w) = level inside (wa, wb): (3, N) array, NaN where none. Bracketed on the monotone
+    pieces between stationary points, then bisection (vectorised; only sign changes count)."""
+    wa = wa + 0.0 * c[0]
+    wb = wb + 0.0 * c[0]
+    out = np.full((3,) + np.shape(wa), np.nan)
+    with np.errstate(all="ignore"):  # cheap exclusion: |P(w) - c0| <= |c1| W + |c2| W^2 + |c3| W^3
+        W = np.maximum(np.abs(wa), np.abs(wb))
+        reach = np.abs(c[0] - level) <= ((np.abs(c[3]) * W + np.abs(c[2])) * W + np.abs(c[1])) * W
+    if not np.any(reach & (wb > wa)):
+        return out
+    r = _critical_points(c, wa, wb)
+    pts = [wa, np.where(np.isnan(r[0]), wb, r[0]), np.where(np.isnan(r[1]), wb, r[1]), wb]
+    with np.errstate(all="ignore"):
+        for i in range(3):
+            lo, hi = pts[i], pts[i + 1]
+            glo, ghi = _poly(c, lo) - level, _poly(c, hi) - level
+            sel = (glo * ghi < 0) & (hi > lo)
+            if not sel.any():
+                continue
+            idx = np.nonzero(sel)
+            cs = tuple(np.broadcast_to(ci, sel.shape)[idx] for ci in c)
+            lv = np.broadcast_to(level, sel.shape)[idx]
+            a, b, ga = lo[idx], hi[idx], glo[idx]
+            for _ in range(iters):
+                mid = 0.5 * (a + b)
+                gm = _poly(cs, mid) - lv
+                left = gm * ga > 0
+                a = np.where(left, mid, a)
+                ga = np.where(left, gm, ga)
+                b = np.where(left, b, mid)
+            out[i][idx] = 0.5 * (a + b)
+    return out
+
+
+def _np_roots(x, f, level, lo, hi):
+    """Single-plant root finder (np.polyfit / np.roots, independent of :func:`_cubic_roots`): real roots in
+    (lo, hi) of the interpolant through (x, f) minus level. Skipped when the level is out of reach: the
+    interpolant deviates from the mid-range of f by at most 3x the range (Lebesgue constant, w <= x_max + 1)."""
+    f = np.asarray(f, dtype=float)
+    if not np.all(np.isfinite(f)):
+        return []
+    mid, rng = 0.5 * (f.max() + f.min()), f.max() - f.min()
+    if abs(level - mid) > 4.0 * rng + 1e-300:
+        return []
+    p = np.polyfit(np.asarray(x, dtype=float), f, len(f) - 1)
+    p[-1] -= level
+    if not np.any(p[:-1]):
+        return []
+    out = []
+    for r in np.roots(p):
+        if abs(r.imag) <= 1e-9 * max(1.0, abs(r.real)) and lo < r.real < hi:
+            out.append(float(r.real))
+    return out
+
+
+class _Order4Metrics:
+    """Spec §9 metrics under the order-4 scheme (spec §7 item 3), (B,) arrays.
+
+    * rms_z1, rms_z1_late, int_u2, int_abs_u, rms_obs_err_tr: quadrature states integrated through the RK
+      stages (``add_quadrature`` gets each step's increment h sum_i b_i f_i of the stage integrands), the
+      windows switched on by step index; divided by the length actually integrated ((last - k_0) dt).
+    * tv_u: sum |u_k - u_{k-1}| with the extremum correction: at each strict discrete extremum k of u_k, u* =
+      the extremum of sat(vtilde) on [t_{k-1}, t_{k+1}] replaces u_k in the two terms (plateaus are no extremum).
+    * max_z1, peak_zeta, peak_zeta2, peak_v, peak_lam, peak_obs_err: grid maxima of |x|, refined at each
+      strict discrete maximum of |x_k| by the extremum of the cubic through the neighbouring samples.
+    The cubics are the history stencils of vtilde (:func:`_segment`, spec §7 item 1): on [t_{k-1}, t_k] the
+    samples k-2..k+1, on [t_k, t_{k+1}] the samples k-1..k+2, shifted inwards at the first and last valid
+    sample (and at the load step with ``k_break``; a piece whose segment has < 4 samples is not refined).
+    Samples are kept in a 7-sample lag buffer; a centre k is refined when sample k + 2 arrives (or the plant
+    stops).
+    """
+
+    _W = 7  # lag buffer width
+
+    def __init__(self, B, dt, k_tr, k_late, observer, second_gain, has_lambda_signal, u_min, u_max,
+                 k_break=None):
+        self.dt, self.k_tr, self.k_late, self.k_break = dt, k_tr, k_late, k_break
+        self.observer, self.second, self.lam = observer, second_gain, has_lambda_signal
+        self.u_min, self.u_max = u_min, u_max
+        self.q = np.zeros((B, _N_QUAD))
+        self.n, self.n_sat, self.n_sign, self.n_sign2, self.tv = (np.zeros(B) for _ in range(5))
+        self.last_sign, self.last_sign2 = np.zeros(B), np.zeros(B)
+        self.z1_final = np.full(B, math.nan)
+        self.peaks = ["z1", "zeta", "v"] + ["zeta2"] * second_gain + ["lam"] * has_lambda_signal + ["obs"] * observer
+        self.buf = {name: np.full((B, self._W), math.nan) for name in (*self.peaks, "u")}
+        self.peak = {name: np.full(B, -np.inf) for name in ("z1", "zeta", "zeta2", "v", "lam", "obs")}
+        self.prev_valid = np.ones(B, dtype=bool)
+
+    def add_quadrature(self, dq, ok):
+        self.q += np.where(ok[:, None], dq, 0.0)
+
+    def update(self, k, sig, obs_err, valid, final=False):
+        values = {"z1": sig["z1"], "u": sig["u"], "v": sig["v"], "zeta": sig["zeta"]}
+        if self.second:
+            values["zeta2"] = sig["zeta2"]
+        if self.lam:
+            values["lam"] = sig["lambda"]
+        if self.observer:
+            values["obs"] = obs_err
+        off = self.prev_valid & ~valid
+        if off.any():  # stopped after sample k - 1 (diverged): its last centre, stencils shifted inwards
+            self._refine(k - 2, k - 1, off)
+        for name, b in self.buf.items():
+            self.buf[name] = np.concatenate([b[:, 1:], np.asarray(values[name], dtype=float).reshape(-1, 1)], axis=1)
+        zero = np.zeros_like(self.n)
+
+        def add(acc, value):
+            acc += np.where(valid, value, zero)
+
+        z1, u, v = values["z1"], values["u"], values["v"]
+        add(self.n, 1.0)
+        add(self.n_sat, (u != v).astype(float))
+        self.z1_final = np.where(valid, z1, self.z1_final)
+        if k >= 1:
+            add(self.tv, np.abs(u - self.buf["u"][:, -2]))
+        sign = np.sign(sig["nussbaum"])
+        add(self.n_sign, ((sign != 0) & (self.last_sign != 0) & (sign != self.last_sign)).astype(float))
+        self.last_sign = np.where(valid & (sign != 0), sign, self.last_sign)
+        if self.second:
+            sign2 = np.sign(sig["nussbaum2"])
+            add(self.n_sign2, ((sign2 != 0) & (self.last_sign2 != 0) & (sign2 != self.last_sign2)).astype(float))
+            self.last_sign2 = np.where(valid & (sign2 != 0), sign2, self.last_sign2)
+        for name in self.peaks:
+            if name == "z1" and k < self.k_tr:
+                continue
+            self.peak[name] = np.where(valid, np.maximum(self.peak[name], np.abs(values[name])), self.peak[name])
+        self._refine(k - 2, k, valid)
+        if final:
+            self._refine(k - 1, k, valid)
+        self.prev_valid = valid.copy()
+
+    def close(self, last):
+        """A single run that stopped at sample ``last`` (diverged): refine its last centre."""
+        self._refine(last - 1, last, self.prev_valid)
+
+    def _refine(self, j, last, mask):
+        """Extremum corrections at centre j, the buffer's newest sample being ``last`` (spec §7 item 3)."""
+        if j < 1 or j > last - 1 or last < 3 or not mask.any():
+            return
+        W = self._W
+        col = lambda i: W - 1 - (last - i)  # noqa: E731  buffer column of sample i
+        B = mask.shape[0]
+        pieces = []  # (stencil columns (B, 4), usable (B,), piece start relative to the stencil (B,), piece)
+
+        def extreme(b, d, best, skip_before=None):
+            if not pieces:  # built on first use (most centres are no extremum)
+                for p0 in (j - 1, j):
+                    st, m = _segment(p0, last, self.k_break)
+                    st, m = np.broadcast_to(st, (B,)), np.broadcast_to(m, (B,))
+                    pieces.append((col(st)[:, None] + np.arange(4), m == 4, (p0 - st).astype(float), p0))
+            for cols, ok, w0, p0 in pieces:
+                if skip_before is not None and p0 < skip_before:  # the window [T_tr, T] only
+                    continue
+                f = np.take_along_axis(b, np.clip(cols, 0, W - 1), axis=1)
+                c = _newton_mono([f[:, i] for i in range(4)])
+                best = np.where(ok, np.fmax(best, d * _cubic_extreme(c, w0, w0 + 1.0, d)), best)
+            return best
+
+        with np.errstate(all="ignore"):
+            for name in self.peaks:
+                b = self.buf[name]
+                xm, x0, xp = b[:, col(j - 1)], b[:, col(j)], b[:, col(j + 1)]
+                if name == "z1" and j < self.k_tr:
+                    continue
+                cond = mask & (np.abs(x0) > np.abs(xm)) & (np.abs(x0) > np.abs(xp))
+                if not cond.any():
+                    continue
+                d = np.where(x0 < 0, -1.0, 1.0)
+                best = extreme(b, d, np.abs(x0), self.k_tr if name == "z1" else None)
+                self.peak[name] = np.where(cond, np.maximum(self.peak[name], best), self.peak[name])
+            ub, vb = self.buf["u"], self.buf["v"]
+            um, u0, up = ub[:, col(j - 1)], ub[:, col(j)], ub[:, col(j + 1)]
+            d1, d2 = u0 - um, up - u0
+            cond = mask & (d1 * d2 < 0)  # strict discrete extremum (a plateau at a limit is none)
+            if cond.any():
+                d = np.where(d1 > 0, 1.0, -1.0)
+                best = extreme(vb, d, d * vb[:, col(j)])
+                ustar = np.clip(d * best, self.u_min, self.u_max)  # sat of the extremum of vtilde
+                corr = np.abs(ustar - um) + np.abs(up - ustar) - np.abs(d1) - np.abs(d2)
+                self.tv += np.where(cond, corr, 0.0)
+
+    def result(self, diverged_at):
+        dt, q = self.dt, self.q
+        nan = np.full_like(self.n, math.nan)
+        last = self.n - 1
+
+        def rms(col, k0):
+            length = (last - k0) * dt
+            with np.errstate(all="ignore"):
+                return np.where(length > 0, np.sqrt(q[:, col] / np.where(length > 0, length, 1.0)), nan)
+
+        def peak(key, present=True):
+            return np.where(self.n > 0, self.peak[key], nan) if present else nan
+
+        return {
+            "bounded": np.isnan(diverged_at).astype(float),
+            "t_div": np.array(diverged_at, dtype=float),
+            "rms_z1": rms(0, self.k_tr),
+            "max_z1": np.where(last >= self.k_tr, self.peak["z1"], nan),
+            "rms_z1_late": rms(1, self.k_late),
+            "z1_final": self.z1_final.copy(),
+            "int_abs_u": q[:, 3].copy(),
+            "int_u2": q[:, 2].copy(),
+            "tv_u": self.tv.copy(),
+            "n_sign_N": self.n_sign.copy(),
+            "peak_zeta": peak("zeta"),
+            "n_sign_N2": self.n_sign2.copy() if self.second else nan,
+            "peak_zeta2": peak("zeta2", self.second),
+            "frac_sat": np.where(self.n > 0, self.n_sat / np.maximum(self.n, 1.0), nan),
+            "peak_obs_err": peak("obs", self.observer),
+            "rms_obs_err_tr": rms(4, self.k_tr) if self.observer else nan,
+            "peak_v": peak("v"),
+            "peak_lam": peak("lam", self.lam),
+        }
+
+
+def _simulate_single_order4(example, variant, P, T, dt, T_tr, record_every, discontinuity, events, tableau,
+                            crossing, break_at_load_step, sharp_crossings):
+    """:func:`simulate_reference` under ``history="cubic_v"`` (spec §7 "An order-4 scheme"), one plant,
+    plain Python floats; events found with np.polyfit / np.roots (the batch has its own vectorised finder)."""
+    n_steps = int(round(T / dt))
+    tau, u_pre = float(P["tau"]), float(P["u_pre"])
+    umin, umax = float(P["u_min"]), float(P["u_max"])
+    k_tr, k_late = _window_steps(T, dt, T_tr, n_steps)
+    at_start = discontinuity == "step_start"
+    k_break = None
+    if example == "example2":
+        t_s = _load_step_time(example, P["t_step"], dt, T, discontinuity)
+        plant_rhs, ref, sign_g2 = _plant_example2(P, t_s)
+        if break_at_load_step and at_start and 0.0 < t_s < T:  # t_s a grid point (step_start rule)
+            k_break = int(round(t_s / dt))
+    else:
+        _load_step_time(example, None, dt, T, discontinuity)
+        plant_rhs, ref, sign_g2 = _plant_example1(P)
+    grid = _Grid(P["lo"], P["hi"], P["width"])
+    multi = variant == "multi_nussbaum"
+    if multi:
+        rhs, alpha1_at = _make_multi_rhs(P, plant_rhs, ref, grid, sign_g2)
+    else:
+        rhs, alpha1_at = _make_observer_rhs(P, variant, plant_rhs, ref, grid)
+    s = _initial_state(P, variant, alpha1_at)
+    C = _C[tableau]
+    tol = _EVENT_TOL * dt
+    v_hist = np.zeros(n_steps + 1)  # v at the grid points (stage-1 value of each step), spec §7 item 1
+    n_rhs = 0
+
+    def vtilde(sp, newest):
+        """Cubic Lagrange interpolant of the stored v at sp >= 0 through t_{j-1}..t_{j+2} (t_j <= sp <
+        t_{j+1}), the four newest nodes where t_{j+2} is not stored, nodes t >= 0 only (spec §7 item 1)."""
+        p = sp / dt
+        st, m = _segment(math.floor(p), newest, k_break)  # m < 4 nodes: degree m - 1
+        return _lagrange_eq(v_hist[st:st + m], p - st)
+
+    def u_delayed(t, side, newest):
+        # spec §7 item 1: u(t - tau) = sat(vtilde(t - tau)); s < 0 reads u_pre; the jump at s = 0 is known:
+        # a (sub-)step lies on one side of t - tau = 0 (side), and that side's rule holds on all its stages
+        if side < 0:
+            return u_pre
+        return _sat(vtilde(max(t - tau, 0.0), newest), umin, umax)
+
+    def side_of(a):
+        return 1 if a >= tau - tol else -1
+
+    def obs_err_of(st):
+        return max(abs(st[0] - st[2]), abs(st[1] / sign_g2 - st[3]))
+
+    def integrand(t, st, u, on_tr, on_late):  # spec §7 item 3: the quadrature states' integrands at a stage
+        z1 = st[0] - ref(t)[0]
+        oe = obs_err_of(st) if not multi else 0.0
+        return np.array([z1 * z1 if on_tr else 0.0, z1 * z1 if on_late else 0.0, u * u, abs(u),
+                         oe * oe if on_tr else 0.0])
+
+    def substep(a, h, b, s0, k1, u1, v1, side, t0, on, branch=None):
+        """One RK step of length h from (a, s0) whose first stage (k1, u1, v1) is given; stages at a + c_i h,
+        the last one at b; every delayed read on ``side``, the current u on ``branch`` of sat (None: sat);
+        returns the new state, the quadrature increment and the stage values of v."""
+        nonlocal n_rhs
+        ks, us, vs, sts, ts = [k1], [u1], [v1], [s0], [a]
+        for i in (1, 2, 3):
+            ti = b if i == 3 else a + C[i] * h
+            si = _stage_input(tableau, s0, h, ks)
+            ki, ui, sg = rhs(ti, si, u_delayed(ti, side, k), True, t0 if at_start else ti, branch)
+            n_rhs += 1
+            ks.append(ki)
+            us.append(ui)
+            vs.append(sg["v"])
+            sts.append(si)
+            ts.append(ti)
+        fs = [integrand(ts[i], sts[i], us[i], *on) for i in range(4)]
+        return _combine(tableau, s0, h, ks), _combine(tableau, 0.0, h, fs), vs
+
+    def delayed_crossings(t0, t1):
+        """Roots of vtilde(t - tau) = u_min, u_max for t in (t0, t1), v_k stored (spec §7 item 2)."""
+        lo, hi = max(t0 - tau, 0.0), t1 - tau
+        out = []
+        if hi <= lo + tol:
+            return out
+        for j in range(math.floor(lo / dt), math.floor(hi / dt) + 1):
+            wa, wb = max(lo / dt - j, 0.0), min(hi / dt - j, 1.0)
+            if wb - wa <= _EVENT_TOL:
+                continue
+            st, m = _segment(j, k, k_break)
+            f = v_hist[st:st + m]
+            x = np.arange(m) + (st - j)  # node positions relative to t_j, in dt
+            for level in (umin, umax):
+                out += [(j + r) * dt + tau for r in _np_roots(x, f, level, wa, wb)]
+        return out
+
+    def stage_cubic(vs):
+        """The interpolant through the step's stage values of v, in w = theta * scale."""
+        if tableau == "rk38":
+            return np.arange(4.0), list(vs), 3.0  # stages at theta = 0, 1/3, 2/3, 1
+        return np.arange(3.0), [vs[0], vs[2], vs[3]], 2.0  # theta = 0, 1/2 (stage 3), 1
+
+    def current_crossings(t0, vs):
+        """Roots of v(t) = u_min, u_max in (t0, t1) (spec §7 item 2) and the branch classifier of the step's
+        sub-steps, both from one cubic: the one through the step's stage values (crossing="stages"), or with
+        crossing="history" the one through the newest history nodes (v_{k-3}..v_k, extended over the step)
+        where that has a root. Returns (roots, branch_at(t))."""
+        cubics = []
+        m = min(k + 1, 4) if k_break is None or k < k_break else min(k - k_break + 1, 4)
+        if crossing == "history" and m >= 2:
+            cubics.append((np.arange(float(m)), v_hist[k - m + 1:k + 1], m - 1.0, 1.0))  # w = (t - t0)/dt + m - 1
+        xs, fs, scale = stage_cubic(vs)
+        cubics.append((xs, fs, 0.0, scale))  # w = (t - t0)/dt * scale
+        for xs, fs, w0, scale in cubics:
+            span = (w0, w0 + scale)
+            roots = [(t0 + (r - w0) / scale * dt, level) for level in (umin, umax)
+                     for r in _np_roots(xs, fs, level, *span)]
+            if roots or scale != 1.0 or w0 == 0.0:
+                break
+        poly = np.polyfit(xs, fs, len(fs) - 1)
+        dpoly = np.polyder(poly)
+
+        def branch_at(tm):  # branch of sat at time tm inside the step, by the same cubic
+            vm = np.polyval(poly, w0 + (tm - t0) / dt * scale)
+            return -1 if vm < umin else (1 if vm > umax else 0)
+
+        def slope_at(tm):  # dv/dt of the same cubic
+            return float(np.polyval(dpoly, w0 + (tm - t0) / dt * scale)) * scale / dt
+
+        return roots, branch_at, slope_at
+
+    def merge(times):
+        out = []
+        for e in sorted(e for e in times if t0_ + tol < e < t0_ + dt - tol):
+            if not out or e - out[-1] > tol:
+                out.append(e)
+        return out
+
+    def run_substeps(merged, t0, s, k1, u1, v1, on, branch_at):
+        """The step [t0, t0 + dt] as sub-steps at the sorted event times ``merged`` (spec §7 item 2); returns
+        the new state, the quadrature increment and v at the start of each sub-step after the first."""
+        nonlocal n_rhs
+        bounds = [t0, *merged, (k + 1) * dt]
+        s_new, dq, v_at = s, np.zeros(_N_QUAD), {}
+        ka, ua, va = k1, u1, v1
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            side = side_of(a)  # no sub-step straddles t - tau = 0
+            # a sub-step between crossings of v keeps its branch of sat on every stage: a stage value at the
+            # crossing (v = bound + O(h^2)) must not be clipped on one side only (sharp_crossings)
+            branch = branch_at(0.5 * (a + b)) if branch_at is not None else None
+            if a != t0:
+                ka, ua, sga = rhs(a, s_new, u_delayed(a, side, k), True, t0 if at_start else a, branch)
+                n_rhs += 1
+                va = v_at[a] = sga["v"]
+            s_new, dqi, _ = substep(a, b - a, b, s_new, ka, ua, va, side, t0, on, branch)
+            dq = dq + dqi
+        return s_new, dq, v_at
+
+    n_rec = n_steps // record_every + 1
+    rec = {key: np.zeros(n_rec) for key in _SIGNAL_KEYS}
+    rec["t"] = np.zeros(n_rec)
+    rec["y"] = np.zeros(n_rec)
+    rec["y_ref"] = np.zeros(n_rec)
+    rec["x"] = np.zeros((n_rec, 2))
+    rec["xhat"] = np.zeros((n_rec, 2))
+    n_done = 0
+    diverged_at = math.nan
+    metrics = _Order4Metrics(1, dt, k_tr, k_late, observer=not multi,
+                             second_gain=multi or variant == "nussbaum_last_step", has_lambda_signal=not multi,
+                             u_min=umin, u_max=umax, k_break=k_break)
+    one = np.ones(1, dtype=bool)
+    event_times = []
+
+    with np.errstate(all="ignore"):
+        for k in range(n_steps + 1):
+            t0 = k * dt
+            side0 = side_of(t0)
+            k1, u1, sig = rhs(t0, s, u_delayed(t0, side0, k - 1), True)  # v_k is no node for its own stage 1
+            n_rhs += 1
+            metrics.update(k, {key: np.array([sig[key]]) for key in ("z1", "u", "v", "zeta", "zeta2", "lambda",
+                                                                   "nussbaum", "nussbaum2")},
+                           None if multi else np.array([obs_err_of(s)]), one, final=k == n_steps)
+            if k % record_every == 0:
+                i = n_done
+                rec["t"][i] = t0
+                rec["y"][i] = s[0]
+                rec["x"][i] = s[0:2]
+                rec["xhat"][i] = sig["xhat"]
+                rec["y_ref"][i] = sig["y_ref"]
+                for key in _SIGNAL_KEYS:
+                    rec[key][i] = sig[key]
+                n_done += 1
+            if k == n_steps:
+                break
+            v_hist[k] = sig["v"]  # node for stages 2-4 of step k and later (spec §7 item 1)
+            t1 = (k + 1) * dt
+            on = (k >= k_tr, k >= k_late)  # quadrature windows switched on by step index (spec §7 item 3)
+            ev = [tau] if t0 + tol < tau < t1 - tol else []  # split at t - tau = 0 (spec §7 item 1)
+            if k_break is not None:  # the delayed read changes segment at t - tau = t_s: a kink of u(t - tau)
+                ev.append(k_break * dt + tau)
+            trial = None
+            cur = []
+            if events:  # spec §7 item 2
+                ev += delayed_crossings(t0, t1)
+                trial = substep(t0, dt, t1, s, k1, u1, sig["v"], side0, t0, on)
+                cur, branch_at, slope_at = current_crossings(t0, trial[2])
+                cur = [(e, lv) for e, lv in cur if t0 + tol < e < t1 - tol]
+                ev += [e for e, _ in cur]
+            t0_ = t0
+            merged = merge(ev)
+            if not merged:
+                s_new, dq, _ = trial if trial is not None else substep(t0, dt, t1, s, k1, u1, sig["v"], side0, t0, on)
+            else:  # sub-steps at the plant's own event times (spec §7 item 2)
+                sharp = branch_at if cur and sharp_crossings else None
+                s_new, dq, v_at = run_substeps(merged, t0, s, k1, u1, sig["v"], on, sharp)
+                if sharp is not None:  # one Newton step on each crossing of v: t* -= (v(t*) - bound) / v'
+                    moved = []
+                    for e in merged:
+                        lv = next((lv for c, lv in cur if abs(c - e) <= tol), None)
+                        d = slope_at(e) if lv is not None and e in v_at else 0.0
+                        e2 = e - (v_at[e] - lv) / d if d != 0.0 else e
+                        moved.append(e2 if math.isfinite(e2) and t0 + tol < e2 < t1 - tol else e)
+                    moved = merge(moved)
+                    if moved != merged:
+                        merged = moved
+                        s_new, dq, _ = run_substeps(merged, t0, s, k1, u1, sig["v"], on, sharp)
+                event_times += merged
+            if not np.all(np.isfinite(s_new)) or np.max(np.abs(s_new)) > _DIVERGENCE_BOUND:
+                diverged_at = t1
+                metrics.close(k)
+                break
+            metrics.add_quadrature(dq.reshape(1, -1), one)
+            s = s_new
+
+    out = {key: val[:n_done] for key, val in rec.items()}
+    out["diverged_at"] = np.array(diverged_at)
+    out["metrics"] = {key: float(val[0]) for key, val in metrics.result(np.array([diverged_at])).items()}
+    out["events"] = np.array(event_times)
+    out["rhs_evals"] = n_rhs
+    return out
+
+
+def _simulate_batch_order4(example, variant, P, B, T, dt, T_tr, record_every, discontinuity, events, tableau,
+                           crossing, break_at_load_step, sharp_crossings):
+    """:func:`simulate_reference_batch` under ``history="cubic_v"`` (spec §7 "An order-4 scheme"): every
+    per-plant quantity a (B,) array; a step with events anywhere runs max_b m_b + 1 sub-steps for all plants
+    (per-plant times, zero-length padding), then keeps the sub-stepped result only for plants with events."""
+    n_steps = int(round(T / dt))
+    tau, u_pre, umin, umax = P["tau"], P["u_pre"], P["u_min"], P["u_max"]
+    k_tr, k_late = _window_steps(T, dt, T_tr, n_steps)
+    at_start = discontinuity == "step_start"
+    k_break = None
+    if example == "example2":
+        t_s = _load_step_time(example, P["t_step"], dt, T, discontinuity)
+        plant_rhs, ref, sign_g2 = _batch_plant_example2(P, t_s)
+        if break_at_load_step and at_start:  # per plant; no break where t_s is outside (0, T)
+            t_s = np.broadcast_to(t_s, (B,))
+            k_break = np.where((t_s > 0) & (t_s < T), np.round(t_s / dt), 2 * n_steps + 8).astype(np.int64)
+    else:
+        _load_step_time(example, None, dt, T, discontinuity)
+        plant_rhs, ref, sign_g2 = _batch_plant_example1(P)
+    grid = _BatchGrid(P["lo"], P["hi"], P["width"])
+    multi = variant == "multi_nussbaum"
+    if multi:
+        rhs, alpha1_at = _make_multi_rhs_batch(P, plant_rhs, ref, grid, sign_g2, B)
+    else:
+        rhs, alpha1_at = _make_observer_rhs_batch(P, variant, plant_rhs, ref, grid, B)
+    s = _initial_state_batch(P, variant, alpha1_at, B)
+    C = _C[tableau]
+    tol = _EVENT_TOL * dt
+    L = int(math.ceil(float(tau.max()) / dt)) + 8  # ring of v samples: a read needs nodes back to j - 1
+    ring = np.zeros((L, B))
+    cols = np.arange(B)
+    n_rhs = 0
+
+    def nodes(st, m):  # the stencil's values (4 rows; those past m are finite and unused)
+        return _newton_mono_m([ring[(st + i) % L, cols] for i in range(4)], m)
+
+    def vtilde(sp, newest):  # spec §7 item 1, as in the single path; sp (B,) >= 0
+        p = sp / dt
+        st, m = _segment(np.floor(p).astype(np.int64), newest, k_break)
+        st, m = np.broadcast_to(st, (B,)), np.broadcast_to(m, (B,))
+        return _poly(nodes(st, m), p - st)
+
+    def u_delayed(t, side, newest):  # s < 0: u_pre; a (sub-)step's reads keep its side of s = 0
+        if newest < 0:
+            return u_pre + 0.0 * tau
+        val = np.clip(vtilde(np.maximum(t - tau, 0.0), newest), umin, umax)
+        return np.where(side > 0, val, u_pre)
+
+    def side_of(a):
+        return np.where(a >= tau - tol, 1.0, -1.0)
+
+    def obs_err_of(st):
+        return np.maximum(np.abs(st[:, 0] - st[:, 2]), np.abs(st[:, 1] / sign_g2 - st[:, 3]))
+
+    def integrand(t, st, u, on_tr, on_late):  # spec §7 item 3
+        z1 = st[:, 0] - ref(t)[0]
+        f = np.zeros((B, _N_QUAD))
+        if on_tr:
+            f[:, 0] = z1 * z1
+        if on_late:
+            f[:, 1] = z1 * z1
+        f[:, 2] = u * u
+        f[:, 3] = np.abs(u)
+        if on_tr and not multi:
+            f[:, 4] = obs_err_of(st) ** 2
+        return f
+
+    def substep(a, h, b, s0, k1, u1, v1, side, t0, on, branch=None):
+        """One RK step from (a, s0), length h (scalar or (B,)), last stage at b; see the single path."""
+        nonlocal n_rhs
+        hs = h[:, None] if np.ndim(h) else h
+        ks, us, vs, sts, ts = [k1], [u1], [v1], [s0], [a]
+        for i in (1, 2, 3):
+            ti = b if i == 3 else a + C[i] * h
+            si = _stage_input(tableau, s0, hs, ks)
+            ki, ui, sg = rhs(ti, si, u_delayed(ti, side, k), True, t0 if at_start else ti, branch)
+            n_rhs += 1
+            ks.append(ki)
+            us.append(ui)
+            vs.append(sg["v"])
+            sts.append(si)
+            ts.append(ti)
+        fs = [integrand(ts[i], sts[i], us[i], *on) for i in range(4)]
+        return _combine(tableau, s0, hs, ks), _combine(tableau, 0.0, hs, fs), vs
+
+    levels = (umin + 0.0 * tau, umax + 0.0 * tau)
+
+    def delayed_crossings(t0, t1):  # spec §7 item 2: vtilde(t - tau) = bound, v_k stored; (B,) arrays
+        lo, hi = np.maximum(t0 - tau, 0.0), t1 - tau
+        ok = hi > lo + tol
+        pl, ph = lo / dt, hi / dt
+        j1 = np.floor(pl).astype(np.int64)
+        out = []
+        for off in (0, 1):  # tau >= dt: the delayed interval meets at most two history intervals
+            j = j1 + off
+            wa, wb = np.maximum(pl - j, 0.0), np.minimum(ph - j, 1.0)
+            okj = ok & (wb - wa > _EVENT_TOL)
+            if not okj.any():
+                continue
+            st, m = _segment(j, k, k_break)
+            st, m = np.broadcast_to(st, (B,)), np.broadcast_to(m, (B,))
+            c = nodes(st, m)
+            x0 = st - j  # first node's position relative to t_j
+            wa, wb = np.where(okj, wa - x0, 0.0), np.where(okj, wb - x0, 0.0)
+            for level in levels:
+                r = _cubic_roots(c, wa, wb, level)
+                out.append((j + r + x0) * dt + tau)
+        return out
+
+    def stage_cubic(vs):
+        if tableau == "rk38":
+            return _newton_mono(vs), 3.0
+        return _newton_mono([vs[0], vs[2], vs[3]]), 2.0
+
+    def current_crossings(t0, vs):
+        """As in the single path: roots (a list of (3, B) arrays) and the classifier's cubic per plant
+        (coefficients, w = w0 + (t - t0)/dt * scale)."""
+        c_st, wmax = stage_cubic(vs)
+        roots = [t0 + _cubic_roots(c_st, 0.0, wmax, level) / wmax * dt for level in levels]
+        w0, scale = np.zeros(B), np.full(B, wmax)
+        if crossing == "history":
+            m = np.full(B, min(k + 1, 4))
+            if k_break is not None:  # the history cubic does not reach back across t_s
+                m = np.where(k >= k_break, np.minimum(k - k_break + 1, 4), m)
+            c_hist = nodes(k - m + 1, m)
+            rh = [t0 + (_cubic_roots(c_hist, m - 1.0, m.astype(float), level) - (m - 1)) * dt for level in levels]
+            use = (m >= 2) & np.any([np.any((r > t0 + tol) & (r < t0 + dt - tol), axis=0) for r in rh], axis=0)
+            roots = [np.where(use, a, b) for a, b in zip(rh, roots)]
+            c_st = tuple(np.where(use, a, b) for a, b in zip(c_hist, c_st))
+            w0, scale = np.where(use, m - 1.0, w0), np.where(use, 1.0, scale)
+        return roots, (c_st, w0, scale)
+
+    def merge_events(ev, tag):
+        """Sort each plant's event times (NaN last) and merge those within tol (a merged crossing keeps its
+        tag), as the single path does."""
+        order = np.argsort(ev, axis=1)
+        ev, tag = np.take_along_axis(ev, order, axis=1), np.take_along_axis(tag, order, axis=1)
+        dup = np.diff(ev, axis=1) <= tol
+        if dup.any():
+            prev = tag[:, :-1]
+            tag[:, :-1] = np.where(dup & (prev == 0), tag[:, 1:], prev)
+            ev[:, 1:][dup] = np.nan
+            tag[:, 1:][dup] = 0.0
+            order = np.argsort(ev, axis=1)
+            ev, tag = np.take_along_axis(ev, order, axis=1), np.take_along_axis(tag, order, axis=1)
+        return ev, tag
+
+    def run_substeps(ev, M, t0, s, k1, u1, v1, on, has_cur, sharp):
+        """The step as M + 1 sub-steps per plant at its event times ev (B, M), NaN padding -> zero-length
+        sub-steps at t1 (spec §7 item 2); returns the state, the quadrature increment and v at each event."""
+        nonlocal n_rhs
+        t1 = (k + 1) * dt
+        bounds = np.concatenate([np.full((B, 1), t0), np.where(np.isnan(ev), t1, ev), np.full((B, 1), t1)], axis=1)
+        s_sub, dq_sub = s, np.zeros((B, _N_QUAD))
+        v_at = np.full((B, M), np.nan)
+        ka, ua, va = k1, u1, v1
+        for i in range(M + 1):
+            a, b = bounds[:, i], bounds[:, i + 1]
+            h = b - a
+            side = side_of(a)  # no sub-step straddles t - tau = 0
+            branch = None  # between crossings of v: the sub-step's branch of sat on every stage (sharp_crossings)
+            if sharp is not None:
+                c, w0, sc = sharp
+                vm = _poly(c, w0 + (0.5 * (a + b) - t0) / dt * sc)
+                branch = np.where(has_cur, np.where(vm < umin, -1, np.where(vm > umax, 1, 0)), 2)
+            if i > 0:
+                ka, ua, sga = rhs(a, s_sub, u_delayed(a, side, k), True, t0 if at_start else a, branch)
+                n_rhs += 1
+                va = v_at[:, i - 1] = sga["v"]
+            s_i, dq_i, _ = substep(a, h, b, s_sub, ka, ua, va, side, t0, on, branch)
+            live = h > 0
+            s_sub = np.where(live[:, None], s_i, s_sub)
+            dq_sub = dq_sub + np.where(live[:, None], dq_i, 0.0)
+        return s_sub, dq_sub, v_at
+
+    ks_rec = np.arange(0, n_steps + 1, record_every)
+    n_rec = ks_rec.size
+    keys = ["y", "y_ref", "u", "v", "z1", "z2", "zeta", "nussbaum"]
+    if not multi:
+        keys += ["lambda", "hhat", "I"]
+    second = variant in ("multi_nussbaum", "nussbaum_last_step")
+    if second:
+        keys += ["zeta2", "nussbaum2"]
+    rec = {key: np.full((n_rec, B), math.nan) for key in keys}
+    rec["x"] = np.full((n_rec, B, 2), math.nan)
+    rec["xhat"] = np.full((n_rec, B, 2), math.nan)
+    metrics = _Order4Metrics(B, dt, k_tr, k_late, observer=not multi, second_gain=second,
+                             has_lambda_signal=not multi, u_min=umin, u_max=umax, k_break=k_break)
+    active = np.ones(B, dtype=bool)
+    diverged_at = np.full(B, math.nan)
+    n_events = np.zeros(B)
+    n_split_steps = 0
+    i_rec = 0
+
+    with np.errstate(all="ignore"):
+        for k in range(n_steps + 1):
+            t0 = k * dt
+            side0 = side_of(t0)
+            k1, u1, sig = rhs(t0, s, u_delayed(t0, side0, k - 1), True)  # v_k no node for its own stage 1
+            n_rhs += 1
+            xh1, xh2 = sig["xhat"]
+            obs_err = None if multi else obs_err_of(s)
+            metrics.update(k, sig, obs_err, active, final=k == n_steps)
+            if k % record_every == 0:
+                m = active
+                rec["y"][i_rec] = np.where(m, s[:, 0], math.nan)
+                for key in keys[1:]:
+                    rec[key][i_rec] = np.where(m, sig[key], math.nan)
+                rec["x"][i_rec] = np.where(m[:, None], s[:, 0:2], math.nan)
+                rec["xhat"][i_rec] = np.where(m[:, None], np.stack([xh1, xh2], axis=1), math.nan)
+                i_rec += 1
+            if k == n_steps:
+                break
+            ring[k % L] = sig["v"]  # v_k: node for stages 2-4 of step k and later (spec §7 item 1)
+            t1 = (k + 1) * dt
+            on = (k >= k_tr, k >= k_late)  # spec §7 item 3: windows by step index
+            cands = [np.where((tau > t0 + tol) & (tau < t1 - tol), tau, np.nan)[None]]  # t - tau = 0 (item 1)
+            if k_break is not None:  # the delayed read changes segment at t - tau = t_s: a kink of u(t - tau)
+                cands.append((k_break * dt + tau)[None])
+            tags = [np.zeros_like(c) for c in cands]  # 1 / 2: a crossing of v at u_min / u_max
+            trial = None
+            has_cur = np.zeros(B, dtype=bool)
+            if events:  # spec §7 item 2
+                dl = delayed_crossings(t0, t1)
+                cands += dl
+                tags += [np.zeros_like(c) for c in dl]
+                trial = substep(t0, dt, t1, s, k1, u1, sig["v"], side0, t0, on)
+                cur, (c_branch, w0_branch, sc_branch) = current_crossings(t0, trial[2])
+                cands += cur
+                tags += [np.full_like(c, i + 1.0) for i, c in enumerate(cur)]
+                for r in cur:
+                    has_cur |= np.any((r > t0 + tol) & (r < t1 - tol), axis=0)
+            ev = np.concatenate([np.atleast_2d(c).reshape(-1, B) for c in cands], axis=0).T  # (B, n_cand)
+            tag = np.concatenate([np.atleast_2d(c).reshape(-1, B) for c in tags], axis=0).T
+            ev = np.where((ev > t0 + tol) & (ev < t1 - tol) & active[:, None], ev, np.nan)
+            ev, tag = merge_events(ev, tag)
+            count = np.sum(~np.isnan(ev), axis=1)
+            M = int(count.max())
+            if M == 0:
+                s_new, dq, _ = trial if trial is not None else substep(t0, dt, t1, s, k1, u1, sig["v"], side0, t0, on)
+            else:  # max_b m_b + 1 sub-steps, zero-length padding (spec §7 item 2)
+                n_split_steps += 1
+                n_events += count
+                sharp = (c_branch, w0_branch, sc_branch) if sharp_crossings and has_cur.any() else None
+                s_sub, dq_sub, v_at = run_substeps(ev[:, :M], M, t0, s, k1, u1, sig["v"], on, has_cur, sharp)
+                if sharp is not None:  # one Newton step on each crossing of v: t* -= (v(t*) - bound) / v'
+                    e = ev[:, :M]
+                    lev = np.where(tag[:, :M] == 1, umin[:, None], umax[:, None])
+                    c = sharp[0]
+                    w = w0_branch[:, None] + (e - t0) / dt * sc_branch[:, None]
+                    dP = c[1][:, None] + (2.0 * c[2][:, None] + 3.0 * c[3][:, None] * w) * w  # dP/dw
+                    slope = dP * sc_branch[:, None] / dt
+                    e2 = e - (v_at - lev) / slope
+                    ok2 = (tag[:, :M] > 0) & (slope != 0) & np.isfinite(e2) & (e2 > t0 + tol) & (e2 < t1 - tol)
+                    e2 = np.where(ok2, e2, e)
+                    if np.any(ok2 & (e2 != e)):
+                        ev, tag = merge_events(np.where(np.isnan(e), np.nan, e2), tag[:, :M])
+                        count = np.sum(~np.isnan(ev), axis=1)
+                        M = int(count.max())
+                        s_sub, dq_sub, _ = run_substeps(ev[:, :M], M, t0, s, k1, u1, sig["v"], on, has_cur, sharp)
+                if trial is not None:
+                    split = (count > 0)[:, None]
+                    s_new, dq = np.where(split, s_sub, trial[0]), np.where(split, dq_sub, trial[1])
+                else:
+                    s_new, dq = s_sub, dq_sub
+            bad = ~(np.max(np.abs(s_new), axis=1) <= _DIVERGENCE_BOUND)
+            ok = active & ~bad
+            metrics.add_quadrature(dq, ok)
+            if not bad.any() and active.all():
+                s = s_new
+                continue
+            diverged_at = np.where(active & bad, t1, diverged_at)
+            active = ok
+            s = np.where(active[:, None], s_new, s)
+            if not active.any():
+                metrics.close(k)  # no later sample will report them: refine their last centre now
+                break
+
+    out = {"t": ks_rec * dt}
+    out.update(rec)
+    out["diverged_at"] = diverged_at
+    out["metrics"] = metrics.result(diverged_at)
+    out["n_events"] = n_events
+    out["rhs_evals"] = n_rhs
+    out["split_steps"] = n_split_steps
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
 # Self-check
 # ------------------------------------------------------------------------------------------------
 
@@ -1556,4 +2616,17 @@ if __name__ == "__main__":
     print(f"batch of 3 (T = 1 min, {wall:.2f} s) against 3 single runs: max relative difference {worst:.1e}; "
           f"rms_z1 after 0.5 min {np.round(rb['metrics']['rms_z1'], 4)}")
     assert worst < 1e-13 and np.all(rb["metrics"]["bounded"] == 1.0)
+
+    # the order-4 scheme (history="cubic_v", events): the batch against single runs, plant by plant
+    kw = dict(T=1.2, history="cubic_v", transient=0.6, break_at_load_step=True)
+    rb = simulate_reference_batch("example2", "proposed", params=per_plant, dt=0.02, **kw)
+    worst = 0.0
+    for b in range(3):
+        r = simulate_reference("example2", "proposed", dt=0.02, overrides={k: v[b] for k, v in per_plant.items()}, **kw)
+        assert len(r["events"]) == rb["n_events"][b]
+        for key in ("y", "u", "v", "lambda", "I"):
+            worst = max(worst, float(np.abs(rb[key][:, b] - r[key]).max() / max(np.abs(r[key]).max(), 1e-3)))
+    print(f"cubic_v batch of 3 (T = 1.2 min, dt = 0.02) against 3 single runs: max relative difference {worst:.1e}; "
+          f"events per plant {rb['n_events']}, rms_z1 {np.round(rb['metrics']['rms_z1'], 6)}")
+    assert worst < 1e-12
     print("ok")
