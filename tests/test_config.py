@@ -27,9 +27,9 @@ def test_parse_set_malformed_names_the_item(item):
 
 def test_resolve_layers_defaults_config_then_set():
     defaults = get_example("example2").defaults()
-    assert resolve("example2", None, {}) == defaults
+    assert resolve("example2", None, {}).to_spec() == defaults
     config = {"parameters": {"K": 10.0, "sigma": 1.0}}
-    params = resolve("example2", config, {"K": 5.0})
+    params = resolve("example2", config, {"K": 5.0}).to_spec()
     assert params["K"] == 5.0  # --set wins over the file
     assert params["sigma"] == 1.0  # the file wins over the default
     assert params["C_1"] == defaults["C_1"]
@@ -53,8 +53,8 @@ def test_resolve_unknown_example():
 
 def test_resolve_none_for_optional_leak():
     assert get_example("example2").defaults()["sigma_s1"] is None  # None: follows sigma
-    assert resolve("example2", None, {"sigma_s1": 0.0})["sigma_s1"] == 0.0
-    assert resolve("example2", None, {"sigma_s1": "none"})["sigma_s1"] is None
+    assert resolve("example2", None, {"sigma_s1": 0.0}).gains.leak_step1 == 0.0
+    assert resolve("example2", None, {"sigma_s1": "none"}).gains.leak_step1 is None
 
 
 def test_load_config_layout(tmp_path):
@@ -64,7 +64,7 @@ def test_load_config_layout(tmp_path):
     config = load_config(path)
     assert config["example"] == "example2" and config["variant"] == "no_dsc"
     assert config["run"] == {"T": 4.0, "dt": 0.002, "plants": 2}
-    assert resolve("example2", config, {})["K"] == 5.0
+    assert resolve("example2", config, {}).gains.nussbaum_rate == 5.0
 
 
 @pytest.mark.parametrize("text, needle", [
@@ -90,7 +90,7 @@ def test_load_config_missing_file(tmp_path):
 
 
 def test_manifest_round_trip(tmp_path):
-    params = resolve("example2", None, {"K": 5.0, "C_1": 3.5})
+    params = resolve("example2", None, {"K": 5.0, "C_1": 3.5}).to_spec()
     run = {"T": 4.0, "dt": 0.002, "record_every": 0.05, "plants": 1}
     layout = {"example": "example2", "variant": "proposed", "run": run, "parameters": params}
     manifest_path = write_manifest(tmp_path / "out", layout, seed=7, command=["torch-adaptive", "simulate"])
@@ -105,7 +105,7 @@ def test_manifest_round_trip(tmp_path):
     assert loaded["example"] == "example2" and loaded["run"]["T"] == 4.0
     expected = {k: v for k, v in params.items() if v is not None}  # TOML has no null: None means the default
     assert loaded["parameters"] == expected
-    assert resolve("example2", loaded, {}) == params  # and resolving it gives back every parameter
+    assert resolve("example2", loaded, {}).to_spec() == params  # and resolving it gives back every parameter
 
 
 def test_manifest_accepts_flat_parameters_and_tensors(tmp_path):

@@ -169,7 +169,9 @@ class RunSetup:
     """Everything a command needs, validated: what to run, with which parameters, how long.
 
     Attributes:
-        example, variant: names. params: resolved parameters (spec names).
+        example, variant: names. params: the validated parameter records
+            (:class:`~torch_adaptive.design._parameters.Parameters`, built once by
+            :func:`~torch_adaptive.design._examples.resolve_config`; passed on as they are).
         T, dt, record_every: horizon, step, recording interval. steps: T/dt. plants: B.
         transient: T_tr of the metrics. config: the loaded file ({} if none). sets: parsed --set.
         accuracy: REL of ``--accuracy`` (or ``[accuracy] rel`` of the config); None: no probe.
@@ -180,7 +182,7 @@ class RunSetup:
 
     example: str
     variant: str
-    params: dict
+    params: object  # design._parameters.Parameters (not imported here: the parser imports no torch)
     T: float
     dt: float
     record_every: float
@@ -202,6 +204,23 @@ class RunSetup:
         record_every = self.record_every_given or default_record_every(step.dt, DEFAULT_RECORD_EVERY)
         return replace(self, dt=step.dt, steps=round(self.T / step.dt), record_every=record_every, step=step)
 
+    def check_step(self) -> None:
+        """Validate an accuracy request before any work (a given dt grid compatible, else some candidate);
+        nothing without one."""
+        if self.accuracy is None:
+            return
+        from ..studies._accuracy import check_request
+
+        check_request(self.example, self.spec_values(), self.T, self.transient, self.accuracy,
+                      dt=self.dt if self.dt_given else None, record_every=self.record_every_given)
+
+    def spec_values(self) -> dict:
+        """The parameters by spec name, in the order of the example's table (the manifests' ``[parameters]``)."""
+        from ..design._examples import get_example
+
+        values = self.params.to_spec()
+        return {name: values[name] for name in get_example(self.example).defaults()}
+
     def layout(self) -> dict:
         """The resolved configuration in the TOML layout (for :func:`~torch_adaptive.design._config.write_manifest`);
         with a probe, its ``[accuracy]`` record (``rel`` makes a replay estimate the error again)."""
@@ -209,7 +228,7 @@ class RunSetup:
 
         layout = {"example": config_text("example", self.example), "variant": config_text("design", self.variant),
                   "run": {"T": self.T, "dt": self.dt, "record_every": self.record_every, "plants": self.plants},
-                  "parameters": dict(self.params)}
+                  "parameters": self.spec_values()}
         if self.step is not None:
             layout["accuracy"] = self.step.config_table()
         return layout
@@ -282,15 +301,11 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
     transient = getattr(args, "transient", None)
     transient = spec.transient if transient is None else float(transient)
     accuracy = accuracy_request(args, config)
-    if accuracy is not None:
-        from ..studies._accuracy import check_request
-
-        check_request(example, params, T, transient, accuracy, dt=dt if dt_given else None,
-                      record_every=record_given)
-    if accuracy is None or dt_given:
-        check_whole_steps(T, dt, "T")
     setup = RunSetup(example, variant, params, T, dt, 0.0, round(T / dt), plants, transient, config, sets,
                      accuracy=accuracy, dt_given=dt_given, record_every_given=record_given)
+    setup.check_step()
+    if accuracy is None or dt_given:
+        check_whole_steps(T, dt, "T")
     if accuracy is not None and not dt_given:  # checked against the candidates; derived again from the choice
         from ..studies._accuracy import default_record_every
 
@@ -334,7 +349,7 @@ def choose_run_step(setup: RunSetup, *, log=print) -> RunSetup:
     from ..design._examples import get_example
     from ..studies._accuracy import choose_step
 
-    choice = choose_step(setup.example, setup.variant, setup.params, setup.T, setup.transient, setup.accuracy,
+    choice = choose_step(setup.example, setup.variant, setup.spec_values(), setup.T, setup.transient, setup.accuracy,
                          dt=setup.dt if setup.dt_given else None, record_every=setup.record_every_given,
                          fallback_dt=get_example(setup.example).dt, log=log)
     return setup.with_step(choice)

@@ -90,7 +90,7 @@ def resolve_study(args: argparse.Namespace, examples=EXAMPLES) -> StudySetup:
     example = resolve_example(args, config, examples)
     params = resolve(example, config, sets)
     defaults = get_example(example).defaults()
-    overrides = {k: v for k, v in params.items() if v is not None and v != defaults[k]}
+    overrides = {k: v for k, v in params.to_spec().items() if v is not None and v != defaults[k]}
     run_table = config.get("run", {})
     cfg = config_source(args)
     chosen = {key: given((getattr(args, key, None), f"--{key.replace('_', '-')}"),

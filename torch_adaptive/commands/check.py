@@ -187,11 +187,10 @@ def check_limits(actuator) -> None:
 def run(args: argparse.Namespace) -> int:
     """Resolve the parameters, run the checks, print them."""
     from ..design._design_checks import run_design_checks
-    from ..design._examples import get_example
 
     out = check_output_dir(args.out) if getattr(args, "out", None) is not None else None  # before any work
     setup = resolve_run(args)
-    params = get_example(setup.example).parameters(setup.params)  # validated once, here
+    params = setup.params  # validated once, in resolve_run (design._examples.resolve_config)
     check_limits(params.actuator)
     report = run_design_checks(setup.example, params, dt=setup.dt, q=args.q, g_bar=args.g_bar,
                                max_pole=getattr(args, "max_pole", None))

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 
 from . import (
     RunSetup,
@@ -82,8 +83,9 @@ def resolve_simulation(args: argparse.Namespace) -> tuple[RunSetup, str]:
     transient, note = resolve_transient(setup.config, setup.T, get_example(setup.example).transient, given,
                                         source=f"--config {args.config}" if getattr(args, "config", None) else
                                         "--config")
-    if transient != setup.transient:
-        setup = resolve_run(_with(args, transient=transient))  # the accuracy request checked with this T_tr
+    if transient != setup.transient:  # the same setup at this T_tr (its parameters are not resolved again)
+        setup = replace(setup, transient=transient)
+        setup.check_step()  # the accuracy request checked with this T_tr
     return setup, note
 
 
@@ -99,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
 
     path = recorded_path(setup.config) or "auto"
 
-    from ..design._examples import build_example, get_example, record_for
+    from ..design._examples import build_example, record_for
 
     system = build_example(setup.example, setup.variant, batch=setup.plants, overrides=setup.params)
     if path == "compiled" and not system.compilable:
@@ -127,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
                    accuracy=setup.step.describe() if setup.step is not None else None)
     figures = {}
     if getattr(args, "figures", True):
-        actuator = get_example(setup.example).parameters(setup.params).actuator
+        actuator = setup.params.actuator  # the records resolve_run built
         figures = report.write_example_figures(frame, out, setup.example, u_min=float(actuator.u_min),
                                                u_max=float(actuator.u_max))
     wall = result.info.get("wall_s", float("nan"))

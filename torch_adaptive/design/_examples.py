@@ -242,17 +242,19 @@ def resolve_parameters(example: ExampleSpec, overrides: dict | None = None) -> d
     return params
 
 
-def resolve_config(example: str, config: dict | None, sets: dict) -> dict:
+def resolve_config(example: str, config: dict | None, sets: dict) -> Parameters:
     """The example's parameters as a run resolves them: defaults, then a config's ``[parameters]``, then
-    ``--set``; each value checked where it enters (:func:`~torch_adaptive.design._parameters.check_value`), with
-    messages naming it as the user wrote it (``[parameters] sigam``, ``--set C_1=-1.0``).
+    ``--set``; built once (:meth:`~torch_adaptive.design._parameters.Parameters.from_spec`), each value checked once,
+    with messages naming it as the user wrote it (``[parameters] sigam``, ``--set C_1=-1.0``). This is the command
+    line's boundary: the records it returns travel to the modules unchecked again.
 
     Args:
         example: a name :func:`get_example` knows. config: a loaded configuration or None.
         sets: parsed ``--set`` items (:func:`~torch_adaptive.design._config.parse_set`).
 
     Returns:
-        Spec name -> float (None where the default is None and nothing was set: ``sigma_s1`` = sigma).
+        The validated :class:`~torch_adaptive.design._parameters.Parameters` (``to_spec()``: spec name -> float,
+        None where the default is None and nothing was set: ``sigma_s1`` = sigma).
 
     Raises:
         ValueError: for an unknown example or parameter name (with a did-you-mean), or a bad value.
@@ -260,8 +262,10 @@ def resolve_config(example: str, config: dict | None, sets: dict) -> dict:
     spec = get_example(example)
     defaults = spec.defaults()
     params = dict(defaults)
+    sources: dict[str, str] = {}  # spec name -> the layer its value comes from ("" for a default)
     layers = [("[parameters]", (config or {}).get("parameters", {})), ("--set", sets or {})]
-    for source, table in layers:
+    for k, (source, table) in enumerate(layers):
+        later = {name for _, other in layers[k + 1:] for name in other}
         for name, value in table.items():
             if name not in defaults:
                 if name in RUN_KEYS:
@@ -271,8 +275,11 @@ def resolve_config(example: str, config: dict | None, sets: dict) -> dict:
                     hint = did_you_mean(name, defaults)
                 raise ValueError(f"{source} {name}: unknown parameter for {spec.name}{hint}; "
                                  f"expected one of {sorted(defaults)}")
-            params[name] = check_value(name, value, info_of(name, spec.order), source)
-    return params
+            if name in later:  # replaced by a later layer: checked here, its only check (a bad file is refused)
+                check_value(name, value, info_of(name, spec.order), source)
+                continue
+            params[name], sources[name] = value, source
+    return Parameters.from_spec(params, spec.order, spec.plant_params, example=spec.name, sources=sources)
 
 
 def format_parameters(example: str | ExampleSpec, values: dict, overrides=()) -> str:
@@ -357,5 +364,5 @@ def build_loop(spec: ExampleSpec, design: Design, params: Parameters, batch: int
                       for i, value in enumerate(params.plant.initial_state)], dim=1)  # (B, n)
     plant = spec.plant(batch, x0, dtype, **plant_params)
     controller = build_controller(design, params, batch, dtype)
-    delay = ConstantDelay(per_plant(params.actuator.delay, batch, dtype, "tau"), batch, dtype)
+    delay = ConstantDelay(params.actuator.delay, batch, dtype)  # tau (1): checked in from_spec; made (B,) there
     return ClosedLoop(plant, controller, spec.reference(), delay, history=float(params.actuator.history))

@@ -374,7 +374,7 @@ class Parameters:
 
     @classmethod
     def from_spec(cls, values: Mapping[str, Value], order: int, plant_names: Iterable[str] = (), *,
-                  source: str = "", example: str = "") -> Parameters:
+                  source: str = "", example: str = "", sources: Mapping[str, str] | None = None) -> Parameters:
         """Validate a table of spec names and build the records.
 
         Args:
@@ -382,6 +382,9 @@ class Parameters:
             order: n. plant_names: the plant's own parameter names (its class's ``nominal``).
             source: how messages name a parameter (``""``, ``"--set"``, ``"[parameters]"``).
             example: the example's name, for the messages on unknown or missing names.
+            sources: spec name -> its own ``source``, where the values come from several places (the command
+                line's defaults, ``[parameters]`` and ``--set``:
+                :func:`~torch_adaptive.design._examples.resolve_config`); a name not in it takes ``source``.
 
         Raises:
             ValueError: for an unknown name (with a did-you-mean) or a missing one; and as
@@ -407,7 +410,9 @@ class Parameters:
         missing = [name for name in known if name not in values]
         if missing:
             raise ValueError(f"{missing[0]}: missing parameter{where}")
-        checked = {name: check_value(name, values[name], index.get(name, (None,))[0], source) for name in known}
+        sources = sources or {}
+        checked = {name: check_value(name, values[name], index.get(name, (None,))[0], sources.get(name, source))
+                   for name in known}  # every value checked once, here
         parts: dict[str, dict[str, Any]] = {record: {} for record in RECORDS}
         for info in PARAMETERS:
             picked = tuple(checked[name] for name in info.names(order))
