@@ -23,7 +23,7 @@ from torch_adaptive.design._examples import resolve_config as resolve
 
 @pytest.fixture(scope="module")
 def params():
-    return {name: resolve(name, None, {}) for name in ("example1", "example2")}
+    return {name: resolve(name, None, {}).to_spec() for name in ("example1", "example2")}
 
 
 def _row(table, text):
