@@ -761,8 +761,9 @@ def run_design_checks(example: str, params, *, dt: float | None = None, q: float
 
     Args:
         example: ``"example1"`` or ``"example2"`` (or a chain benchmark name).
-        params: :class:`~torch_adaptive.design._parameters.Parameters`, or resolved spec names
-            (:func:`torch_adaptive.design._examples.resolve_config`); validated once, here.
+        params: :class:`~torch_adaptive.design._parameters.Parameters` (e.g. those of
+            :func:`torch_adaptive.design._examples.resolve_config`, used as they are), or a table of spec names,
+            validated here.
         dt: the integration step (default: the example's).
         q: Q = q I in (76).
         g_bar: gbar' of (76) (default: |g'| of the nominal plant).
