@@ -44,7 +44,7 @@ Batch (:func:`simulate_reference_batch`): the same numerics on B plants at once,
 quantity a (B,) numpy array (states (B, 317) or (B, 25), RBF bases (B, r), per-plant delay reads from
 a (L, B) ring buffer; no Python loop over plants, no reduction across plants). ``params`` maps names
 to a scalar or a (B,) array; accepted are this module's names (:data:`_PARAMS`, :data:`_ALIASES`) and
-the library's (torch_adaptive/design/_examples.py, systems/_plants.py): ``g1, b2, a2, d1_amp, d2_amp`` (Example 1: x_2dot
+the library's (design/_examples.py, systems/_plants.py): ``g1, b2, a2, d1_amp, d2_amp`` (Example 1: x_2dot
 = b2 u(t - tau)/(a2 + tanh(1 + x_1)) - ..., sign(G_2) = sign(b2)), ``V1, V2, Fi, F1, F2, kr1, kr2, d2,
 d1_step, t_step`` (Example 2), ``tau, x0_1, x0_2, xhat0_1, xhat0_2, zeta0, W_f_0`` (= W_2(0)), ``W0,
 W_s1_0, W_1_0, W_S_0, W_H_0, u_min, u_max, u_pre, lo, hi, width`` and the design names ``K, K_2, C_1,
