@@ -242,7 +242,8 @@ def test_quadrature_states_against_closed_forms():
         if key == "tv_u":  # the plain grid TV misses the peak by an amount that depends on the grid's alignment
             assert errors["linear_u"][key][1] > 100 * errors["cubic_v"][key][1]
             continue
-        assert 1.7 < lsq_order(dts, errors["linear_u"][key]) < 2.5, key
+        order = lsq_order(dts, errors["linear_u"][key])
+        assert order > 1.7 and order < 2.5, key
     with pytest.raises(ValueError, match="dt"):  # T_tr = 1.0 is no grid point of dt = 0.3
         simulate(KnownSignals(), 3.0, 0.3, path="fused", history="cubic_v", transient=1.0)
 

@@ -205,7 +205,8 @@ def test_quadrature_states_against_a_closed_form_plant():
     for key in exact:
         assert errs[key][1] < 1e-7, (key, errs[key])
         assert lsq_order((0.1, 0.05, 0.025), errs[key]) > 3.5, (key, errs[key])
-        assert 1.7 < lsq_order((0.1, 0.05, 0.025), errs_lin[key]) < 2.5, (key, errs_lin[key])
+        order = lsq_order((0.1, 0.05, 0.025), errs_lin[key])
+        assert order > 1.7 and order < 2.5, (key, errs_lin[key])
 
 
 def _feed(fun, dt, T, T_tr, u_min, u_max, tableau="rk38"):

@@ -58,22 +58,15 @@ def _matrix(M: np.ndarray) -> str:
     return "[" + "; ".join(" ".join(f"{v: .6g}" for v in row) for row in M) + "]"
 
 
-def _polynomial(gains) -> str:
-    n = len(gains)
-    terms = [f"s^{n}"]
-    for i, k in enumerate(gains, start=1):
-        power = n - i
-        terms.append(f"{k:g}" + (f" s^{power}" if power > 1 else " s" if power == 1 else ""))
-    return " + ".join(terms)
-
-
 def format_report(report) -> str:
     """The printed form of a :class:`~torch_adaptive.design._design_checks.DesignReport`."""
+    from ..studies._check_report import polynomial_text
+
     lines = []
     obs, lmi = report.observer, report.lmi
     lines.append(f"Design checks for {report.example} (design procedure after eq. (88) of the paper)")
     lines.append("")
-    lines.append(f"Step 1: observer polynomial {_polynomial(obs.gains)}  (eq. (16))")
+    lines.append(f"Step 1: observer polynomial {polynomial_text(obs.gains)}  (eq. (16))")
     lines.append("  roots: " + ", ".join(_fmt_complex(r) for r in obs.roots))
     lines.append(f"  all k_i > 0: {'yes' if obs.positive else 'no'};  Hurwitz: "
                  f"{'yes' if obs.hurwitz else 'no'}"

@@ -23,7 +23,8 @@ def _complex(z: complex) -> str:
     return f"{z.real:.4g}{z.imag:+.4g}j"
 
 
-def _polynomial(gains) -> str:
+def polynomial_text(gains) -> str:
+    """The observer polynomial s^n + k_1 s^(n-1) + ... + k_n of the gains (eq. (16)), as text."""
     n = len(gains)
     terms = [f"s^{n}"]
     for i, k in enumerate(gains, start=1):
@@ -67,14 +68,15 @@ def check_markdown(report, folder=None) -> str:
         "",
         "| step | check | result |",
         "|:--|:--|:--|",
-        f"| 1 | observer polynomial {_polynomial(obs.gains)} Hurwitz, every k_i > 0 (16) | {_verdict(obs.passed)} |",
+        f"| 1 | observer polynomial {polynomial_text(obs.gains)} Hurwitz, every k_i > 0 (16) "
+        f"| {_verdict(obs.passed)} |",
         f"| 2 | inequality (76) has P = P^T > 0 | {_verdict(lmi.feasible)} |",
         f"| 4 | guideline inequalities: {violated} of {len(guidelines)} violated | {_verdict(violated == 0)} |",
         f"| numerics | RK4 step dt = {report.dt:g} against the fast linear modes | {_verdict(numerics_ok)} |",
         "",
         "## Step 1: observer polynomial (16)",
         "",
-        f"- {_polynomial(obs.gains)}: roots {', '.join(_complex(r) for r in obs.roots)}",
+        f"- {polynomial_text(obs.gains)}: roots {', '.join(_complex(r) for r in obs.roots)}",
         f"- all k_i > 0: {'yes' if obs.positive else 'no'}; Hurwitz: {'yes' if obs.hurwitz else 'no'}",
         "",
         "## Step 2: inequality (76)",
