@@ -156,3 +156,16 @@ def test_scipy_curve_through_a_stub_and_a_missing_numpy_implementation(tmp_path)
     np.testing.assert_allclose(rows["err"], [1e-4, 1e-2])
     assert (rows["rhs_evals"] == 10).all() and (rows["curve"] == "scipy RK45").all()
     assert any("numpy curve skipped" in message and "absent" in message for message in study.skipped)
+
+
+def test_will_compile_mirrors_the_simulators_auto_rule():
+    """The benchmark's warm-up choice reads the simulator's own "auto" rule (it named a module the regrouping
+    moved, and failed only inside ``torch-adaptive bench``)."""
+    from torch_adaptive import build_example
+    from torch_adaptive.benchmarks._workprecision import _will_compile
+    from torch_adaptive.sim._simulate import _auto_path
+
+    loop = build_example("example2", "proposed", batch=2)
+    for steps in (10, 10**7):
+        assert _will_compile(loop, steps, "auto") == (_auto_path(loop, steps) == "compiled")
+    assert _will_compile(loop, 10, "compiled") and not _will_compile(loop, 10, "fused")

@@ -332,7 +332,7 @@ def _will_compile(loop, steps: int, path: str) -> bool:
     """
     if path != "auto":
         return path == "compiled"
-    module = importlib.import_module(f"{__package__}.simulate")
+    module = importlib.import_module("torch_adaptive.sim._simulate")  # the library whose rule is mirrored
     rule = getattr(module, "_auto_path", None)
     if rule is not None:
         return rule(loop, steps) == "compiled"
