@@ -42,7 +42,7 @@ def test_parse_axis_rejects(text, needle):
 
 def _plan(tmp_path, example="example1", **kw):
     t_end, dt = (0.2, 0.005) if example == "example1" else (0.4, 0.01)
-    run = StudyRun(t_end=t_end, dt=dt, transient=t_end / 4, record_every=dt)
+    run = StudyRun(T=t_end, dt=dt, transient=t_end / 4, record_every=dt)
     grid = kw.pop("grid", MarginGrid((0.5, 1.0), (10.0, 40.0) if example == "example1" else (10.0, 40.0)))
     return plan_margins(example, tmp_path / example, grid=grid, n_plants=2, seed=3, run=run, chunk_size=3, **kw)
 
@@ -70,7 +70,7 @@ def test_one_sided_limits_keep_u_min(tmp_path):
 
 
 def test_a_step_longer_than_a_scaled_delay_is_refused_before_any_work(tmp_path):
-    run = StudyRun(t_end=1.0, dt=0.05, transient=0.25, record_every=0.05)
+    run = StudyRun(T=1.0, dt=0.05, transient=0.25, record_every=0.05)
     with pytest.raises(ValueError, match="dt"):
         plan_margins("example1", tmp_path, grid=MarginGrid((0.1,), (10.0,)), n_plants=2, run=run)
 

@@ -176,7 +176,7 @@ def test_plan_ablation_takes_design_and_spec_objects(user_module, tmp_path):
     from torch_adaptive.studies._sweep import StudyRun
 
     mod = __import__(MODULE)
-    run = StudyRun(t_end=0.05, dt=1e-3, transient=0.0)
+    run = StudyRun(T=0.05, dt=1e-3, transient=0.0)
     plan = plan_ablation(mod.ARM, tmp_path / "abl", variants=[ta.PROPOSED, mod.MY_DESIGN], n_plants=3, run=run)
     assert plan.example == "arm" and plan.variants == ["proposed", "my_z2sin"]
     task = plan.tasks["my_z2sin"][0]
@@ -194,7 +194,7 @@ def test_a_pickled_design_runs_in_a_process_pool(user_module, tmp_path):
     ta.register_example(mod.ARM)
     ta.register_design("my_z2sin", mod.MY_DESIGN)
     task = ChunkTask(study="test", example="arm", variant="my_z2sin", index_name="plant", start=0, stop=2,
-                     run=StudyRun(t_end=0.05, dt=1e-3, transient=0.0), base={"b": -1.0}, chunk_dir=str(tmp_path))
+                     run=StudyRun(T=0.05, dt=1e-3, transient=0.0), base={"b": -1.0}, chunk_dir=str(tmp_path))
     here, _ = simulate_chunk(task)
     with ProcessPoolExecutor(max_workers=1, mp_context=get_context("spawn")) as pool:
         there, _ = pool.submit(simulate_chunk, task).result(timeout=300)
@@ -211,14 +211,14 @@ def test_editing_the_user_module_changes_the_chunk_key(user_module, tmp_path):
 
     def key():
         return ChunkTask(study="t", example="arm", variant="proposed", index_name="plant", start=0, stop=1,
-                         run=StudyRun(t_end=1.0, dt=1e-3, transient=0.0), chunk_dir=str(tmp_path)).key
+                         run=StudyRun(T=1.0, dt=1e-3, transient=0.0), chunk_dir=str(tmp_path)).key
 
     before = key()
     assert key() == before
     user_module.write_text(USER_SOURCE.replace("0.1 * torch.sin(x[:, 0])", "0.2 * torch.sin(x[:, 0])"))
     assert key() != before
     builtin = ChunkTask(study="t", example="example2", variant="proposed", index_name="plant", start=0, stop=1,
-                        run=StudyRun(t_end=1.0, dt=1e-3, transient=0.0))
+                        run=StudyRun(T=1.0, dt=1e-3, transient=0.0))
     assert builtin.user_code == "" and builtin.example_spec is None and builtin.design is None
     # a spec registered from a script (library plant, no user module): its declared values are in the key
     keys = []
@@ -226,7 +226,7 @@ def test_editing_the_user_module_changes_the_chunk_key(user_module, tmp_path):
         _registry._REGISTRY.examples.pop("ex2_mine", None)
         ta.register_example(replace(ta.EXAMPLE2, name="ex2_mine", params={**ta.EXAMPLE2.params, "sigma": sigma}))
         keys.append(ChunkTask(study="t", example="ex2_mine", variant="proposed", index_name="plant", start=0,
-                              stop=1, run=StudyRun(t_end=1.0, dt=1e-3, transient=0.0)).key)
+                              stop=1, run=StudyRun(T=1.0, dt=1e-3, transient=0.0)).key)
     assert keys[0] != keys[1]
 
 
@@ -334,7 +334,7 @@ def test_tune_reads_the_declared_ranges(user_module, tmp_path):
     from torch_adaptive.studies._tuning import plan_tuning
 
     mod = __import__(MODULE)
-    plan = plan_tuning(mod.ARM, "proposed", 5, tmp_path, run=StudyRun(t_end=0.05, dt=1e-3, transient=0.0))
+    plan = plan_tuning(mod.ARM, "proposed", 5, tmp_path, run=StudyRun(T=0.05, dt=1e-3, transient=0.0))
     assert plan.parameters == ("K", "C_1", "C_3")
     drawn = plan.candidates.iloc[1:]
     for name, (lo, hi) in mod.ARM.tuning_ranges.items():

@@ -92,3 +92,65 @@ def test_tau_is_checked_once_on_its_way_to_the_loop(monkeypatch):
     assert loop.delay.tau.tolist() == [0.2, 0.2]
     with pytest.raises(ValueError, match=r"^--set tau=nan: expected a finite number"):
         resolve_config("example2", None, {"tau": float("nan")})
+
+
+# ------------------------------------------------------------------------------------------------ one run record
+def test_one_run_settings_record():
+    """Issue 17 item 7 (c): the run's settings are one record, RunSettings; StudyRun is its alias, and the command's
+    RunSetup and the studies' StudySetup hold an instance of it instead of fields of their own."""
+    import argparse
+    import dataclasses
+
+    from torch_adaptive.commands import RunSetup, resolve_run
+    from torch_adaptive.design._parameters import RunSettings
+    from torch_adaptive.studies._pipeline import StudySetup
+    from torch_adaptive.studies._sweep import StudyRun, default_run
+
+    assert StudyRun is RunSettings
+    run_names = {f.name for f in dataclasses.fields(RunSettings)}
+    assert run_names == {"T", "dt", "transient", "record_every", "plants", "path", "dtype"}
+    former = {"T", "t_end", "dt", "transient", "record_every", "steps", "plants", "path", "dtype"}
+    for holder in (RunSetup, StudySetup):
+        names = {f.name: f for f in dataclasses.fields(holder)}
+        assert names["run"].type == "RunSettings", holder
+        assert not former & set(names), (holder, former & set(names))  # no second copy of the fields
+
+    args = argparse.Namespace(example="example2", config=None, sets=None, variant=None, T=4.0, dt=0.04,
+                              record_every=None, plants=3, transient=None, accuracy=None)
+    setup = resolve_run(args)
+    assert isinstance(setup.run, RunSettings)
+    assert (setup.T, setup.dt, setup.steps, setup.plants, setup.record_every) == (4.0, 0.04, 100, 3, 0.08)
+    assert setup.transient == get_example("example2").transient  # the example's T_tr (the CLI's T/4 rule is later)
+    assert setup.with_run(transient=1.0).run == dataclasses.replace(setup.run, transient=1.0)
+    study_run = default_run("example2", t_end=4.0, dt=0.04)
+    assert isinstance(study_run, RunSettings) and study_run.t_end == study_run.T == 4.0
+
+
+def test_the_chunk_key_hashes_the_former_study_run_fields():
+    """The chunk key hashes the run as the former StudyRun did (its six fields, T as ``t_end``, no B), so that
+    chunk caches written before the records were merged stay valid."""
+    import dataclasses
+
+    from torch_adaptive.studies._sweep import default_run
+
+    run = default_run("example2", t_end=4.0, dt=0.04)
+    assert run.chunk_fields() == {"t_end": 4.0, "dt": 0.04, "transient": 1.0, "record_every": 0.08,
+                                  "path": "fused", "dtype": "float64"}
+    assert dataclasses.replace(run, plants=7).chunk_fields() == run.chunk_fields()  # B is the chunk's own
+
+
+def test_a_provisional_step_is_a_valid_run():
+    """Before an accuracy probe the run holds the example's dt (example 2: 0.002) where it divides T and a given
+    recording interval; where it does not (record_every 0.0025), the largest ladder step that does (0.0025), so that
+    the one record is valid; the probe's choice replaces it."""
+    import argparse
+
+    from torch_adaptive.base._grid import is_multiple
+    from torch_adaptive.commands import resolve_run
+
+    args = argparse.Namespace(example="example2", config=None, sets=None, variant=None, T=12.0, dt=None,
+                              record_every=None, plants=2, transient=0.0, accuracy=1e-3)
+    assert resolve_run(args).run.dt == get_example("example2").dt == 0.002
+    run = resolve_run(argparse.Namespace(**{**vars(args), "record_every": 0.0025})).run
+    assert (run.dt, run.record_every, run.steps) == (0.0025, 0.0025, 4800)
+    assert is_multiple(run.record_every, run.dt) and is_multiple(run.T, run.dt)

@@ -256,7 +256,7 @@ def test_one_whole_steps_rule_everywhere(value, dt):
     from torch_adaptive.base._grid import is_multiple, whole_steps
     from torch_adaptive.design._parameters import RunSettings
     from torch_adaptive.sim._simulate import _grid
-    from torch_adaptive.studies._sweep import StudyRun, default_run, run_with_step
+    from torch_adaptive.studies._sweep import default_run, run_with_step
 
     exact = Fraction(str(value)) / Fraction(str(dt))
     expected = int(exact) if exact.denominator == 1 and exact >= 1 else None
@@ -270,10 +270,11 @@ def test_one_whole_steps_rule_everywhere(value, dt):
             return False
         return True
 
+    one_step = RunSettings(T=value, dt=value, transient=0.0, record_every=value)  # a valid run to re-step
     verdicts = {
         "simulate": accepted(lambda: _grid(value, dt, torch.float64, "cpu")),
         "RunSettings": accepted(lambda: RunSettings(T=value, dt=dt, transient=0.0, record_every=dt)),
         "default_run": accepted(lambda: default_run("example2", t_end=value, dt=dt, transient=0.0)),
-        "run_with_step": accepted(lambda: run_with_step(StudyRun(t_end=value, dt=1.0, transient=0.0), dt, dt)),
+        "run_with_step": accepted(lambda: run_with_step(one_step, dt, dt)),
     }
     assert set(verdicts.values()) == {expected is not None}, verdicts

@@ -19,8 +19,12 @@ import argparse
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 from ._common import check_count, config_source, given
+
+if TYPE_CHECKING:  # the parser imports no torch: the record is imported where a run is resolved
+    from ..design._parameters import RunSettings
 
 EXAMPLE_NAMES = ("example1", "example2")
 DEFAULT_RECORD_EVERY = 0.05  # the recording interval is the smallest multiple of dt >= this
@@ -181,8 +185,10 @@ class RunSetup:
         example, variant: names. params: the validated parameter records
             (:class:`~torch_adaptive.design._parameters.Parameters`, built once by
             :func:`~torch_adaptive.design._examples.resolve_config`; passed on as they are).
-        T, dt, record_every: horizon, step, recording interval. steps: T/dt. plants: B.
-        transient: T_tr of the metrics. config: the loaded file ({} if none). sets: parsed --set.
+        run: the run's settings (:class:`~torch_adaptive.design._parameters.RunSettings`: T, dt, T_tr,
+            record_every, B; the step is provisional until :meth:`with_step` applied a probe's choice).
+            ``T``, ``dt``, ``record_every``, ``steps``, ``plants``, ``transient`` read it.
+        config: the loaded file ({} if none). sets: parsed --set.
         accuracy: REL of ``--accuracy`` (or ``[accuracy] rel`` of the config); None: no probe.
         dt_given: whether dt came from ``--dt`` or the config (else the example's, or the probe's choice).
         record_every_given: a recording interval from ``--record-every`` or the config (None: derived from dt).
@@ -192,12 +198,7 @@ class RunSetup:
     example: str
     variant: str
     params: object  # design._parameters.Parameters (not imported here: the parser imports no torch)
-    T: float
-    dt: float
-    record_every: float
-    steps: int
-    plants: int
-    transient: float
+    run: RunSettings
     config: dict
     sets: dict
     accuracy: float | None = None
@@ -205,30 +206,37 @@ class RunSetup:
     record_every_given: float | None = None
     step: object = None
 
+    # the run's settings by their former names (the fields live once, in ``run``)
+    T = property(lambda self: self.run.T, doc="T: the horizon.")
+    dt = property(lambda self: self.run.dt, doc="dt: the RK4 step.")
+    record_every = property(lambda self: self.run.record_every, doc="The recording interval.")
+    steps = property(lambda self: self.run.steps, doc="T / dt.")
+    plants = property(lambda self: self.run.plants, doc="B: the plants.")
+    transient = property(lambda self: self.run.transient, doc="T_tr of the metrics.")
+
+    def with_run(self, **changes) -> RunSetup:
+        """This setup with some run settings changed (checked as :class:`RunSettings` checks them)."""
+        return replace(self, run=replace(self.run, **changes))
+
     def with_step(self, step) -> RunSetup:
         """This setup at the step a :class:`~torch_adaptive.studies._accuracy.StepChoice` gives (record_every derived
         from it unless given)."""
         from ..studies._accuracy import default_record_every
 
         record_every = self.record_every_given or default_record_every(step.dt, DEFAULT_RECORD_EVERY)
-        return replace(self, dt=step.dt, steps=round(self.T / step.dt), record_every=record_every, step=step)
+        return replace(self.with_run(dt=step.dt, record_every=record_every), step=step)
 
     def check_step(self) -> None:
         """Validate an accuracy request before any work (a given dt grid compatible, else some candidate);
         nothing without one."""
         if self.accuracy is None:
             return
-        from ..studies._accuracy import check_request
-
-        check_request(self.example, self.spec_values(), self.T, self.transient, self.accuracy,
-                      dt=self.dt if self.dt_given else None, record_every=self.record_every_given)
+        _check_accuracy(self.example, self.params, self.T, self.transient, self.accuracy,
+                        self.dt if self.dt_given else None, self.record_every_given)
 
     def spec_values(self) -> dict:
         """The parameters by spec name, in the order of the example's table (the manifests' ``[parameters]``)."""
-        from ..design._examples import get_example
-
-        values = self.params.to_spec()
-        return {name: values[name] for name in get_example(self.example).defaults()}
+        return _spec_values(self.example, self.params)
 
     def layout(self) -> dict:
         """The resolved configuration in the TOML layout (for :func:`~torch_adaptive.design._config.write_manifest`);
@@ -241,6 +249,35 @@ class RunSetup:
         if self.step is not None:
             layout["accuracy"] = self.step.config_table()
         return layout
+
+
+def _spec_values(example: str, params) -> dict:
+    """``params`` by spec name, in the order of the example's table."""
+    from ..design._examples import get_example
+
+    values = params.to_spec()
+    return {name: values[name] for name in get_example(example).defaults()}
+
+
+def _check_accuracy(example: str, params, T: float, transient: float, accuracy: float, dt: float | None,
+                    record_every: float | None) -> None:
+    """The accuracy request's step rules (a given dt grid compatible, else some candidate), before any work."""
+    from ..studies._accuracy import check_request
+
+    check_request(example, _spec_values(example, params), T, transient, accuracy, dt=dt, record_every=record_every)
+
+
+def _provisional_step(T: float, dt: float, record_every: float | None) -> float:
+    """The step a run holds until an accuracy probe chooses one (the dt not given): the example's dt where T is a
+    whole number of its steps and a given recording interval a multiple of it, else the largest candidate of the
+    probe's ladder that is (:func:`_check_accuracy` found one); the probe's choice does not depend on it."""
+    from ..base._grid import is_multiple
+    from ..studies._accuracy import NICE_STEPS
+
+    for step in (dt, *NICE_STEPS):
+        if is_multiple(T, step) and (record_every is None or is_multiple(record_every, step)):
+            return step
+    return dt  # none (an unusual ladder): RunSettings names the problem
 
 
 def resolve_example(args: argparse.Namespace, config: dict, examples=EXAMPLE_NAMES) -> str:
@@ -313,16 +350,22 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
     from ..sim._budget import step_count
 
     step_count(T, dt, "T")  # T / dt; a ratio that overflows is an error naming T and dt
-    setup = RunSetup(example, variant, params, T, dt, 0.0, round(T / dt), plants, transient, config, sets,
-                     accuracy=accuracy, dt_given=dt_given, record_every_given=record_given)
-    setup.check_step()
+    if accuracy is not None:  # the step rules of the request, before any work
+        _check_accuracy(example, params, T, transient, accuracy, dt if dt_given else None, record_given)
     if accuracy is None or dt_given:
         check_whole_steps(T, dt, "T")
     if accuracy is not None and not dt_given:  # checked against the candidates; derived again from the choice
         from ..studies._accuracy import default_record_every
 
-        return replace(setup, record_every=record_given or default_record_every(dt, DEFAULT_RECORD_EVERY))
-    return replace(setup, record_every=_record_interval(record_given, dt))
+        dt = _provisional_step(T, dt, record_given)
+        record_every = record_given or default_record_every(dt, DEFAULT_RECORD_EVERY)
+    else:
+        record_every = _record_interval(record_given, dt)
+    from ..design._parameters import RunSettings
+
+    run = RunSettings(T=T, dt=dt, transient=transient, record_every=record_every, plants=plants)
+    return RunSetup(example, variant, params, run, config, sets, accuracy=accuracy, dt_given=dt_given,
+                    record_every_given=record_given)
 
 
 def _record_interval(given: float | None, dt: float) -> float:

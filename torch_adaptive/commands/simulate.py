@@ -87,7 +87,7 @@ def resolve_simulation(args: argparse.Namespace) -> tuple[RunSetup, str]:
                                         source=f"--config {args.config}" if getattr(args, "config", None) else
                                         "--config")
     if transient != setup.transient:  # the same setup at this T_tr (its parameters are not resolved again)
-        setup = replace(setup, transient=transient)
+        setup = setup.with_run(transient=transient)
         setup.check_step()  # the accuracy request checked with this T_tr
     return setup, note
 
@@ -162,10 +162,7 @@ def run_layout(setup: RunSetup, path: str) -> dict:
     """The run's configuration for config.toml and the manifest: ``setup.layout()`` with the numbers it leaves
     out, ``[run] transient`` (T_tr) and ``[run] path`` (the simulator path taken: fused and compiled differ in
     the last bits), so that ``simulate --config`` reproduces the metrics bit for bit."""
-    from ..design._parameters import RunSettings
-
     layout = setup.layout()
-    run = RunSettings(T=setup.T, dt=setup.dt, transient=float(setup.transient), record_every=setup.record_every,
-                      plants=setup.plants, path=str(path))  # checked: whole steps, a multiple of dt, T_tr >= 0
+    run = replace(setup.run, transient=float(setup.transient), path=str(path))  # checked again: RunSettings
     layout["run"] = run.table()
     return layout

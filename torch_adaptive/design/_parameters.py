@@ -452,17 +452,24 @@ PATHS = ("auto", "fused", "compiled", "torchdiffeq")  # torch_adaptive.sim._simu
 class RunSettings:
     """What changes a run's numbers besides the parameters: horizon, step, metric window, recording, batch.
 
+    The one run-settings record: a command's run (``RunSetup.run``), a study's run (``StudySetup.run``, the chunk
+    tasks' ``run``; ``studies.StudyRun`` is a deprecated alias of this class).
+
     Attributes:
         T: horizon. dt: the RK4 step (T a whole number of steps). transient: T_tr of the metrics (spec §9).
-        record_every: the recording interval, a multiple of dt. plants: B. path: the simulator path.
+        record_every: the recording interval, a multiple of dt. plants: B. path: the simulator path
+        (``"fused"``: eager, batch-size invariant; ``"compiled"`` is faster on long runs but its kernels may depend
+        on the batch size, so chunking invariance is then not guaranteed bit for bit).
+        dtype: the torch dtype of the simulations, by name (research runs: ``"float64"``).
     """
 
     T: float
     dt: float
     transient: float
-    record_every: float
+    record_every: float = 0.05
     plants: int = 1
-    path: str = "auto"
+    path: str = "fused"
+    dtype: str = "float64"
 
     def __post_init__(self) -> None:
         for name in ("T", "dt", "record_every"):
@@ -477,14 +484,29 @@ class RunSettings:
             raise ValueError(f"plants={self.plants!r}: expected an integer >= 1")
         if self.path not in PATHS:
             raise ValueError(f"path={self.path!r}: expected one of {list(PATHS)}")
+        if not isinstance(self.dtype, str):
+            raise ValueError(f"dtype={self.dtype!r}: expected a torch dtype by name, e.g. 'float64'")
         check_whole_steps(self.T, self.dt, "T")
         if not is_multiple(self.record_every, self.dt):
             raise ValueError(f"record_every={self.record_every:g}: expected a positive multiple of dt={self.dt:g}")
 
     @property
+    def t_end(self) -> float:
+        """T (the studies' name for it)."""
+        return self.T
+
+    @property
     def steps(self) -> int:
+        """T / dt."""
         return check_whole_steps(self.T, self.dt, "T")
 
     def table(self) -> dict:
-        """The ``[run]`` table of a config.toml (every key that changes a number)."""
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        """The ``[run]`` table of a config.toml (every key that changes a number; the CLI runs float64, so no
+        dtype)."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "dtype"}
+
+    def chunk_fields(self) -> dict:
+        """What a study's chunk key hashes of the run (the names and values of the former ``StudyRun`` fields, so
+        that chunk caches written before the records were merged stay valid; B is the chunk's own)."""
+        return {"t_end": self.T, "dt": self.dt, "transient": self.transient, "record_every": self.record_every,
+                "path": self.path, "dtype": self.dtype}

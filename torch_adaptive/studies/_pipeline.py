@@ -14,6 +14,10 @@ import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..design._parameters import RunSettings
 
 EXAMPLES = ("example1", "example2")
 
@@ -25,7 +29,8 @@ class StudySetup:
     Attributes:
         example: the example. config: the loaded ``--config`` ({} without). sets: parsed ``--set``.
         overrides: the parameters that differ from the example's defaults (config, then --set).
-        run: horizon, step and transient of the study (the step is provisional until :meth:`run_at`).
+        run: horizon, step and transient of the study, the one run-settings record
+            (:class:`~torch_adaptive.design._parameters.RunSettings`; the step is provisional until :meth:`run_at`).
         accuracy: REL of the step choice (``--accuracy``, ``[accuracy] rel``, else 1e-3).
         dt_given: a step from ``--dt`` or the config's ``[run] dt`` (None: chosen by the probe).
         record_every_given: a recording interval from ``--record-every`` or the config (None: from dt).
@@ -35,7 +40,7 @@ class StudySetup:
     config: dict
     sets: dict
     overrides: dict
-    run: object
+    run: RunSettings
     accuracy: float = 1e-3
     dt_given: float | None = None
     record_every_given: float | None = None

@@ -53,43 +53,24 @@ import warnings
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from ..base._children import die_with_parent
 from ..base._grid import check_whole_steps, is_multiple
 from ..base._provenance import PACKAGE_ROOT, package_source_digest, source_digest  # noqa: F401 - re-exported
 from ..design._files import check_free_space, check_writable, remove_stale_failures, write_text_atomic
+from ..design._parameters import RunSettings
 from ._accuracy import default_record_every
 
 EXECUTORS = ("process", "thread", "serial", "dask")
 STUDY_DT = {"example1": 1e-3, "example2": 1e-2}  # spec §7: dt = 1e-2 is adequate for Example 2 studies
 
 
-@dataclass(frozen=True)
-class StudyRun:
-    """Horizon and step of the simulations of a study.
-
-    Attributes:
-        t_end: T. dt: the RK4 step. transient: T_tr of the metrics (spec §9).
-        record_every: recording interval of the trajectories kept for row 0 (the nominal plant).
-        path: simulator path (``"fused"``: eager, batch-size invariant; ``"compiled"`` is faster on
-            long runs but its kernels may depend on the batch size, so chunking invariance is then
-            not guaranteed bit for bit).
-        dtype: the torch dtype of the simulations, by name (research runs: ``"float64"``).
-    """
-
-    t_end: float
-    dt: float
-    transient: float
-    record_every: float = 0.05
-    path: str = "fused"
-    dtype: str = "float64"
-
-    @property
-    def steps(self) -> int:
-        """T / dt."""
-        return round(self.t_end / self.dt)
+StudyRun = RunSettings
+"""Deprecated alias (one release) of :class:`~torch_adaptive.design._parameters.RunSettings`, the one run-settings
+record: a study's run is ``RunSettings(T=..., dt=..., transient=..., record_every=..., path=...)``; ``run.t_end`` is
+``run.T``."""
 
 
 def study_transient(spec_transient: float, t_end: float) -> float:
@@ -121,7 +102,7 @@ def default_run(example: str, t_end: float | None = None, dt: float | None = Non
     record_every = default_record_every(dt)  # the smallest multiple of dt >= 0.05
     # the example's T_tr takes the T/4 rule; a T_tr the caller gives is used as it is, or refused (T_tr >= T)
     transient = study_transient(spec.transient, t_end) if transient is None else check_transient(transient, t_end)
-    return StudyRun(t_end=t_end, dt=dt, transient=transient, record_every=record_every, path=path)
+    return RunSettings(T=t_end, dt=dt, transient=transient, record_every=record_every, path=path)
 
 
 def run_with_step(run: StudyRun, dt: float, record_every: float | None = None) -> StudyRun:
@@ -248,7 +229,7 @@ class ChunkTask:
         """
         return stable_hash({"study": self.study, "example": self.example, "variant": self.variant,
                             "start": self.start, "stop": self.stop, "seed": self.seed,
-                            "config": self.config_hash, "run": asdict(self.run), "base": self.base,
+                            "config": self.config_hash, "run": self.run.chunk_fields(), "base": self.base,
                             "sampled": {k: [float(v) for v in vals] for k, vals in self.sampled.items()},
                             "code": self.code, **({"user_code": self.user_code} if self.user_code else {})})
 
