@@ -173,15 +173,25 @@ def test_observer_error_and_lambda_peaks():
 
 
 def test_metrics_with_no_samples_are_nan():
-    """transient > T: rms_z1, max_z1 and rms_obs_err_tr have no samples: NaN, never 0 (spec §9)."""
-    def sig(t, y, k):
-        return {"z1": y, "u": y, "v": y, "obs_err": y}
+    """A window without samples (T_tr beyond the last grid point): rms_z1, max_z1 and rms_obs_err_tr are NaN, never 0
+    (spec §9). ``simulate`` now refuses such a transient (base._checks.check_transient), so the accumulator is fed
+    directly, as the eager loops feed it."""
+    from torch_adaptive.sim._metrics import OnlineMetrics
 
-    r = simulate(SignalSystem(sig, dt=DT), 1.0, DT, transient=1.5)
+    metrics = OnlineMetrics(1, DT, 1.0, 1.5, torch.float64)
+    steps = round(1.0 / DT)
+    for k in range(steps + 1):
+        y = torch.full((1,), 0.5 + k * DT, dtype=torch.float64)
+        signals = {"z1": y, "u": y, "v": y, "obs_err": y}
+        if k == 0:
+            metrics.start(tuple(signals))
+        metrics.update(k * DT, signals, torch.ones(1, dtype=torch.bool))
+    r = metrics.result(torch.ones(1, dtype=torch.bool), torch.full((1,), float("nan"), dtype=torch.float64))
     for key in ("rms_z1", "max_z1", "rms_obs_err_tr"):
-        assert math.isnan(r.metrics[key].item()), key
-    assert math.isfinite(r.metrics["rms_z1_late"].item())  # its window (t >= 0.75) does have samples
-    assert math.isfinite(r.metrics["iae_z1"].item())
+        assert math.isnan(r[key].item()), key
+    assert math.isfinite(r["rms_z1_late"].item())  # its window (t >= 0.75) does have samples
+    with pytest.raises(ValueError, match="transient"):
+        simulate(SignalSystem(lambda t, y, k: {"z1": y, "u": y}, dt=DT), 1.0, DT, transient=1.5)
 
 
 def test_metrics_of_absent_signals_are_absent():
