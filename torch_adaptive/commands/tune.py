@@ -1,29 +1,45 @@
 """``torch-adaptive tune``: batched random design search for one variant (spec §11.1, §12).
 
-    torch-adaptive tune {example1,example2} --samples N [--seed S] [--variant V] [--method {sobol,lhs}]
+    torch-adaptive tune EXAMPLE --samples N [--seed S] [--variant V] [--method {sobol,lhs}]
+                        [--objective {nominal,mean,qP,cvarP}] [--population M] [--population-seed S]
+                        [--max-frac-sat F] [--max-tv X]
                         [--config FILE] [--set NAME=VALUE ...] [--T T] [--dt DT] [--transient T_TR]
                         [--accuracy REL] [--chunk-size C] [--executor {process,thread,serial,dask}]
                         [--workers W] --out DIR
 
-Study options may also come from --config: ``[tune]`` samples, seed, method (flags win).
+EXAMPLE: example1, example2, a registered example or MODULE:ATTR (an ExampleSpec of any order n, which
+declares its ranges, ExampleSpec.tuning_ranges, where n != 2, and its population, ExampleSpec.population; a
+missing one is named before any work). Study options may also come from --config: ``[tune]`` samples,
+seed, method, objective, plants, population_seed, max_frac_sat, max_tv (flags win).
 Candidate 0 is the example's own set; candidates 1..N-1 are drawn log-uniformly (scrambled Sobol
-or Latin hypercube) in K, K_2 in [0.5, 200], C_i in [0.05, 20], pi_2 in [0.01, 1], sigma in
-[0.01, 10], gammas in [0.002, 2], beta in [0.2, 10], vartheta in [0.1, 5] -- only the parameters
-the variant uses; parameters shared by two designs take identical draws for the same seed and
-method, so e.g. the proposed and multi_nussbaum searches are paired. Objective: rms_z1 after
-the transient, diverged runs ranked last.
+or Latin hypercube) in the example's ranges, by default (n = 2) K, K_2 in [0.5, 200], C_i in [0.05, 20],
+pi_2 in [0.01, 1], sigma in [0.01, 10], gammas in [0.002, 2], beta in [0.2, 10], vartheta in [0.1, 5]
+-- only the parameters the variant uses; parameters shared by two designs take identical draws for the
+same seed and method, so e.g. the proposed and multi_nussbaum searches are paired.
+
+Objective (--objective): nominal (default), rms_z1 after the transient on the nominal plant; or mean,
+qP (the P % quantile, e.g. q90) or cvarP (the mean of the worst P %, e.g. cvar10) of rms_z1_late over
+M = --population plants (default 16; plant 0 nominal; seed --population-seed, default --seed) of the
+example's population, a diverged plant counted as +inf. Constraints: --max-frac-sat F (0..1) and
+--max-tv X limit frac_sat and tv_u (a population: the largest over the bounded plants); a candidate
+that violates one is infeasible and ranks after the feasible ones (marked in the status column);
+candidates with a diverged plant rank last. A winner that saturates more than half of the time
+(frac_sat > 0.5) is flagged bang-bang: a warning on stderr, in the caption and in best.toml. The winner
+alone is re-run at dt and dt/2: its own numerical error is in the caption and best.toml.
 
 Step: the largest grid-compatible step whose metrics (candidate 0, the example's set, on plant 0 and
-3 population plants) change by at most REL = ``--accuracy`` (default 1e-3) between dt and dt/2
+7 population plants) change by at most REL = ``--accuracy`` (default 1e-3) between dt and dt/2
 (``torch_adaptive.studies._accuracy``); ``--dt`` overrides the choice and its error is still estimated. The
-step and the error are in the ranked table's caption and the manifest.
+probe's record is in the manifest; the ranked table's caption gives the winner's own error.
 
 The objective's T_tr is ``--transient``, else the config's, else the example's T_tr or T/4 where that leaves
 less than half of T; config.toml records it with T, dt, the recording interval and the simulator path.
 ``--out`` is checked before any work.
 
-Writes DIR/<variant>/ranked.{csv,md}, DIR/<variant>/best.toml (the best set in the config layout,
-accepted by ``simulate --config`` and ``ablate --tuned DIR``), the manifest, and the chunks under
+Writes DIR/<variant>/ranked.csv (every candidate, every column), ranked.md (the best 20: the searched
+parameters, the objective, the constraint metrics, the bounded share, the status), population.csv (a
+population objective: every run), best.toml (the best set in the config layout, accepted by
+``simulate --config`` and ``ablate --tuned DIR``), the manifest, and the chunks under
 DIR/<variant>/chunks/ (a rerun with the same arguments reuses them).
 """
 
@@ -77,6 +93,17 @@ def register(subparsers) -> None:
                                            "else proposed)"), variant_names)
     parser.add_argument("--method", choices=("sobol", "lhs"), default=None,
                         help="scrambled Sobol sequence (default) or Latin hypercube")
+    parser.add_argument("--objective", default=None, metavar="NAME",
+                        help="nominal (default: rms_z1 on the nominal plant), mean, qP (e.g. q90) or cvarP (e.g. "
+                             "cvar10) of rms_z1_late over the population")
+    parser.add_argument("--population", type=int, default=None, metavar="M",
+                        help="plants of a population objective, plant 0 nominal (default 16)")
+    parser.add_argument("--population-seed", dest="population_seed", type=int, default=None, metavar="S",
+                        help="seed of the objective's population (default: --seed)")
+    parser.add_argument("--max-frac-sat", dest="max_frac_sat", type=float, default=None, metavar="F",
+                        help="constraint: frac_sat <= F (0..1); violators rank after the feasible candidates")
+    parser.add_argument("--max-tv", dest="max_tv", type=float, default=None, metavar="X",
+                        help="constraint: tv_u <= X (>= 0); violators rank after the feasible candidates")
     add_parameter_arguments(parser)
     parser.add_argument("--T", dest="T", type=positive_float, default=None, help="horizon (default: the example's)")
     parser.add_argument("--dt", type=positive_float, default=None,
@@ -94,7 +121,7 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     """Validate, search, write the ranked table and best.toml; 0, or 1 if a chunk failed."""
     from ..studies._sweep import default_workers
-    from ..studies._tuning import plan_tuning
+    from ..studies._tuning import check_declarations, plan_tuning
 
     setup = resolve_study(args)
     out = check_output_dir(args.out, "--out")
@@ -114,20 +141,22 @@ def run(args: argparse.Namespace) -> int:
                           ("sobol", "method"))
     if method not in ("sobol", "lhs"):
         raise ValueError(f"{where} {method!r}: expected 'sobol' or 'lhs'")
+    objective, constraints = study_objective(args, setup.config, cfg, int(seed))
     workers = default_workers() if args.workers is None else args.workers
-    check_study_args(None, args, rows=int(samples), variants=1, rows_flag="--samples")  # before planning
-    checked = plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method,
-                          base=setup.overrides, run=setup.run, chunk_size=args.chunk_size, workers=workers)  # validates
+    check_declarations(setup.example, objective)  # every declaration the example lacks, named at once
+    check_study_args(None, args, rows=int(samples) * objective.plants, variants=1, rows_flag="--samples")
+    search = dict(seed=int(seed), method=method, base=setup.overrides, chunk_size=args.chunk_size, workers=workers,
+                  objective=objective, constraints=constraints)
+    checked = plan_tuning(setup.example, variant, int(samples), out, run=setup.run, **search)  # validates
     check_study_args(checked.tasks, args)  # sizes before work
-    setup.check_step(setup.overrides)
+    delays = [] if checked.population is None else [float(t) for t in checked.population["tau"]]
+    setup.check_step(setup.overrides, delays)
     check_output(args, out / variant, figures=False, subfolders=("chunks",))  # what could fail late
     # --- every input is valid: the work starts here
     from ..studies._sweep import open_executor, run_sweep
 
-    step = setup.choose_step(variant, setup.overrides)  # probed on candidate 0, the example's set
-    plan = plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method,
-                       base=setup.overrides, run=setup.run_at(step), chunk_size=args.chunk_size, workers=workers,
-                       step=step)
+    step = setup.choose_step(variant, setup.overrides, delays)  # probed on candidate 0, the example's set
+    plan = plan_tuning(setup.example, variant, int(samples), out, run=setup.run_at(step), step=step, **search)
     plan = ready_study([plan], args)[0]  # sizes at the chosen step; --allow-large
     claim_output(args, out / variant, figures=False, subfolders=("chunks",),  # one run a variant folder
                  settings=study_settings("tune", plan.tasks, plan.run))
@@ -138,3 +167,38 @@ def run(args: argparse.Namespace) -> int:
     return finish_tuning(plan, outcome, started, command=getattr(args, "command_line", None))[0]
 
 
+
+
+def study_objective(args: argparse.Namespace, config: dict, cfg: str, seed: int):
+    """The objective and constraints of a search: ``--objective``, ``--population``, ``--population-seed``,
+    ``--max-frac-sat``, ``--max-tv``, else the config's ``[tune]`` objective, plants, population_seed,
+    max_frac_sat, max_tv (the record tune writes), checked before any work.
+
+    Returns:
+        (:class:`~torch_adaptive.studies._tuning.Objective`, :class:`~torch_adaptive.studies._tuning.Constraints`).
+
+    Raises:
+        ValueError: naming the flag or key: an unknown objective, M < 1 or M with ``nominal``, a share outside
+            [0, 1], a negative or infinite TV, a value of the wrong type.
+    """
+    from ..studies._tuning import Constraints, parse_objective
+
+    table = config.get("tune", {}) if isinstance(config.get("tune", {}), dict) else {}
+    name, where = given((args.objective, "--objective"), (table.get("objective"), f"{cfg}[tune] objective"),
+                        ("nominal", "--objective"))
+    plants, plants_where = given((args.population, "--population"), (table.get("plants"), f"{cfg}[tune] plants"))
+    pop_seed, seed_where = given((args.population_seed, "--population-seed"),
+                                 (table.get("population_seed"), f"{cfg}[tune] population_seed"), (seed, "--seed"))
+    if isinstance(pop_seed, bool) or not isinstance(pop_seed, int):
+        raise ValueError(f"{seed_where} = {pop_seed!r}: expected an integer")
+    objective = parse_objective(name, plants, pop_seed, where=where, plants_where=plants_where)
+    limits = {}
+    for key, flag in (("max_frac_sat", "--max-frac-sat"), ("max_tv", "--max-tv")):
+        value, source = given((getattr(args, key), flag), (table.get(key), f"{cfg}[tune] {key}"))
+        if value is not None:
+            try:
+                Constraints(**{key: value})
+            except ValueError as err:  # the message names the flag; name where the value came from
+                raise ValueError(str(err).replace(flag, source, 1)) from None
+        limits[key] = value
+    return objective, Constraints(**limits)

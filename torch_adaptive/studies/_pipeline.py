@@ -130,31 +130,37 @@ def finish_tuning(plan, outcome, started: float, *, command=None, quiet: bool = 
     """
     from ..design._config import write_manifest
     from ..design._registry import config_text
-    from ._tuning import collect_tuning, write_tuning
+    from ._tuning import collect_tuning, winner_error, winner_warnings, write_tuning
 
     failures = outcome.write_failures(plan.out_dir / "failures.txt")
     if not outcome.frames:
         print(f"tune {plan.example}/{plan.variant}: every chunk failed, see {failures}", file=sys.stderr)
         return 1, []
     ranked = collect_tuning(plan, outcome)
-    written = write_tuning(plan, ranked)
+    if not len(ranked):  # a population objective's candidates all lost a chunk
+        print(f"tune {plan.example}/{plan.variant}: no candidate has all its runs, see {failures}", file=sys.stderr)
+        return 1, []
+    error = winner_error(plan, ranked)  # the winner alone, at dt and dt/2: its own numerical error
+    warnings = winner_warnings(ranked, plan.objective)
+    for warning in warnings:  # also in ranked.md's caption and best.toml
+        print(f"tune {plan.example}/{plan.variant}: WARNING: {warning}", file=sys.stderr)
+    written = write_tuning(plan, ranked, error=error, warnings=warnings)
     layout = {"example": config_text("example", plan.example), "variant": config_text("design", plan.variant),
               "run": {"T": plan.run.t_end, "dt": plan.run.dt, "record_every": plan.run.record_every,
                       "transient": plan.run.transient, "path": plan.run.path},
               "parameters": dict(plan.base),
-              "tune": {"samples": len(plan.candidates), "method": plan.method, "seed": plan.seed,
-                       "parameters": list(plan.parameters), "transient": plan.run.transient}}
+              "tune": plan.record()}
     if plan.step is not None:
         layout["accuracy"] = plan.step.config_table()
     write_manifest(plan.out_dir, layout, seed=plan.seed, command=command,
-                   accuracy=plan.step.describe() if plan.step is not None else None)
+                   accuracy={**(plan.step.describe() if plan.step is not None else {}),  # the probe (candidate 0)
+                             "winner": {"candidate": error.candidate, **error.record()}})  # the winner's own
     if not quiet:
         best = ranked.iloc[0]
         print(f"tune {plan.example}/{plan.variant}: {len(ranked)} candidates, {outcome.computed} chunks computed, "
               f"{outcome.skipped} reused, {time.perf_counter() - started:.1f} s; best candidate "
-              f"{int(best['candidate'])}: rms_z1 = {best['score']:.4g}")
-        if plan.step is not None:
-            print(plan.step.caption())
+              f"{int(best['candidate'])}: {plan.objective.column} = {best['score']:.4g} ({best['status']})")
+        print(error.caption())
         for path, _ in written:
             print(f"wrote {path}")
         if failures:
