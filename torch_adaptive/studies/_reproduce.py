@@ -9,6 +9,7 @@ Nothing here imports torch at import time.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -301,6 +302,24 @@ def plans_root(designs: dict) -> Path:
     return next(iter(designs.values())).out_dir.parent
 
 
+def winner_errors(plans: dict) -> str:
+    """``"; each winner's own numerical error (re-run at dt and dt/2, best.toml): proposed 1.5e-05 (relative
+    5e-05), ..."`` from the designs' best.toml (``""`` where none has one)."""
+    from ..design._config import load_config
+    from ._tuning import BEST_FILE
+
+    parts = []
+    for design, plan in plans.items():
+        folder = getattr(plan, "out_dir", None)
+        path = None if folder is None else Path(folder) / BEST_FILE
+        record = load_config(path).get("tune", {}) if path is not None and path.exists() else {}
+        if "error" in record:
+            parts.append(f"{design} {record['error']:.2g} (relative {record.get('error_rel', math.nan):.2g})")
+    if not parts:
+        return ""
+    return "; each winner's own numerical error (|change of rms_z1| re-run at dt and dt/2): " + ", ".join(parts)
+
+
 def write_comparison(example: str, ranked: dict, plans: dict, out_dir: Path) -> list:
     """The tuned comparison table (md/csv/tex) and the scatter figure of one example."""
     from ._figures import tuning_scatter
@@ -312,7 +331,7 @@ def write_comparison(example: str, ranked: dict, plans: dict, out_dir: Path) -> 
     caption = (f"Tuned comparison on {example} (spec §12): {len(plan.candidates)} candidates a design (search seed "
                f"{plan.seed}), candidate 0 = the example's set, shared parameters with identical draws; rms_z1 for "
                f"t >= {plan.run.transient:g} (T = {plan.run.t_end:g}, dt = {plan.run.dt:g}); shares with their "
-               f"Wilson 95 % intervals, statistics among bounded with their n")
+               f"Wilson 95 % intervals, statistics among bounded with their n{winner_errors(plans)}")
     units = units_line(example, ("rms_z1", "tv_u", "frac_sat"), out_dir)  # docs/method.md#metrics
     paths = write_tables(numeric, display, out_dir / "comparison", caption, step=plan.step, notes=(units,))
     scatter = tuning_scatter(ranked, out_dir / "scatter.png",
