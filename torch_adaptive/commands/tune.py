@@ -81,7 +81,7 @@ from ._common import (
 def register(subparsers) -> None:
     """Add the ``tune`` parser."""
     parser = subparsers.add_parser("tune", help="batched random design search for one variant",
-                                   description=__doc__.split("\n\n")[0] + "\n\n" + __doc__.split("\n\n")[2],
+                                   description="\n\n".join(__doc__.split("\n\n")[i] for i in (0, 2, 3)),
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
     add_example_argument(parser)
     required_unless(parser.add_argument("--samples", type=positive_int, default=None, metavar="N",
