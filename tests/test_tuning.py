@@ -326,14 +326,14 @@ def test_tune_reports_the_winners_error_against_an_independent_run(tmp_path, cap
     import torch_adaptive as ta
 
     out = tmp_path / "out"
-    assert main(["tune", "example2", "--samples", "2", "--T", "1", "--dt", "0.01", "--executor", "serial",
+    assert main(["tune", "example2", "--samples", "2", "--T", "0.4", "--dt", "0.01", "--executor", "serial",
                  "--out", str(out)]) == 0
     captured = capsys.readouterr()
     best = load_config(out / "proposed" / "best.toml")
     ranked = read_csv_exact(out / "proposed" / "ranked.csv")
     assert best["tune"]["candidate"] == int(ranked["candidate"].iloc[0])
     loop = ta.build_example("example2", "proposed", batch=2, overrides=best["parameters"])  # the winner's set
-    result = ta.simulate(loop, 1.0, 0.005, transient=best["run"]["transient"], path="fused")
+    result = ta.simulate(loop, 0.4, 0.005, transient=best["run"]["transient"], path="fused")
     half = result.metrics_frame()["rms_z1"].iloc[0]
     assert best["tune"]["score_half_dt"] == pytest.approx(half, rel=1e-12)
     assert best["tune"]["error"] == pytest.approx(abs(ranked["score"].iloc[0] - half), rel=1e-9, abs=1e-15)
