@@ -85,3 +85,23 @@ def merge_events(candidates: Tensor, t0: Tensor, t1: Tensor, dt) -> Tensor:
     events = torch.where(events - previous > tol, events, nan)
     events, _ = torch.sort(events, dim=1)
     return events
+
+
+def merge_tagged(candidates: Tensor, tags: Tensor, t0: Tensor, t1: Tensor, dt, keep: Tensor | None = None):
+    """:func:`merge_events` that carries a tag per candidate ((B, E), 0: no crossing of v, 1 / 2: a crossing of
+    v at u_min / u_max); a merged pair keeps the crossing's tag. ``keep`` (B,) bool: plants whose events count
+    (others: none). Returns (events, tags), (B, E) each, sorted, NaN-padded at the end."""
+    tol = EVENT_TOLERANCE * dt
+    nan = torch.full_like(candidates, float("nan"))
+    inside = (candidates > t0 + tol) & (candidates < t1 - tol)
+    if keep is not None:
+        inside = inside & keep[:, None]
+    events, order = torch.sort(torch.where(inside, candidates, nan), dim=1, stable=True)  # NaN sorts last
+    tags = torch.gather(tags, 1, order)
+    dup = (events[:, 1:] - events[:, :-1]) <= tol  # (B, E - 1); NaN compares False
+    head = torch.where(dup & (tags[:, :-1] == 0), tags[:, 1:], tags[:, :-1])
+    tags = torch.cat([head, tags[:, -1:]], dim=1)
+    tags = torch.cat([tags[:, :1], torch.where(dup, torch.zeros_like(tags[:, 1:]), tags[:, 1:])], dim=1)
+    events = torch.cat([events[:, :1], torch.where(dup, nan[:, 1:], events[:, 1:])], dim=1)
+    events, order = torch.sort(events, dim=1, stable=True)
+    return events, torch.gather(tags, 1, order)

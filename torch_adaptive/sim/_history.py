@@ -136,7 +136,7 @@ SIDE_TOLERANCE = 1e-9  # relative to dt: a step whose start has t - tau(t) >= -1
 
 
 def read_history_v(samples: Tensor, count: Tensor, history: Tensor, rows: Tensor, dt, t_query: Tensor,
-                   pending: Tensor | None, after_zero: Tensor, saturate=None) -> Tensor:
+                   pending: Tensor | None, after_zero: Tensor, saturate=None, k_break: Tensor | None = None) -> Tensor:
     """u(s) = sat(vtilde(s)) of the stored v for per-plant s (B,), spec §7 "An order-4 scheme" item 1.
 
     The (B, L) ring buffer holds v at grid points 0..count-1 (and ``pending``, v at index ``count``, for
@@ -146,10 +146,12 @@ def read_history_v(samples: Tensor, count: Tensor, history: Tensor, rows: Tensor
     straddled by a stencil (fewer than 4 nodes, m < 4: the degree-(m - 1) interpolant). ``after_zero`` (B,)
     bool: the side of s = 0 the current step lies on (its start); False reads ``history`` (u_pre) at every
     stage of the step, True reads the interpolant at max(s, 0), saturated after the read by ``saturate``
-    (v -> sat(v), (B,); None: a system without saturation).
+    (v -> sat(v), (B,); None: a system without saturation). ``k_break`` (B,) float or None: the grid index
+    of a second known discontinuity of the history (Example 2's load step, ``break_at_load_step``), which no
+    stencil straddles either (:func:`stencil_bounds`).
     """
     position = torch.clamp(t_query / dt, min=0.0)  # (B,) s / dt, s >= 0 on the right side
-    start, (f0, f1, f2, f3), nodes = history_stencil(samples, count, rows, torch.floor(position), pending)
+    start, (f0, f1, f2, f3), nodes = history_stencil(samples, count, rows, torch.floor(position), pending, k_break)
     w = position - start  # position in the stencil, nodes at w = 0, 1, 2, 3
     # Newton's forward form on unit spacing, truncated to degree m - 1 (spec §7 item 1)
     d1 = torch.where(nodes > 1, f1 - f0, torch.zeros_like(f0))
@@ -166,17 +168,36 @@ def step_side(t_start_of_step: Tensor, tau: Tensor, dt) -> Tensor:
     return t_start_of_step - tau >= -SIDE_TOLERANCE * dt
 
 
-def history_stencil(samples: Tensor, count: Tensor, rows: Tensor, segment: Tensor, pending: Tensor | None):
+def stencil_bounds(segment: Tensor, newest: Tensor, k_break: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """(first node, node count m <= 4) of the history cubic on [t_j, t_{j+1}], j = ``segment`` (B,) float.
+
+    The nodes t_{j-1}..t_{j+2}, shifted to the newest (index ``newest``, 0-d) where t_{j+2} is not stored and to
+    t >= 0 (spec §7 item 1); with ``k_break`` (B,) (``break_at_load_step``): nodes <= t_{k_break} for
+    j < k_break and >= t_{k_break} for j >= k_break, so that no stencil mixes samples across the load step.
+    Without a break m is 0-d, with one (B,).
+    """
+    if k_break is None:
+        start = torch.minimum(torch.clamp(segment - 1, min=0.0), torch.clamp(newest - 3, min=0).to(segment.dtype))
+        return start, torch.clamp(newest + 1, max=4)
+    top = newest.to(segment.dtype)
+    right = segment >= k_break
+    lo = torch.where(right, k_break, torch.zeros_like(k_break))
+    hi = torch.where(right, top, torch.minimum(top, k_break))
+    start = torch.minimum(torch.maximum(segment - 1, lo), torch.maximum(hi - 3, lo))  # clip(j - 1, lo, hi - 3)
+    return start, torch.clamp(hi - lo + 1, max=4)
+
+
+def history_stencil(samples: Tensor, count: Tensor, rows: Tensor, segment: Tensor, pending: Tensor | None,
+                    k_break: Tensor | None = None):
     """The nodes of the history cubic on [t_j, t_{j+1}], j = ``segment`` (B,) (spec §7 item 1).
 
-    Returns (start (B,) float, the four node values (B,) each, m the usable nodes (0-d)): nodes
-    start..start + m - 1, t_{j-1}..t_{j+2} shifted to the newest stored (``pending``: v at index ``count``)
-    and to t >= 0; values beyond m are 0 (unused).
+    Returns (start (B,) float, the four node values (B,) each, m the usable nodes (0-d, or (B,) with
+    ``k_break``)): nodes start..start + m - 1 (:func:`stencil_bounds`; ``pending``: v at index ``count``);
+    values beyond m are 0 or unused.
     """
     capacity = samples.shape[1]
     newest = count if pending is not None else count - 1  # 0-d: index of the newest node
-    start = torch.minimum(torch.clamp(segment - 1, min=0.0), torch.clamp(newest - 3, min=0).to(segment.dtype))
-    nodes = torch.clamp(newest + 1, max=4)  # m: the nodes t >= 0 a stencil may use
+    start, nodes = stencil_bounds(segment, newest, k_break)
     first = start.long()
 
     def node(i: int) -> Tensor:  # v at grid index first + i, (B,)

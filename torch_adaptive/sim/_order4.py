@@ -22,14 +22,15 @@ the interface of ``_simulate._make_step``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
 
 import torch
 import torchdiffeq
 from torch import Tensor
 
-from ._events import _stationary_points, cubic, cubic_roots, merge_events, newton_coefficients
-from ._history import DelayLine, history_stencil, read_history_v, step_side
+from ._events import EVENT_TOLERANCE, _stationary_points, cubic, cubic_roots, merge_tagged, newton_coefficients
+from ._history import DelayLine, history_stencil, read_history_v, stencil_bounds, step_side
 from ._metrics import OnlineMetrics
 from ._tableau import Tableau
 
@@ -49,15 +50,24 @@ QUADRATURE_KEYS = tuple(QUADRATURE)
 class QuadratureWindows:
     """Step indices at which the windowed quadrature states switch on (spec §7 item 3).
 
+    Also the scheme's two options beyond the literal reading of spec §7 (they ride here so that the fused
+    step's configuration keeps its fields):
+
     Attributes:
         transient_step: k_tr = T_tr / dt (whole), or steps + 1 for a transient beyond the horizon (empty: NaN).
         late_step: k_late = 0.75 T / dt (whole).
         keys: the quadrature states the system's signals allow.
+        sharp_crossings: with events, a sub-step next to a crossing of v keeps one branch of sat on all its
+            stages and t* gets one Newton correction (:func:`make_order4_step`).
+        load_steps: per plant, the grid index k_s of a known discontinuity of the v history (Example 2's load
+            step, ``break_at_load_step``; a large index where there is none), or None (no break).
     """
 
     transient_step: int
     late_step: int
     keys: tuple[str, ...]
+    sharp_crossings: bool = False
+    load_steps: tuple[float, ...] | None = None
 
 
 def quadrature_windows(transient: float, t_end: float, dt: float, steps: int,
@@ -80,6 +90,29 @@ def quadrature_windows(transient: float, t_end: float, dt: float, steps: int,
         k_tr = grid_index(transient, "transient (T_tr)")
     k_late = grid_index(0.75 * t_end, "0.75 t_end") if "late" in windows else steps + 1
     return QuadratureWindows(k_tr, k_late, keys)
+
+
+DEFAULT_SHARP_CROSSINGS = True  # the options' defaults: those that reach order 4 (the literal reading: False)
+DEFAULT_BREAK_AT_LOAD_STEP = True
+
+
+def order4_windows(system, transient: float, t_end: float, dt: float, steps: int, present: tuple[str, ...], *,
+                   sharp_crossings: bool, break_at_load_step: bool, discontinuity: str) -> QuadratureWindows:
+    """:func:`quadrature_windows` with the scheme's options: the load-step break k_s = t_s / dt per plant where
+    ``break_at_load_step``, the rule ``"step_start"`` and a jump 0 < t_s < T (else 2 steps + 8: no break)."""
+    windows = quadrature_windows(transient, t_end, dt, steps, present)
+    load = None
+    jumps = system.discontinuities() if break_at_load_step and hasattr(system, "discontinuities") else None
+    if jumps is not None and discontinuity == "step_start":
+        t_s = jumps.detach().to(torch.float64).cpu().expand(system.batch)  # (B,), grid points (checked before)
+        inside = (t_s > 0) & (t_s < t_end)
+        load = tuple(float(x) for x in torch.where(inside, torch.round(t_s / dt), torch.full_like(t_s, 2 * steps + 8)))
+    return replace(windows, sharp_crossings=bool(sharp_crossings), load_steps=load)
+
+
+def load_break(windows: QuadratureWindows, dtype, device=None) -> Tensor | None:
+    """k_s (B,) as a tensor, or None."""
+    return None if windows.load_steps is None else torch.tensor(windows.load_steps, dtype=dtype, device=device)
 
 
 def quadrature_state(batch: int, windows: QuadratureWindows, dtype, device=None) -> dict[str, Tensor]:
@@ -136,7 +169,7 @@ def tv_state(batch: int, dtype, device=None) -> dict[str, Tensor]:
 
 
 def tv_extremum_correction(samples: Tensor, count: Tensor, rows: Tensor, pending: Tensor, u_before: Tensor,
-                           u_centre: Tensor, u_after: Tensor, centre: Tensor, limits) -> Tensor:
+                           u_centre: Tensor, u_after: Tensor, centre: Tensor, limits, k_break=None) -> Tensor:
     """The change of tv_u at centre c (0-d grid index) when u_c is a strict discrete extremum (spec §7 item 3).
 
     u* = the extremum of sat(vtilde) on [t_{c-1}, t_{c+1}], vtilde the history cubics of the two segments
@@ -150,7 +183,7 @@ def tv_extremum_correction(samples: Tensor, count: Tensor, rows: Tensor, pending
     best = None
     for first in (centre - 1, centre):  # the segments [t_{c-1}, t_c] and [t_c, t_{c+1}]
         segment = first.to(u_centre.dtype).expand_as(u_centre)
-        start, values, nodes = history_stencil(samples, count, rows, segment, pending)
+        start, values, nodes = history_stencil(samples, count, rows, segment, pending, k_break)
         c = newton_coefficients(*values, nodes)
         lo = segment - start
         hi = lo + 1.0
@@ -168,15 +201,134 @@ def tv_extremum_correction(samples: Tensor, count: Tensor, rows: Tensor, pending
 
 
 def finish_tv(metrics: dict[str, Tensor], tv_u: Tensor, queue_samples: Tensor, count: Tensor, rows: Tensor,
-              v_last: Tensor, u_last: Tensor, active: Tensor, limits) -> Tensor:
+              v_last: Tensor, u_last: Tensor, active: Tensor, limits, k_break=None) -> Tensor:
     """tv_u with every extremum correction: the summed ones and the last two centres K - 2, K - 1 (the queue holds
     v_0..v_{K-1}, ``v_last``/``u_last`` are v_K, u_K of the last grid point)."""
     last = count  # K
     change = tv_extremum_correction(queue_samples, count, rows, v_last, metrics["tv_lag3"], metrics["tv_lag2"],
-                                    metrics["tv_lag1"], last - 2, limits)
+                                    metrics["tv_lag1"], last - 2, limits, k_break)
     change = change + tv_extremum_correction(queue_samples, count, rows, v_last, metrics["tv_lag2"],
-                                             metrics["tv_lag1"], u_last, last - 1, limits)
+                                             metrics["tv_lag1"], u_last, last - 1, limits, k_break)
     return tv_u + metrics["tv_correction"] + torch.where(active, change, torch.zeros_like(change))
+
+
+# grid maximum (metric key) -> signal, refined by the extremum of the cubic through neighbouring samples (§7 item 3)
+PEAKS = {"max_z1": "z1", "peak_zeta": "zeta", "peak_zeta2": "zeta2", "peak_v": "v", "peak_lam": "lambda",
+         "peak_obs_err": "obs_err"}
+PEAK_LAG = 5  # samples k - 4 .. k: the stencils of centre k - 2 (and of K - 1 at the end)
+
+
+def peak_state(batch: int, present, dtype, device=None) -> dict[str, Tensor]:
+    """Per refined maximum: a lag buffer of its signal (B, 5) and the refined extremum so far (B,), -inf."""
+    out = {}
+    for key, signal in PEAKS.items():
+        if signal in present:
+            out[f"lag_{key}"] = torch.zeros(batch, PEAK_LAG, dtype=dtype, device=device)
+            out[f"refined_{key}"] = torch.full((batch,), -math.inf, dtype=dtype, device=device)
+    return out
+
+
+def push_peaks(metrics: dict[str, Tensor], out: dict[str, Tensor], signals: dict[str, Tensor]) -> None:
+    """Shift sample k (the signals at grid point k) into the lag buffers of ``metrics``, written to ``out``."""
+    for key, signal in PEAKS.items():
+        if f"lag_{key}" in metrics:
+            lag = metrics[f"lag_{key}"]
+            out[f"lag_{key}"] = torch.cat([lag[:, 1:], signals[signal].to(lag.dtype)[:, None]], dim=1)
+
+
+def refine_peaks(metrics: dict[str, Tensor], out: dict[str, Tensor], last: Tensor, offset: int, active: Tensor,
+                 transient_step: int, k_break: Tensor | None) -> None:
+    """The extremum refinement of the grid maxima at centre j = last - ``offset`` (1 or 2), the lag buffers of
+    ``out`` ending at sample ``last`` (0-d): where |x_j| is a strict discrete maximum of |x|, the extremum of
+    the cubic through the neighbouring samples on [t_{j-1}, t_j] and [t_j, t_{j+1}] (the history stencils,
+    :func:`~torch_adaptive.sim._history.stencil_bounds`, shifted inwards at the newest sample and at the load
+    step; a piece with fewer than 4 samples is not refined) may raise the maximum (spec §7 item 3). max_z1
+    only for j >= k_tr and pieces inside [T_tr, T]."""
+    centre = last - offset
+    column = lambda i: PEAK_LAG - 1 - (last - i)  # noqa: E731  lag column of sample i (0-d)
+    for key in PEAKS:
+        if f"lag_{key}" not in out:
+            continue
+        lag = out[f"lag_{key}"]  # (B, 5)
+        x_m, x_0, x_p = lag[:, PEAK_LAG - 2 - offset], lag[:, PEAK_LAG - 1 - offset], lag[:, PEAK_LAG - offset]
+        condition = active & (x_0.abs() > x_m.abs()) & (x_0.abs() > x_p.abs()) & (centre >= 1) & (last >= 3)
+        if key == "max_z1":
+            condition = condition & (centre >= transient_step)
+        direction = torch.where(x_0 < 0, -1.0, 1.0).to(lag.dtype)
+        best = x_0.abs()
+        for first in (centre - 1, centre):
+            segment = first.to(lag.dtype).expand_as(x_0)
+            start, nodes = stencil_bounds(segment, last, k_break)
+            index = (column(start.long()))[:, None] + torch.arange(4, device=lag.device)  # (B, 4)
+            f = torch.gather(lag, 1, index.clamp(0, PEAK_LAG - 1))
+            c = newton_coefficients(f[:, 0], f[:, 1], f[:, 2], f[:, 3], 4)
+            lo = segment - start
+            r1, r2 = _stationary_points(c, lo, lo + 1.0)
+            scores = torch.stack([direction * cubic(c, w) for w in (lo, lo + 1.0, r1, r2)])
+            piece = torch.nan_to_num(scores, nan=-torch.inf).amax(dim=0)
+            usable = torch.as_tensor(nodes >= 4)
+            if key == "max_z1":
+                usable = usable & (first >= transient_step)
+            best = torch.where(usable, torch.fmax(best, piece), best)
+        refined = out[f"refined_{key}"]
+        out[f"refined_{key}"] = torch.where(condition, torch.maximum(refined, best), refined)
+
+
+def finish_peaks(result: dict[str, Tensor], metrics: dict[str, Tensor]) -> None:
+    """The refined maxima into ``result`` (in place): max(grid maximum, refined extremum); NaN stays NaN."""
+    for key in PEAKS:
+        if f"refined_{key}" in metrics and key in result:
+            grid = result[key]
+            result[key] = torch.where(torch.isnan(grid), grid, torch.maximum(grid, metrics[f"refined_{key}"]))
+
+
+def order4_state(batch: int, windows: QuadratureWindows, present, dtype, device=None) -> dict[str, Tensor]:
+    """Every accumulator the order-4 scheme adds to the grid metrics: quadrature states, tv_u's lags and
+    correction, the refined maxima's lags."""
+    out = quadrature_state(batch, windows, dtype, device)
+    if "u" in present:
+        out.update(tv_state(batch, dtype, device))
+    out.update(peak_state(batch, present, dtype, device))
+    return out
+
+
+def order4_result(metrics: dict[str, Tensor], grid_result: dict[str, Tensor], windows: QuadratureWindows, system,
+                  queue: DelayLine, signals: dict[str, Tensor], active: Tensor, dt: float) -> dict[str, Tensor]:
+    """The metrics of the order-4 scheme at the end of a run: ``metrics`` holds the accumulators after the last
+    grid point K's grid update (not yet its lags), ``signals`` that point's; the queue holds v_0..v_{K-1}."""
+    k_break = load_break(windows, queue.samples.dtype, queue.samples.device)
+    result = quadrature_metrics(metrics, grid_result, windows, metrics["n"], dt)
+    if "tv_correction" in metrics:
+        result["tv_u"] = finish_tv(metrics, result["tv_u"], queue.samples, queue.count, queue._rows,
+                                   HistoryV(system).store(signals), signals["u"], active, tv_limits(system), k_break)
+    lags = dict(metrics)
+    push_peaks(metrics, lags, signals)
+    last = queue.count.clone()  # K
+    refine_peaks(metrics, lags, last, 2, active, windows.transient_step, k_break)
+    refine_peaks(metrics, lags, last, 1, active, windows.transient_step, k_break)
+    finish_peaks(result, lags)
+    return result
+
+
+@contextmanager
+def sat_branch(system, branch: Tensor | None):
+    """Evaluate the current u = sat(v) on one branch per plant ((B,) codes -1: u_min, 0: v, +1: u_max, 2: sat)
+    inside the block (``sharp_crossings``); the delayed read is not affected (it is computed before)."""
+    saturation = getattr(getattr(system, "controller", None), "saturation", None)
+    if branch is None or saturation is None:
+        yield
+        return
+    lo, hi = saturation.u_min, saturation.u_max
+
+    def forward(v: Tensor) -> Tensor:
+        clipped = torch.minimum(torch.maximum(v, lo), hi)  # (2)
+        return torch.where(branch == 2, clipped, torch.where(branch < 0, lo, torch.where(branch > 0, hi, v)))
+
+    saturation.forward = forward
+    try:
+        yield
+    finally:
+        del saturation.forward
 
 
 def tv_limits(system):
@@ -202,21 +354,27 @@ def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: Quad
     """The fused step of the order-4 scheme, same interface as ``_simulate._make_step``'s.
 
     ``step(k, t_start, windows, state_fm, samples, count, active, t_div, metrics) -> (state_fm, samples, count,
-    active, t_div, metrics, signals)``; ``metrics`` also carries the quadrature states (and, with ``events``,
-    ``events_n``: a plant's event count, ``lockstep_rhs``: the batch's extra evaluations). ``evaluate(t, state_fm,
-    u_delayed, t_hold, stage)`` is the simulator's stage evaluation (feature-major state; ``stage=True`` skips the
-    recording-only signals, allowed where ``skip_monitor``: no quadrature state needs the observer error),
-    ``metric_update`` and ``diverged`` the simulator's grid metrics and divergence test.
+    active, t_div, metrics, signals)``; ``metrics`` also carries the order-4 accumulators (:func:`order4_state`;
+    with ``events``, ``events_n``: a plant's event count, ``lockstep_rhs``: the batch's extra evaluations).
+    ``evaluate(t, state_fm, u_delayed, t_hold, stage)`` is the simulator's stage evaluation (feature-major state;
+    ``stage=True`` skips the recording-only signals, allowed where ``skip_monitor``: no quadrature state needs
+    the observer error), ``metric_update`` and ``diverged`` the simulator's grid metrics and divergence test.
 
     ``events`` (spec §7 item 2): after a trial step, each plant's events inside the step (t - tau(t) = 0,
     crossings of u_min/u_max by v, from the cubic through the step's stage values, and by the delayed
-    argument, from the history cubic) are located; a step with events anywhere runs max_b m_b + 1 sub-steps,
-    each plant between its own event times, padded with sub-steps of zero length; plants without events keep
-    the trial step.
+    argument, from the history cubic; with a load-step break also t - tau(t) = t_s) are located; a step with
+    events anywhere runs max_b m_b + 1 sub-steps, each plant between its own event times, padded with
+    sub-steps of zero length; plants without events keep the trial step. With ``quad.sharp_crossings``, a
+    plant with a crossing of v in the step evaluates the current u on one branch of sat per sub-step
+    (u_min, v or u_max, classified by the stage cubic at the sub-step's midpoint) on all its stages, and each
+    crossing time gets one Newton correction t* -= (v(t*) - bound) / v'(t*) (v(t*) from the sub-step's first
+    stage, v' from the stage cubic), after which the sub-steps are run again.
     """
     history, rows, capacity = queue.history, queue._rows, cfg.capacity
     rule = HistoryV(system)
     limits = system.input_limits() if hasattr(system, "input_limits") else None
+    k_break = load_break(quad, history.dtype, history.device)  # (B,) or None
+    sharp = quad.sharp_crossings and limits is not None
 
     def step(k: Tensor, t_start: Tensor, windows, state_fm: Tensor, samples: Tensor, count: Tensor,
              active: Tensor, t_div: Tensor, metrics: dict[str, Tensor]):
@@ -228,13 +386,17 @@ def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: Quad
 
         def read(t: Tensor, pending: Tensor | None, side: Tensor) -> Tensor:  # u(t - tau) = sat(vtilde), (B,)
             return read_history_v(samples, count, history, rows, dt, t - system.delay(t), pending, side,
-                                  rule.saturate)
+                                  rule.saturate, k_break)
 
         def masked(x: Tensor) -> Tensor:
             return torch.where(active, x, torch.zeros_like(x))
 
         def slope_of(d: Tensor) -> Tensor:
             return torch.where(active[None, :], d, torch.zeros_like(d))
+
+        def evaluate_on(t, y, u_delayed, stage, branch):  # the current u on one branch of sat (sharp crossings)
+            with sat_branch(system, branch):
+                return evaluate(t, y, u_delayed, t0, stage=stage)
 
         d0, signals = evaluate(t0, state_fm, read(t0, None, after_zero), t0, stage=False)  # v_k: no node here
         pending = rule.store(signals)  # v_k, a node for stages 2..s, pushed after the step
@@ -243,20 +405,22 @@ def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: Quad
         if "tv_correction" in metrics:  # centre k - 2 (its two segments need v up to v_k)
             u = signals["u"]
             change = tv_extremum_correction(samples, count, rows, pending, metrics["tv_lag3"], metrics["tv_lag2"],
-                                            metrics["tv_lag1"], k - 2, limits)
+                                            metrics["tv_lag1"], k - 2, limits, k_break)
             grid_metrics["tv_correction"] = metrics["tv_correction"] + torch.where(active, change, 0.0)
             grid_metrics["tv_lag3"], grid_metrics["tv_lag2"] = metrics["tv_lag2"], metrics["tv_lag1"]
             grid_metrics["tv_lag1"] = torch.where(active, u, metrics["tv_lag1"])
+        push_peaks(metrics, grid_metrics, signals)  # the grid maxima's refinement at centre k - 2 (§7 item 3)
+        refine_peaks(metrics, grid_metrics, k, 2, active, quad.transient_step, k_break)
 
         def substep(a: Tensor, b: Tensor, y0: Tensor, slope1: Tensor, rates1: list[Tensor], v1: Tensor,
-                    side: Tensor):
+                    side: Tensor, branch: Tensor | None = None):
             """One RK step from a to b (0-d or (B,)) whose first stage is given; every read on ``side``."""
             h = b - a
             slopes, rates, v_stages = [slope1], [rates1], [v1]
             for index in range(1, tableau.stages):
                 t_stage = b if tableau.c[index] == 1.0 else a + h * tableau.c[index]
                 y_stage = tableau.stage_state(index, y0, h, slopes)
-                d, stage_signals = evaluate(t_stage, y_stage, read(t_stage, pending, side), t0, stage=skip_monitor)
+                d, stage_signals = evaluate_on(t_stage, y_stage, read(t_stage, pending, side), skip_monitor, branch)
                 slopes.append(slope_of(d))
                 rates.append([masked(g) for g in integrands(stage_signals, k, quad)])
                 v_stages.append(rule.store(stage_signals))
@@ -266,31 +430,63 @@ def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: Quad
         slope1, rates1 = slope_of(d0), [masked(g) for g in integrands(signals, k, quad)]
         new_state, increments, v_stages = substep(t0, t1, state_fm, slope1, rates1, pending, after_zero)
         if events:
-            times = _events(system, samples, count, rows, dt, t0, t1, pending, v_stages, limits)
+            stage_cubic = newton_coefficients(*v_stages, 4)  # v on the step, w = 3 (t - t_k) / dt (3/8 rule)
+            candidates, tags, has_crossing = _events(system, samples, count, rows, dt, t0, t1, pending, stage_cubic,
+                                                     limits, k_break)
+            times, tags = merge_tagged(candidates, tags, t0, t1, dt, keep=active)
             n_events = (~torch.isnan(times)).sum(dim=1)  # m_b
             most = int(n_events.max())
             grid_metrics["events_n"] = metrics["events_n"] + torch.where(active, n_events, 0).to(state_fm.dtype)
+            extra = 0
             if most > 0:  # max_b m_b + 1 sub-steps, each plant between its own events, zero-length padding
-                ends = torch.where(torch.isnan(times[:, :most]), t1, times[:, :most])  # (B, M)
-                bounds = torch.cat([t0.expand(ends.shape[0], 1), ends, t1.expand(ends.shape[0], 1)], dim=1)
-                y, total = state_fm, [torch.zeros_like(x) for x in increments]
-                for i in range(most + 1):
-                    a, b = bounds[:, i], bounds[:, i + 1]
-                    side = step_side(a, system.delay(a), dt)
-                    if i == 0:
-                        first, first_rates, v_first = slope1, rates1, pending
-                    else:
-                        d, sub_signals = evaluate(a, y, read(a, pending, side), t0, stage=skip_monitor)
-                        first = slope_of(d)
-                        first_rates = [masked(g) for g in integrands(sub_signals, k, quad)]
-                        v_first = rule.store(sub_signals)
-                    y, parts, _ = substep(a, b, y, first, first_rates, v_first, side)
-                    total = [x + p for x, p in zip(total, parts)]
-                split = n_events > 0
+                classify = stage_cubic if sharp and bool(has_crossing.any()) else None
+
+                def run_substeps(times: Tensor, most: int):
+                    ends = torch.where(torch.isnan(times[:, :most]), t1, times[:, :most])  # (B, M)
+                    bounds = torch.cat([t0.expand(ends.shape[0], 1), ends, t1.expand(ends.shape[0], 1)], dim=1)
+                    y, total, v_at = state_fm, [torch.zeros_like(x) for x in increments], []
+                    for i in range(most + 1):
+                        a, b = bounds[:, i], bounds[:, i + 1]
+                        side = step_side(a, system.delay(a), dt)
+                        branch = None
+                        if classify is not None:  # the sub-step's branch of sat, by v at its midpoint
+                            v_mid = cubic(classify, (0.5 * (a + b) - t0) / dt * 3.0)
+                            on = torch.where(v_mid < limits[0], -1, torch.where(v_mid > limits[1], 1, 0))
+                            branch = torch.where(has_crossing, on, 2)
+                        if i == 0:
+                            first, first_rates, v_first = slope1, rates1, pending
+                        else:
+                            d, sub_signals = evaluate_on(a, y, read(a, pending, side), skip_monitor, branch)
+                            first = slope_of(d)
+                            first_rates = [masked(g) for g in integrands(sub_signals, k, quad)]
+                            v_first = rule.store(sub_signals)
+                            v_at.append(v_first)
+                        y, parts, _ = substep(a, b, y, first, first_rates, v_first, side, branch)
+                        total = [x + p for x, p in zip(total, parts)]
+                    return y, total, torch.stack(v_at, dim=1)  # v at the events, (B, M)
+
+                y, total, v_at = run_substeps(times, most)
+                extra += (most + 1) * tableau.stages - 1  # the sub-steps' evaluations beyond the trial's stage 1
+                if classify is not None:  # one Newton step on each crossing of v
+                    e, tag = times[:, :most], tags[:, :most]
+                    level = torch.where(tag == 1, limits[0][:, None], limits[1][:, None])
+                    w = (e - t0) / dt * 3.0
+                    c = classify
+                    slope = (c[1][:, None] + (2.0 * c[2][:, None] + 3.0 * c[3][:, None] * w) * w) * 3.0 / dt
+                    corrected = e - (v_at - level) / slope
+                    tol = EVENT_TOLERANCE * dt
+                    ok = ((tag > 0) & (slope != 0) & torch.isfinite(corrected) & (corrected > t0 + tol)
+                          & (corrected < t1 - tol))
+                    corrected = torch.where(ok, corrected, e)
+                    if bool((ok & (corrected != e)).any()):
+                        times, tags = merge_tagged(corrected, tag, t0, t1, dt)
+                        most = int((~torch.isnan(times)).sum(dim=1).max())
+                        y, total, _ = run_substeps(times, most)
+                        extra += (most + 1) * tableau.stages - 1
+                split = (~torch.isnan(times)).sum(dim=1) > 0
                 new_state = torch.where(split[None, :], y, new_state)
                 increments = [torch.where(split, x, p) for x, p in zip(total, increments)]
-                extra = (most + 1) * tableau.stages - 1  # the sub-steps' evaluations beyond the trial's stage 1
-                grid_metrics["lockstep_rhs"] = metrics["lockstep_rhs"] + extra
+            grid_metrics["lockstep_rhs"] = metrics["lockstep_rhs"] + extra
         slot = torch.remainder(count, capacity).reshape(1)
         samples = samples.index_copy(1, slot, pending[:, None])  # push v_k (spec §7 item 1)
         newly = diverged(new_state.t(), cfg.bound) & active  # quadrature states take no part (§7 item 3)
@@ -305,26 +501,40 @@ def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: Quad
 
 
 def _events(system, samples: Tensor, count: Tensor, rows: Tensor, dt, t0: Tensor, t1: Tensor, pending: Tensor,
-            v_stages: list[Tensor], limits) -> Tensor:
-    """(B, E) sorted event times inside (t_k, t_{k+1}) per plant, NaN-padded (spec §7 item 2)."""
+            stage_cubic: tuple[Tensor, ...], limits, k_break: Tensor | None):
+    """Candidate event times of a step (spec §7 item 2): (B, E) times (NaN: none), (B, E) tags (1 / 2: a
+    crossing of v at u_min / u_max, 0: any other event) and (B,) bool: a crossing of v inside the step."""
     tau0, tau1 = system.delay(t0), system.delay(t1)
     s0, s1 = t0 - tau0, t1 - tau1  # (B,) the delayed argument at the step's ends
+    nan = torch.full_like(s0, float("nan"))
     zero_at = tau0
     for _ in range(3):  # t* = tau(t*), a contraction (taudot < 1); exact at once for a constant delay
         zero_at = system.delay(zero_at)
-    candidates = [torch.where((s0 < 0) & (s1 > 0), zero_at, torch.full_like(s0, float("nan")))]
+    candidates = [torch.where((s0 < 0) & (s1 > 0), zero_at, nan)]
+    tags = [0.0]
+    if k_break is not None:  # t - tau(t) = t_s: the delayed read crosses the load step (a kink of u(t - tau))
+        t_s = k_break * dt
+        at = t_s + system.delay(t_s)
+        for _ in range(3):
+            at = t_s + system.delay(at)
+        candidates.append(at)
+        tags.append(0.0)
+    has_crossing = torch.zeros_like(s0, dtype=torch.bool)
     if limits is not None:
         levels = [x.expand_as(s0) for x in limits]
+        tol = EVENT_TOLERANCE * dt
         # current crossings: the cubic through the step's stage values of v (3/8 rule: theta = 0, 1/3, 2/3, 1)
-        c = newton_coefficients(*v_stages, 4)
-        for level in levels:
-            candidates += [t0 + (w / 3.0) * (t1 - t0)
-                           for w in cubic_roots(c, torch.zeros_like(s0), torch.full_like(s0, 3.0), level)]
+        for tag, level in ((1.0, levels[0]), (2.0, levels[1])):
+            for w in cubic_roots(stage_cubic, torch.zeros_like(s0), torch.full_like(s0, 3.0), level):
+                t = t0 + (w / 3.0) * (t1 - t0)
+                candidates.append(t)
+                tags.append(tag)
+                has_crossing = has_crossing | ((t > t0 + tol) & (t < t1 - tol))
         # delayed crossings: the history cubic (nodes up to v_k) over the step's delayed arguments
         p0, p1 = torch.clamp(s0, min=0.0) / dt, s1 / dt
         j0 = torch.floor(p0)
         for segment in (j0, j0 + 1):
-            start, nodes_v, nodes = history_stencil(samples, count, rows, segment, pending)
+            start, nodes_v, nodes = history_stencil(samples, count, rows, segment, pending, k_break)
             lo = torch.maximum(p0, segment) - start
             hi = torch.minimum(p1, segment + 1) - start
             valid = (hi > lo) & (s1 > 0)
@@ -333,15 +543,19 @@ def _events(system, samples: Tensor, count: Tensor, rows: Tensor, dt, t0: Tensor
                 for w in cubic_roots(c, lo, torch.where(valid, hi, lo), level):
                     s = (start + w) * dt  # the delayed argument at the crossing; t from s(t) linear on the step
                     candidates.append(t0 + (s - s0) / (s1 - s0) * (t1 - t0))
-    return merge_events(torch.stack(candidates, dim=1), t0, t1, dt)
+                    tags.append(0.0)
+    times = torch.stack(candidates, dim=1)
+    tag_tensor = torch.tensor(tags, dtype=times.dtype, device=times.device).expand_as(times).clone()
+    return times, tag_tensor, has_crossing
 
 
-def final_read(system, queue: DelayLine, t_last: Tensor) -> Tensor:
-    """u(t_K - tau) at the last grid point (nodes 0..K-1, as a stage 1)."""
+def final_read(system, queue: DelayLine, t_last: Tensor, windows: QuadratureWindows | None = None) -> Tensor:
+    """u(t_K - tau) at the last grid point (nodes 0..K-1, as a stage 1; the load-step break of ``windows``)."""
     rule = HistoryV(system)
     after_zero = step_side(t_last, system.delay(t_last), queue.dt)
+    k_break = None if windows is None else load_break(windows, queue.samples.dtype, queue.samples.device)
     return read_history_v(queue.samples, queue.count, queue.history, queue._rows, queue.dt,
-                          t_last - system.delay(t_last), None, after_zero, rule.saturate)
+                          t_last - system.delay(t_last), None, after_zero, rule.saturate, k_break)
 
 
 class _Order4Func(torch.nn.Module):
@@ -362,11 +576,12 @@ class _Order4Func(torch.nn.Module):
         self.t_hold: Tensor | None = None
         self.after_zero: Tensor | None = None
         self.on_step = None
+        self.k_break = load_break(quad, queue.samples.dtype, queue.samples.device)
 
     def read(self, t: Tensor, pending: Tensor | None) -> Tensor:
         q = self.queue
         return read_history_v(q.samples, q.count, q.history, q._rows, q.dt, t - self.system.delay(t), pending,
-                              self.after_zero, self.rule.saturate)
+                              self.after_zero, self.rule.saturate, self.k_break)
 
     def forward(self, t: Tensor, y: Tensor) -> Tensor:
         pending = self.pending if self.calls > 0 else None
@@ -388,25 +603,31 @@ class _Order4Func(torch.nn.Module):
 
 def run_order4_torchdiffeq(system, queue: DelayLine, grid: Tensor, steps: int, stride: int, record, transient: float,
                            t_end: float, dt: float, method: str, bound: float, state0: Tensor, bar, *, hold_kwargs,
-                           stage_kwargs: dict, record_names, record_times, diverged) -> dict:
+                           stage_kwargs: dict, record_names, record_times, diverged, break_at_load_step: bool = False,
+                           discontinuity: str = "step_start") -> dict:
     """The torchdiffeq path of the order-4 scheme (shared grid: no event splits)."""
     batch, dtype, size = state0.shape[0], state0.dtype, state0.shape[1]
     metrics = OnlineMetrics(batch, dt, t_end, transient, dtype, state0.device)
     active = ~diverged(state0, bound)
     t_div = torch.where(active, torch.full((batch,), math.nan, dtype=dtype), grid[0].expand(batch))
     _, probe = system.evaluate(grid[0], state0, queue.history.clone(), **hold_kwargs(grid[0]))
-    quad = quadrature_windows(transient, t_end, dt, steps, tuple(probe))
+    quad = order4_windows(system, transient, t_end, dt, steps, tuple(probe), sharp_crossings=False,
+                          break_at_load_step=break_at_load_step, discontinuity=discontinuity)
     func = _Order4Func(system, queue, size, quad, lambda t_hold: dict(stage_kwargs, **hold_kwargs(t_hold)), active)
     series: dict[str, list[Tensor]] = {}
     names: list[tuple[str, ...]] = []
     progress = {"k": 0, "last_good": None}
     tv = tv_state(batch, dtype, state0.device) if "u" in probe else None
     limits = tv_limits(system)
+    peaks = peak_state(batch, tuple(probe), dtype, state0.device)
 
     def observe(k: int, signals: dict[str, Tensor]) -> None:
         if not names:
             names.append(record_names(record, signals))
         metrics.update(k * dt, signals, func.active)
+        if k < steps:  # the grid maxima's refinement at centre k - 2 (spec §7 item 3); the last point: below
+            push_peaks(peaks, peaks, signals)
+            refine_peaks(peaks, peaks, torch.tensor(k), 2, func.active, quad.transient_step, func.k_break)
         if k % stride == 0 or k == steps:
             for n in names[0]:
                 series.setdefault(n, []).append(signals[n].clone())
@@ -425,7 +646,7 @@ def run_order4_torchdiffeq(system, queue: DelayLine, grid: Tensor, steps: int, s
         func.pending = func.rule.store(signals)
         if tv is not None:  # tv_u's extremum correction at centre k - 2 (spec §7 item 3)
             change = tv_extremum_correction(queue.samples, queue.count, queue._rows, func.pending, tv["tv_lag3"],
-                                            tv["tv_lag2"], tv["tv_lag1"], torch.tensor(k - 2), limits)
+                                            tv["tv_lag2"], tv["tv_lag1"], torch.tensor(k - 2), limits, func.k_break)
             tv["tv_correction"] = tv["tv_correction"] + torch.where(func.active, change, 0.0)
             tv["tv_lag3"], tv["tv_lag2"] = tv["tv_lag2"], tv["tv_lag1"]
             tv["tv_lag1"] = torch.where(func.active, signals["u"], tv["tv_lag1"])
@@ -445,13 +666,13 @@ def run_order4_torchdiffeq(system, queue: DelayLine, grid: Tensor, steps: int, s
         func.active = func.active & ~newly
     queue.push(func.pending)  # v_{K-1}: the queue holds nodes 0..K-1
     state = end[:, :size].clone()
-    _, signals = system.evaluate(grid[-1], state, final_read(system, queue, grid[-1]), **hold_kwargs(grid[-1]))
+    _, signals = system.evaluate(grid[-1], state, final_read(system, queue, grid[-1], quad),
+                                 **hold_kwargs(grid[-1]))
     observe(steps, signals)
-    quad_values = {key: end[:, size + i].clone() for i, key in enumerate(quad.keys)}
+    accumulators = {key: end[:, size + i].clone() for i, key in enumerate(quad.keys)}
+    accumulators.update(tv or {}, n=metrics.state["n"], **peaks)
     ks = record_times(steps, stride)
-    result = quadrature_metrics(quad_values, metrics.result(func.active, t_div), quad, metrics.state["n"], dt)
-    if tv is not None:
-        result["tv_u"] = finish_tv(tv, result["tv_u"], queue.samples, queue.count, queue._rows,
-                                   func.rule.store(signals), signals["u"], func.active, limits)
+    result = order4_result(accumulators, metrics.result(func.active, t_div), quad, system, queue, signals,
+                           func.active, dt)
     return dict(state=state, t=grid[ks].clone(), series={n: torch.stack(v) for n, v in series.items()},
                 active=func.active, t_div=t_div, metrics=result)

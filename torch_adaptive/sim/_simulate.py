@@ -54,17 +54,16 @@ from ._budget import check_fits, delay_slots, estimate_run, record_width_bound, 
 from ._history import DelayLine, check_delay_on_grid, read_queue
 from ._metrics import METRIC_SIGNALS, MetricWindows, OnlineMetrics, metric_result, metric_state, metric_update
 from ._order4 import (
+    DEFAULT_BREAK_AT_LOAD_STEP,
+    DEFAULT_SHARP_CROSSINGS,
     HISTORY_SCHEMES,
     HistoryV,
     final_read,
-    finish_tv,
     make_order4_step,
-    quadrature_metrics,
-    quadrature_state,
-    quadrature_windows,
+    order4_result,
+    order4_state,
+    order4_windows,
     run_order4_torchdiffeq,
-    tv_limits,
-    tv_state,
 )
 from ._results import SimResult
 from ._tableau import TABLEAUX
@@ -524,7 +523,8 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
              transient: float = 0.0, divergence_bound: float = 1e6, progress: bool | None = None,
              commit: bool = True, discontinuity: str = "step_start", threads: int | None = 1,
              workers: int | str = "auto", history: str = "linear_u", events: bool = False,
-             allow_large: bool = False) -> SimResult:
+             allow_large: bool = False, sharp_crossings: bool | None = None,
+             break_at_load_step: bool | None = None) -> SimResult:
     """Integrate B delay systems on [t_0, t_0 + t_end] with a fixed step.
 
     Args:
@@ -555,12 +555,23 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         history: ``"linear_u"`` (default: the earlier scheme of spec §7, u stored, linear interpolation, grid
             trapezoid metrics) or ``"cubic_v"`` (spec §7 "An order-4 scheme": v stored, cubic interpolation,
             saturation after the read, s = 0 a known discontinuity, the integral metrics as quadrature states,
-            tv_u extremum-corrected; :mod:`torch_adaptive.sim._order4`; paths "torchdiffeq" and "fused" (not
-            "compiled" yet), a run from t_0 = 0, T_tr/dt and 0.75 T/dt whole; grid maxima not refined yet).
+            tv_u and the grid maxima (max_z1, peak_zeta, peak_v, peak_lam, peak_obs_err) refined by the
+            extremum of the cubic through neighbouring samples; :mod:`torch_adaptive.sim._order4`; paths
+            "torchdiffeq" and "fused" (not "compiled" yet), a run from t_0 = 0, T_tr/dt and 0.75 T/dt whole).
         events: ``history="cubic_v"``, path ``"fused"``, method ``"rk4"`` only: split each plant's step at its
             events (t - tau(t) = 0, crossings of the saturation limits by v and by the delayed argument; spec
             §7 item 2); the batch runs max_b m_b + 1 sub-steps where any plant has events (zero-length padding).
             ``info["events_per_plant"]`` counts them, ``info["rhs_evaluations"]`` includes the sub-steps.
+            Without events no step is split (also not at t - tau = 0 when tau/dt is not whole).
+        sharp_crossings: ``history="cubic_v"`` with events (default True; None: the default): a sub-step next to
+            a crossing of v evaluates the current u on one branch of sat (u_min, v or u_max, classified at the
+            sub-step's midpoint) on all its stages, and t* gets one Newton correction; False is the literal
+            reading of spec §7 item 2 (u = sat(stage v) on every stage: an O(dt^3) local error at crossings).
+        break_at_load_step: ``history="cubic_v"`` (default True; None: the default): a piecewise-constant
+            disturbance's jump t_s (Example 2's load step, rule ``"step_start"``) is a known discontinuity of the
+            v history too: no history stencil, crossing cubic or extremum refinement mixes samples across t_s,
+            and with events the step is split at t - tau(t) = t_s. False: the literal reading (second order in y
+            after t_s).
         allow_large: run even where the estimate of the run's memory (:mod:`torch_adaptive.sim._budget`) exceeds
             what the machine has available (default: a ValueError with the estimate, before any allocation).
 
@@ -589,8 +600,16 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
     check_transient(transient, t_end)  # 0 <= T_tr < T: spec §9's windows need a sample after T_tr
     if history == "cubic_v":
         _check_order4_options(method, path, t_start, events)
+        for name, value in (("sharp_crossings", sharp_crossings), ("break_at_load_step", break_at_load_step)):
+            if value is not None and not isinstance(value, bool):
+                raise ValueError(f"{name}: expected True, False or None, got {value!r}")
+        sharp_crossings = DEFAULT_SHARP_CROSSINGS if sharp_crossings is None else sharp_crossings
+        break_at_load_step = DEFAULT_BREAK_AT_LOAD_STEP if break_at_load_step is None else break_at_load_step
     elif events:
         raise ValueError("events: event splits belong to history='cubic_v' (spec §7 item 2); history='linear_u' "
+                         "is the earlier scheme, kept as it was")
+    elif sharp_crossings is not None or break_at_load_step is not None:
+        raise ValueError("sharp_crossings, break_at_load_step: options of history='cubic_v'; history='linear_u' "
                          "is the earlier scheme, kept as it was")
     if record_every is None:
         stride = steps
@@ -627,7 +646,9 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         kwargs = dict(t_end=t_end, dt=dt, method=method, path=path, record_every=record_every, record=record,
                       transient=transient, divergence_bound=divergence_bound, commit=commit,
                       discontinuity=discontinuity, threads=1 if threads is None else threads, history=history,
-                      events=events, allow_large=True)  # the whole batch was checked here
+                      events=events, allow_large=True,  # the whole batch was checked here
+                      **({} if history == "linear_u" else dict(sharp_crossings=sharp_crossings,
+                                                               break_at_load_step=break_at_load_step)))
         return simulate_in_processes(system, workers, kwargs)
     if isinstance(system, WarmStartable):
         system.restore_input_history(queue)  # a warm start continues the delay history
@@ -638,14 +659,15 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
     with torch.no_grad(), intra_op_threads(threads):
         if path == "torchdiffeq" and history == "cubic_v":
             run = _run_order4_torchdiffeq(system, queue, grid, steps, stride, record, transient, t_end, dt, method,
-                                          divergence_bound, discontinuity, state0, bar)
+                                          divergence_bound, discontinuity, state0, bar, break_at_load_step)
         elif path == "torchdiffeq":
             run = _run_torchdiffeq(system, queue, grid, steps, stride, record, transient, t_end, dt, method,
                                    divergence_bound, discontinuity, state0, bar)
         else:
             run = _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt, method,
                              divergence_bound, discontinuity, state0, bar, compiled=path == "compiled",
-                             history=history, events=events)
+                             history=history, events=events,
+                             order4=dict(sharp_crossings=sharp_crossings, break_at_load_step=break_at_load_step))
             path = run.pop("path")
     extra = run.pop("extra", {})
     bar.close()
@@ -665,7 +687,9 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
                   dtype=str(dtype).replace("torch.", ""), discontinuity=discontinuity,
                   threads=torch.get_num_threads() if threads is None else threads,
                   rhs_evaluations=steps * {"rk4": 4, "midpoint": 2, "euler": 1}[method] + extra.get("extra_rhs", 0),
-                  **({} if history == "linear_u" else dict(history=history, events=events)),
+                  **({} if history == "linear_u" else dict(history=history, events=events,
+                                                           sharp_crossings=sharp_crossings and events,
+                                                           break_at_load_step=break_at_load_step)),
                   **{k: v for k, v in extra.items() if k != "extra_rhs"}),
     )
 
@@ -689,14 +713,15 @@ def _check_order4_options(method: str, path: str, t_start: float, events) -> Non
 
 
 def _run_order4_torchdiffeq(system, queue, grid, steps, stride, record, transient, t_end, dt, method, bound,
-                            discontinuity, state0, bar) -> dict:
+                            discontinuity, state0, bar, break_at_load_step=False) -> dict:
     """The reference path under history="cubic_v" (torch_adaptive.sim._order4)."""
     probe = system.evaluate(grid[0], state0, queue.history.clone(), **_hold_kwargs(system, discontinuity, grid[0]))
     stage_kwargs = {} if "obs_err" in probe[1] else _stage_kwargs(system)  # obs_err: a quadrature integrand
     return run_order4_torchdiffeq(
         system, queue, grid, steps, stride, record, transient, t_end, dt, method, bound, state0, bar,
         hold_kwargs=lambda t_hold: _hold_kwargs(system, discontinuity, t_hold), stage_kwargs=stage_kwargs,
-        record_names=_record_names, record_times=_record_times, diverged=_diverged)
+        record_names=_record_names, record_times=_record_times, diverged=_diverged,
+        break_at_load_step=break_at_load_step, discontinuity=discontinuity)
 
 
 def _record_times(steps: int, stride: int) -> list[int]:
@@ -721,7 +746,8 @@ def _record_names(record, signals) -> tuple[str, ...]:
 
 
 def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt, method, bound, discontinuity,
-               state0, bar, compiled: bool, history: str = "linear_u", events: bool = False) -> dict:
+               state0, bar, compiled: bool, history: str = "linear_u", events: bool = False,
+               order4: dict | None = None) -> dict:
     """The fused loop: one pure step function, eager or compiled (many steps a call)."""
     dtype, device, batch = state0.dtype, state0.device, state0.shape[0]
     probe_signals = _final_point(system, queue, grid[0], state0, discontinuity)  # names and shapes only
@@ -729,7 +755,8 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
     shapes = {n: tuple(probe_signals[n].shape) for n in names}
     present = tuple(n for n in METRIC_SIGNALS if n in probe_signals)
     windows = MetricWindows(dt, float(transient), 0.75 * t_end, present)
-    quadrature = (quadrature_windows(float(transient), t_end, dt, steps, tuple(probe_signals))
+    quadrature = (order4_windows(system, float(transient), t_end, dt, steps, tuple(probe_signals),
+                                 discontinuity=discontinuity, **(order4 or {}))
                   if history == "cubic_v" else None)
     cfg = StepConfig(method, float(bound), discontinuity, present, names, queue.capacity,
                      lowrank=bool(LOWRANK_NETWORKS), quadrature=quadrature, events=events)
@@ -740,10 +767,8 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
     active = ~_diverged(state0, bound)
     t_div = torch.where(active, torch.full((batch,), math.nan, dtype=dtype, device=device), t_start.expand(batch))
     metrics = metric_state(batch, windows, dtype, device)
-    if quadrature is not None:
-        metrics.update(quadrature_state(batch, quadrature, dtype, device))
-        if "u" in present:  # tv_u's extremum correction (spec §7 item 3)
-            metrics.update(tv_state(batch, dtype, device))
+    if quadrature is not None:  # quadrature states, tv_u's and the maxima's extremum refinement (spec §7 item 3)
+        metrics.update(order4_state(batch, quadrature, present, dtype, device))
     if events:  # per plant: events split at; the batch: evaluations beyond steps x stages (lockstep)
         metrics.update(events_n=torch.zeros(batch, dtype=dtype, device=device),
                        lockstep_rhs=torch.zeros(batch, dtype=dtype, device=device))
@@ -801,7 +826,7 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
     if quadrature is None:
         signals = _final_point(system, queue, grid[-1], state, discontinuity)
     else:
-        _, signals = system.evaluate(grid[-1], state, final_read(system, queue, grid[-1]),
+        _, signals = system.evaluate(grid[-1], state, final_read(system, queue, grid[-1], quadrature),
                                      **_hold_kwargs(system, discontinuity, grid[-1]))
     metrics = metric_update(metrics, {n: signals[n] for n in present}, torch.tensor(steps * dt, dtype=dtype),
                             active, windows)
@@ -809,10 +834,7 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
     series = _unpack_record(torch.cat(blocks + [_pack_record(signals, names)[None]], dim=0), shapes)
     result = metric_result(metrics, windows, active, t_div)
     if quadrature is not None:
-        result = quadrature_metrics(metrics, result, quadrature, metrics["n"], dt)
-        if "tv_correction" in metrics:
-            result["tv_u"] = finish_tv(metrics, result["tv_u"], queue.samples, queue.count, queue._rows,
-                                       HistoryV(system).store(signals), signals["u"], active, tv_limits(system))
+        result = order4_result(metrics, result, quadrature, system, queue, signals, active, dt)
     extra = {}
     if events:
         extra = dict(events_per_plant=metrics["events_n"].clone(), extra_rhs=int(metrics["lockstep_rhs"][0]))
