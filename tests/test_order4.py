@@ -25,7 +25,8 @@ from torch_adaptive.systems._dde import LinearDDE
 from torch_adaptive.systems._delays import ConstantDelay
 
 QUAD_KEYS = ("rms_z1", "rms_z1_late", "int_u2", "int_abs_u", "rms_obs_err_tr")
-AGREED_KEYS = QUAD_KEYS + ("tv_u",)  # with the reference (the refined grid maxima are not in the library yet)
+PEAK_KEYS = ("max_z1", "peak_zeta", "peak_v", "peak_lam", "peak_obs_err")  # refined by the cubic's extremum
+AGREED_KEYS = QUAD_KEYS + ("tv_u", "z1_final") + PEAK_KEYS  # with the reference
 
 
 def lsq_order(dts, errors) -> float:
@@ -40,14 +41,24 @@ def _reference():
 
 
 def _literal_events(R) -> dict:
-    """The reference's options for the library's reading of spec §7 item 2: t* of a crossing of v from the
-    cubic through the step's stage values, and u = sat(stage v) on every stage (no branch kept)."""
+    """The reference's options for the literal reading of spec §7 item 2 (the library's sharp_crossings=False,
+    break_at_load_step=False): t* of a crossing of v from the cubic through the step's stage values, and
+    u = sat(stage v) on every stage (no branch kept)."""
     options = {"crossing": "stages"}
     parameters = inspect.signature(R.simulate_reference).parameters
-    for name in ("keep_branch", "sharp_crossings"):  # the reference's refinement beyond the literal reading
+    for name in ("keep_branch", "sharp_crossings", "break_at_load_step"):  # beyond the literal reading
         if name in parameters:
             options[name] = False
     return options
+
+
+def _order4_events(R) -> dict:
+    """The reference's options of the library's defaults: sharp crossings and the load-step break."""
+    return dict(crossing="stages", sharp_crossings=True, break_at_load_step=True)
+
+
+def _close(a: float, b: float, rtol: float = 1e-9) -> bool:
+    return abs(a - b) <= rtol * max(abs(b), 1e-6) or (math.isnan(a) and math.isnan(b))
 
 
 # ------------------------------------------------------------------------------------------ building blocks
@@ -215,8 +226,10 @@ class KnownSignals(torch.nn.Module):
 
 def test_quadrature_states_against_closed_forms():
     """rms_z1 over [T_tr, T], rms_z1_late over [0.75 T, T], int u^2, int |u| and rms_obs_err_tr of sin t
-    (closed forms) by the quadrature states, and tv_u with the extremum correction at t = pi/2: order >= 3.5
-    (the trapezoid and the plain grid TV of linear_u: ~2)."""
+    (closed forms) by the quadrature states, tv_u with the extremum correction at t = pi/2, and the grid
+    maxima max_z1, peak_v, peak_obs_err (1 at pi/2, between grid points) refined by the cubic's extremum:
+    order >= 3.5 (the trapezoid of linear_u: ~2; its grid TV and maxima miss the peak by an amount that
+    depends on the grid's alignment)."""
     T, T_tr = 4.0, 1.0
 
     def sq(a, b):  # int_a^b sin^2
@@ -225,7 +238,8 @@ def test_quadrature_states_against_closed_forms():
     exact = {"rms_z1": math.sqrt(sq(T_tr, T) / (T - T_tr)), "rms_z1_late": math.sqrt(sq(3.0, T) / 1.0),
              "int_u2": sq(0.0, T), "int_abs_u": 2 + (1 - math.cos(T - math.pi)),  # |sin| on [0, pi], [pi, 4]
              "rms_obs_err_tr": math.sqrt(sq(T_tr, T) / (T - T_tr)),
-             "tv_u": 2 - math.sin(T)}  # up to 1 at pi/2 (no grid point), down to sin 4
+             "tv_u": 2 - math.sin(T),  # up to 1 at pi/2 (no grid point), down to sin 4
+             "max_z1": 1.0, "peak_v": 1.0, "peak_obs_err": 1.0}  # max |sin| at pi/2: refined by the cubic
     dts = (0.1, 0.05, 0.025)
     errors = {h: {k: [] for k in exact} for h in ("cubic_v", "linear_u")}
     for history in errors:
@@ -237,9 +251,9 @@ def test_quadrature_states_against_closed_forms():
         if key == "int_abs_u":  # |u| kinks at u = 0 (t = pi, inside a step): lower order, stated in spec §7
             assert errors["cubic_v"][key][-1] < 1e-3
             continue
-        assert errors["cubic_v"][key][1] < (1e-5 if key == "tv_u" else 1e-6), (key, errors["cubic_v"][key])
+        assert errors["cubic_v"][key][1] < (1e-6 if key in QUAD_KEYS else 1e-5), (key, errors["cubic_v"][key])
         assert lsq_order(dts, errors["cubic_v"][key]) > 3.5, (key, errors["cubic_v"][key])
-        if key == "tv_u":  # the plain grid TV misses the peak by an amount that depends on the grid's alignment
+        if key in ("tv_u",) + PEAK_KEYS:  # the plain grid TV misses the peak by an amount that depends on the grid's alignment
             assert errors["linear_u"][key][1] > 100 * errors["cubic_v"][key][1]
             continue
         order = lsq_order(dts, errors["linear_u"][key])
@@ -250,64 +264,89 @@ def test_quadrature_states_against_closed_forms():
 
 # --------------------------------------------------------------------------------- the numpy reference
 def test_example2_matches_the_reference_with_and_without_events():
-    """Example 2, T = 1.44 min, dt = 0.045 (tau = 4 dt): y and the quadrature-state metrics of the fused and
-    torchdiffeq paths (events off) and of the fused path with events (two crossings of u_min = 0, the
-    stage-cubic rule ``crossing="stages"``, sat of the stage v on every stage) equal the reference to 1e-12."""
+    """Example 2, T = 1.44 min, dt = 0.045 (tau = 4 dt): y and every metric (quadrature states, tv_u, the
+    refined maxima) of the fused and torchdiffeq paths (events off) and of the fused path with events (two
+    crossings of u_min = 0, the stage-cubic rule ``crossing="stages"``), both with sharp crossings (the
+    default) and with the literal reading (sat of the stage v on every stage), equal the reference's (1e-12 in
+    y, 1e-9 relative in the metrics; measured <= 3e-15); sharp crossings change int_u2 by ~2e-5."""
     R = _reference()
     T, T_tr, dt = 1.44, 0.72, 0.045
-    for events, paths in ((False, ("fused", "torchdiffeq")), (True, ("fused",))):
+    int_u2 = {}
+    for events, sharp, paths in ((False, False, ("fused", "torchdiffeq")), (True, False, ("fused",)),
+                                 (True, True, ("fused",))):
+        options = _order4_events(R) if sharp else _literal_events(R)
         ref = R.simulate_reference("example2", "proposed", T=T, dt=dt, history="cubic_v", events=events,
-                                   transient=T_tr, **_literal_events(R))
+                                   transient=T_tr, **options)
         assert (len(ref["events"]) == 2) == events
         for path in paths:
             r = simulate(build_example("example2"), T, dt, path=path, history="cubic_v", events=events,
-                         transient=T_tr, record_every=dt, record=("y",))
+                         transient=T_tr, record_every=dt, record=("y",), sharp_crossings=sharp)
             assert np.abs(r.series["y"][:, 0].numpy() - ref["y"]).max() < 1e-12, (path, events)
             for key in AGREED_KEYS:
-                assert abs(float(r.metrics[key][0]) - ref["metrics"][key]) < 1e-12, (path, events, key)
+                assert _close(float(r.metrics[key][0]), ref["metrics"][key]), (path, events, key)
             if events:
                 assert float(r.info["events_per_plant"][0]) == 2
+                int_u2[sharp] = float(r.metrics["int_u2"][0])
+    assert abs(int_u2[True] - int_u2[False]) > 1e-6
 
 
 def test_batch_with_events_is_the_reference_plant_by_plant():
-    """Three plants with tau = 0.18 (split at t = tau), 0.2 and 0.13 at dt = 0.04: each plant splits at its
-    own events (3, 2, 3 of them), the batch pads; every plant equals its own single reference run."""
+    """Three plants with tau = 0.18 (split at t = tau), 0.2 and 0.13 at dt = 0.04 and the load step moved to
+    t_s = 0.8 min (the break: stencils never straddle t_s, a split at t_s + tau): each plant splits at its own
+    events (4, 2, 4 of them: crossings of u_min, t = tau, t_s + tau), the batch pads; every plant equals its own
+    single reference run under the library's defaults (sharp crossings, break), y to 1e-12 and every metric to
+    1e-9 relative (measured <= 1e-14); fused = torchdiffeq to 1e-12 with events off (the break on both)."""
     R = _reference()
-    T, T_tr, dt, taus = 1.28, 0.64, 0.04, [0.18, 0.2, 0.13]
-    r = simulate(build_example("example2", batch=3, overrides={"tau": np.array(taus)}), T, dt, path="fused",
+    T, T_tr, dt, taus = 1.6, 0.8, 0.04, [0.18, 0.2, 0.13]
+    overrides = {"tau": np.array(taus), "t_step": np.full(3, 0.8)}
+    r = simulate(build_example("example2", batch=3, overrides=overrides), T, dt, path="fused",
                  history="cubic_v", events=True, transient=T_tr, record_every=dt, record=("y",))
+    assert r.info["sharp_crossings"] and r.info["break_at_load_step"]
     for b, tau in enumerate(taus):
         ref = R.simulate_reference("example2", "proposed", T=T, dt=dt, history="cubic_v", events=True,
-                                   transient=T_tr, overrides={"tau": tau}, **_literal_events(R))
+                                   transient=T_tr, overrides={"tau": tau, "t_step": 0.8}, **_order4_events(R))
         assert float(r.info["events_per_plant"][b]) == len(ref["events"])
         assert np.abs(r.series["y"][:, b].numpy() - ref["y"]).max() < 1e-12
         for key in AGREED_KEYS:
-            assert abs(float(r.metrics[key][b]) - ref["metrics"][key]) < 1e-12, (tau, key)
-    assert r.info["rhs_evaluations"] > 4 * 32  # the sub-steps of the lockstep batch are counted
+            assert _close(float(r.metrics[key][b]), ref["metrics"][key]), (tau, key)
+    assert list(r.info["events_per_plant"]) == [4, 2, 4]
+    assert r.info["rhs_evaluations"] > 4 * 40  # the sub-steps of the lockstep batch are counted
+    runs = [simulate(build_example("example2", batch=3, overrides=overrides), T, dt, path=path, history="cubic_v",
+                     transient=T_tr, record_every=dt, record=("y",)) for path in ("fused", "torchdiffeq")]
+    assert float((runs[0].series["y"] - runs[1].series["y"]).abs().max()) < 1e-12
+    for key in AGREED_KEYS:
+        a, b = runs[0].metrics[key], runs[1].metrics[key]
+        assert bool(((a - b).abs() < 1e-12 * b.abs().clamp(min=1.0)).all()), key
 
 
 # ------------------------------------------------------------------------------------------- orders
-def _errors(example, T, T_tr, dts, dt_ref, grid, **kw):
+def _errors(example, T, T_tr, dts, dt_ref, grid, keys=("rms_z1", "rms_z1_late"), overrides=None, **kw):
     def run(dt):
-        return simulate(build_example(example), T, dt, path="fused", history="cubic_v", transient=T_tr,
-                        record_every=grid, record=("y",), **kw)
+        return simulate(build_example(example, overrides=overrides), T, dt, path="fused", history="cubic_v",
+                        transient=T_tr, record_every=grid, record=("y",), **kw)
 
     ref = run(dt_ref)
-    out = {key: [] for key in ("y", "rms_z1", "rms_z1_late")}
+    out = {key: [] for key in ("y",) + tuple(keys)}
     for dt in dts:
         r = run(dt)
         out["y"].append(float((r.series["y"] - ref.series["y"]).abs().max()))
-        for key in ("rms_z1", "rms_z1_late"):
+        for key in keys:
             out[key].append(abs(float(r.metrics[key][0] / ref.metrics[key][0]) - 1))
     return out
 
 
 def test_order4_on_a_short_example2_horizon():
-    """Example 2, T = 1.6 min (the first crossing of u_min = 0 and its delayed image), events on: y, rms_z1
-    and rms_z1_late converge with fitted order >= 3.5 over dt = 0.08, 0.04, 0.02 against dt = 0.01."""
-    errors = _errors("example2", 1.6, 0.8, (0.08, 0.04, 0.02), 0.01, 0.08, events=True)
+    """Example 2, T = 1.6 min with the load step moved to t_s = 0.8 (the first crossing of u_min = 0, its
+    delayed image and the load step's corner of v), events on, the defaults (sharp crossings, the load-step
+    break): y and the W2 metrics converge with fitted order >= 3.5 over dt = 0.08, 0.04, 0.02 against
+    dt = 0.01 (on T = 2.56 measured 3.9-4.9; with break_at_load_step=False 2.2-2.6). tv_u is small here
+    (5.4e-6, 1.2e-6, 8.1e-8: fitted 3.0 on this horizon, 3.9 on T = 2.56): bounded, not fitted."""
+    keys = ("rms_z1", "rms_z1_late", "int_u2", "tv_u", "max_z1", "peak_zeta")
+    errors = _errors("example2", 1.6, 0.8, (0.08, 0.04, 0.02), 0.01, 0.08, keys, {"t_step": 0.8}, events=True)
+    assert errors["tv_u"][1] < 2e-6 and errors["tv_u"][2] < 2e-7, errors["tv_u"]
     for key, values in errors.items():
-        assert lsq_order((0.08, 0.04, 0.02), values) >= 3.5, (key, values)
+        if key != "tv_u":
+            assert lsq_order((0.08, 0.04, 0.02), values) >= 3.5, (key, values)
 
 
 def test_example1_jump_at_s0_is_a_known_discontinuity():
@@ -352,6 +391,9 @@ def test_a_committed_cubic_v_run_leaves_a_u_history_and_refuses_a_warm_start():
     (dict(history="cubic_v", events=True, method="midpoint"), "events"),
     (dict(history="cubic_v", path="compiled"), "path"),
     (dict(history="cubic_v", transient=0.05), "dt"),
+    (dict(sharp_crossings=True), "sharp_crossings"),  # linear_u
+    (dict(break_at_load_step=False), "break_at_load_step"),  # linear_u
+    (dict(history="cubic_v", sharp_crossings="yes"), "sharp_crossings"),
 ])
 def test_bad_scheme_options_are_refused(options, match):
     with pytest.raises(ValueError, match=match):

@@ -704,9 +704,9 @@ def _check_order4_options(method: str, path: str, t_start: float, events) -> Non
     if events and method != "rk4":
         raise ValueError(f"events: crossings are located from the 3/8 rule's stage values; expected method='rk4', "
                          f"got {method!r}")
-    if path == "compiled":
-        raise ValueError("path: 'compiled' is not available with history='cubic_v' yet (the order-4 step is "
-                         "eager only); use path='fused', 'torchdiffeq' or 'auto'")
+    if path == "compiled" and events:  # the sub-step count of a step is data-dependent (max_b m_b + 1)
+        raise ValueError("path: 'compiled' runs history='cubic_v' with events=False only (a step's sub-step count "
+                         "depends on the data); use path='fused' (or 'auto') with events=True")
     if t_start != 0.0:
         raise ValueError(f"history: 'cubic_v' runs from t_0 = 0 only (s = 0 is the history's known "
                          f"discontinuity); this system's clock is {t_start:g}: reset() it, or history='linear_u'")
