@@ -360,6 +360,23 @@ def test_example1_jump_at_s0_is_a_known_discontinuity():
         assert lsq_order(dts, values) >= 3.5, (key, values)
 
 
+@pytest.mark.slow  # one compile of the order-4 step: ~1-2 min on a quiet machine (11 min measured under load)
+def test_compiled_equals_torchdiffeq_with_events_off():
+    """path="compiled" runs the order-4 step through torch.compile (events off): y and every metric equal the
+    torchdiffeq path's to 1e-12 (three plants, the load step at 0.8 min, the break on; measured 2e-16 in y,
+    1e-15 in the metrics)."""
+    T, T_tr, dt = 1.6, 0.8, 0.04
+    overrides = {"tau": np.array([0.18, 0.2, 0.13]), "t_step": np.full(3, 0.8)}
+    runs = {path: simulate(build_example("example2", batch=3, overrides=overrides), T, dt, path=path,
+                           history="cubic_v", transient=T_tr, record_every=dt, record=("y",))
+            for path in ("compiled", "torchdiffeq")}
+    assert runs["compiled"].info["path"] == "compiled"
+    assert float((runs["compiled"].series["y"] - runs["torchdiffeq"].series["y"]).abs().max()) < 1e-12
+    for key in AGREED_KEYS:
+        a, b = runs["compiled"].metrics[key], runs["torchdiffeq"].metrics[key]
+        assert bool(((a - b).abs() < 1e-12 * b.abs().clamp(min=1.0)).all()), key
+
+
 # ----------------------------------------------------------------------------- linear_u and bad input
 def test_linear_u_is_the_default_and_unchanged():
     """The default is the earlier scheme, bit for bit the same as history="linear_u" (Example 2, 10 steps)."""
@@ -389,7 +406,7 @@ def test_a_committed_cubic_v_run_leaves_a_u_history_and_refuses_a_warm_start():
     (dict(events=True), "events"),  # linear_u
     (dict(history="cubic_v", events=True, path="torchdiffeq"), "events"),
     (dict(history="cubic_v", events=True, method="midpoint"), "events"),
-    (dict(history="cubic_v", path="compiled"), "path"),
+    (dict(history="cubic_v", events=True, path="compiled"), "path"),  # a data-dependent sub-step count
     (dict(history="cubic_v", transient=0.05), "dt"),
     (dict(sharp_crossings=True), "sharp_crossings"),  # linear_u
     (dict(break_at_load_step=False), "break_at_load_step"),  # linear_u

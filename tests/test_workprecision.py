@@ -169,3 +169,32 @@ def test_will_compile_mirrors_the_simulators_auto_rule():
     for steps in (10, 10**7):
         assert _will_compile(loop, steps, "auto") == (_auto_path(loop, steps) == "compiled")
     assert _will_compile(loop, 10, "compiled") and not _will_compile(loop, 10, "fused")
+
+
+# ------------------------------------------------------------------------------------------ the order-4 scheme
+def test_step_for_error_by_hand():
+    import pandas as pd
+
+    table = pd.DataFrame(dict(scheme=["s"] * 4, dt=[0.02, 0.04, 0.08, math.nan],
+                              w2_outside=[1e-6, 1.6e-5, 2.56e-4, 4.0]))
+    # order 4 between the points: 1e-4 lies between 0.04 (1.6e-5) and 0.08 (2.56e-4) at 0.04 * (1e-4/1.6e-5)^(1/4)
+    dt, qualifier = wp.step_for_error(table, "s", 1e-4)
+    assert qualifier == "=" and dt == pytest.approx(0.04 * (1e-4 / 1.6e-5) ** 0.25)
+    assert wp.step_for_error(table, "s", 1e-3) == (0.08, ">=")
+    assert wp.step_for_error(table, "s", 1e-7) == (math.nan, "none") or math.isnan(wp.step_for_error(table, "s", 1e-7)[0])
+
+
+def test_scheme_table_library_equals_numpy_engine():
+    """A tiny study (Example 2, T = 0.64 min, 2 plants): the library and the numpy reference give the same W2
+    errors per scheme and dt (1e-6 relative: the two implementations agree to ~1e-14, the errors are ~1e-5),
+    cubic_v is more accurate than linear_u, and the order rows are there."""
+    study = wp.SchemeStudy("example2", 0.64, 0.32, (0.08, 0.04), 0.02, 0.08, n_plants=2)
+    schemes = ("linear_u", "cubic_v")
+    numpy_table, per_plant, ref = wp.scheme_table(study, schemes, engine="numpy")
+    library_table, _, _ = wp.scheme_table(study, schemes, engine="library", reference=ref)
+    rows = numpy_table.dt.notna()
+    np.testing.assert_allclose(library_table.w2_all[rows], numpy_table.w2_all[rows], rtol=1e-6)
+    at = numpy_table.set_index(["scheme", "dt"]).w2_all
+    assert at["cubic_v", 0.04] < at["linear_u", 0.04] / 5
+    assert len(per_plant) == 2 * len(schemes) * len(study.dts)
+    assert numpy_table.dt.isna().sum() == len(schemes)

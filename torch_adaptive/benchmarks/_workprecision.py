@@ -49,7 +49,7 @@ ERROR_FLOOR = 1e-6  # denominator floor of a relative error, in the metric's own
 SEED = 0
 SCIPY_SOLVER = "torch_adaptive.benchmarks._baseline_scipy:solve_plant"
 NUMPY_SOLVER = "tests/reference/spec_reference.py:simulate_reference_batch"  # relative to the checkout
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]  # the checkout (torch_adaptive/benchmarks/ -> root)
 
 
 # ------------------------------------------------------------------------------------------------ setup
@@ -883,6 +883,159 @@ def setup_dict(setup: SweepSetup) -> dict:
 def with_overrides(setup: SweepSetup, **changes) -> SweepSetup:
     """A copy of ``setup`` with fields changed (tests, sizes)."""
     return replace(setup, **changes)
+
+
+
+# ------------------------------------------------------------------------------------------ the order-4 scheme
+# the integration schemes compared (spec §7): simulate()'s options, and the numpy reference's for the same scheme
+SCHEMES = {
+    "linear_u": dict(history="linear_u"),
+    "cubic_v": dict(history="cubic_v", events=True),  # the library's defaults: sharp crossings, load-step break
+    "cubic_v_no_events": dict(history="cubic_v", events=False),
+    "cubic_v_literal": dict(history="cubic_v", events=True, sharp_crossings=False, break_at_load_step=False),
+}
+_REFERENCE_SCHEMES = {
+    "linear_u": dict(history="linear_u"),
+    "cubic_v": dict(history="cubic_v", events=True, sharp_crossings=True, break_at_load_step=True),
+    "cubic_v_no_events": dict(history="cubic_v", events=False, break_at_load_step=True),
+    "cubic_v_literal": dict(history="cubic_v", events=True, sharp_crossings=False, break_at_load_step=False),
+    "cubic_v_classical": dict(history="cubic_v", events=True, sharp_crossings=True, break_at_load_step=True,
+                              tableau="rk4"),  # classical RK4 (the reference only)
+}
+RATIO_WINDOW = (1.25, 1.6)  # tau/dt where spec §7 expects the 3/8 rule's largest errors (reported apart)
+
+
+@dataclass(frozen=True)
+class SchemeStudy:
+    """A dt sweep of the integration schemes on the population's first ``n_plants`` plants, against one run of
+    the order-4 scheme (events on) at ``dt_ref``. The error is :func:`error_measure` (W2: rms_z1, rms_z1_late,
+    tv_u, int_u2, y), per plant; plants with tau/dt in :data:`RATIO_WINDOW` are reported apart."""
+
+    example: str
+    t_end: float
+    transient: float
+    dts: tuple[float, ...]
+    dt_ref: float
+    record_every: float
+    n_plants: int = 32
+    seed: int = SEED
+    population_dt: float = 2e-3  # the full protocol's (its finest dt): the same plants
+
+
+def scheme_studies() -> dict[str, SchemeStudy]:
+    """Example 2 on the 32-plant protocol (T = 40, T_tr = 10) and Example 1's finite-horizon section (t <= 2 s)."""
+    return {"example2": SchemeStudy("example2", 40.0, 10.0, (0.08, 0.04, 0.02), 0.005, 0.08),
+            "example1": SchemeStudy("example1", 2.0, 0.0, (0.05, 0.025, 0.0125), 0.003125, 0.05)}
+
+
+def scheme_run(engine: str, study: SchemeStudy, scheme: str, dt: float, pop: dict) -> dict:
+    """One batched run of ``scheme`` at ``dt``: ``engine`` "library" (simulate, fused path) or "numpy" (the
+    independent reference, tests/reference/spec_reference.py, equal to the library plant by plant to ~1e-14:
+    tests/test_order4.py). Returns metrics (P,) arrays, y (n_rec, P), bounded (P,), rhs (batched evaluations),
+    wall_s."""
+    started = time.perf_counter()
+    if engine == "library":
+        import torch
+
+        from ..design._examples import build_example
+        from ..sim._simulate import simulate
+
+        overrides = {name: torch.as_tensor(values, dtype=torch.float64) for name, values in pop.items()}
+        loop = build_example(study.example, "proposed", batch=len(pop["tau"]), overrides=overrides)
+        r = simulate(loop, study.t_end, dt, transient=study.transient, record_every=study.record_every,
+                     path="fused", commit=False, record=("y",), **SCHEMES[scheme])
+        out = dict(metrics={k: r.metrics[k].numpy() for k in METRICS}, y=r.series["y"].numpy(),
+                   bounded=r.bounded.numpy(), rhs=r.info["rhs_evaluations"])
+    else:
+        simulate_batch = _load_function(NUMPY_SOLVER)
+        r = simulate_batch(study.example, "proposed", T=study.t_end, dt=dt, params=pop, batch=len(pop["tau"]),
+                           record_every=round(study.record_every / dt), transient=study.transient,
+                           **_REFERENCE_SCHEMES[scheme])
+        out = dict(metrics={k: np.asarray(r["metrics"][k], np.float64) for k in METRICS}, y=np.asarray(r["y"]),
+                   bounded=np.isnan(np.asarray(r["diverged_at"], np.float64)),
+                   rhs=r.get("rhs_evals", 4 * round(study.t_end / dt)))
+    out["wall_s"] = time.perf_counter() - started
+    return out
+
+
+def scheme_table(study: SchemeStudy, schemes=("linear_u", "cubic_v_literal", "cubic_v_no_events", "cubic_v"),
+                 engine: str = "numpy", reference: dict | None = None, progress: bool = False):
+    """The schemes' W2 error per dt (worst over plants; outside and inside :data:`RATIO_WINDOW` apart), their
+    fitted orders and work (batched rhs evaluations), as a DataFrame; also the per-plant errors.
+
+    Returns:
+        (table, per_plant, reference run): table rows (scheme, dt, w2_all, w2_outside, w2_inside, n_inside,
+        rhs_evals, wall_s) plus one row per scheme with dt = NaN holding the LS orders of w2_all / w2_outside.
+    """
+    import pandas as pd
+
+    pop = population_overrides(study.example, study.n_plants, study.seed, study.population_dt)
+    ref = reference if reference is not None else scheme_run("numpy", study, "cubic_v", study.dt_ref, pop)
+    rows, per_plant = [], []
+    for scheme in schemes:
+        values = {"all": [], "outside": []}
+        for dt in study.dts:
+            run = scheme_run(engine, study, scheme, dt, pop)
+            errors = relative_errors(run["metrics"], ref["metrics"], run["y"], ref["y"], bounded=run["bounded"],
+                                     ref_bounded=ref["bounded"])
+            worst = np.nanmax(np.stack([errors[k] for k in ERROR_KEYS]), axis=0)  # (P,) W2 per plant
+            ratio = pop["tau"] / dt
+            inside = (ratio >= RATIO_WINDOW[0]) & (ratio <= RATIO_WINDOW[1])
+            row = dict(scheme=scheme, dt=dt, w2_all=float(np.nanmax(worst)),
+                       w2_outside=float(np.nanmax(worst[~inside])) if (~inside).any() else math.nan,
+                       w2_inside=float(np.nanmax(worst[inside])) if inside.any() else math.nan,
+                       n_inside=int(inside.sum()), rhs_evals=run["rhs"], wall_s=run["wall_s"])
+            rows.append(row)
+            values["all"].append(row["w2_all"])
+            values["outside"].append(row["w2_outside"])
+            per_plant.append(pd.DataFrame(dict(scheme=scheme, dt=dt, plant=np.arange(len(worst)), tau=pop["tau"],
+                                               w2=worst, inside=inside)))
+            if progress:
+                print(f"{study.example} {scheme} dt={dt:g}: W2 {row['w2_all']:.3g} (outside {row['w2_outside']:.3g},"
+                      f" inside {row['w2_inside']:.3g}, {row['n_inside']} plants) rhs {row['rhs_evals']} "
+                      f"wall {row['wall_s']:.1f} s", flush=True)
+        rows.append(dict(scheme=scheme, dt=math.nan, w2_all=observed_order(study.dts, values["all"]),
+                         w2_outside=observed_order(study.dts, values["outside"]), w2_inside=math.nan,
+                         n_inside=0, rhs_evals=math.nan, wall_s=math.nan))
+    return pd.DataFrame(rows), pd.concat(per_plant, ignore_index=True), ref
+
+
+def step_for_error(table, scheme: str, target: float = 1e-3, column: str = "w2_outside") -> tuple[float, str]:
+    """The largest dt whose W2 error reaches ``target``, log-log interpolated between the sweep's points:
+    (dt, "=") interpolated, (dt, ">=") the coarsest point already reaches it, (nan, "none") never reached."""
+    rows = table[(table.scheme == scheme) & table.dt.notna()].sort_values("dt")
+    dts, errors = rows.dt.to_numpy(), rows[column].to_numpy()
+    if not np.isfinite(errors).any() or np.nanmin(errors) > target:
+        return math.nan, "none"
+    if errors[-1] <= target:
+        return float(dts[-1]), ">="
+    i = int(np.nonzero(errors <= target)[0][-1])  # errors[i] <= target < errors[i + 1]
+    le, ld = np.log(errors[i:i + 2]), np.log(dts[i:i + 2])
+    return float(math.exp(ld[0] + (math.log(target) - le[0]) / (le[1] - le[0]) * (ld[1] - ld[0]))), "="
+
+
+def plot_schemes(tables: dict, path: Path | str) -> Path:
+    """W2 error (plants outside the tau/dt window) against batched rhs evaluations, one panel an example,
+    one curve a scheme."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(tables), figsize=(5.5 * len(tables), 4.2), squeeze=False)
+    for ax, (example, table) in zip(axes[0], tables.items()):
+        for scheme, rows in table[table.dt.notna()].groupby("scheme", sort=False):
+            ax.loglog(rows.rhs_evals, rows.w2_outside, "o-", label=scheme)
+        ax.set_xlabel("right-hand-side evaluations (batched)")
+        ax.set_ylabel("W2 error (worst plant outside tau/dt in [1.25, 1.6])")
+        ax.set_title(example)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 if __name__ == "__main__":
