@@ -556,8 +556,9 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
             trapezoid metrics) or ``"cubic_v"`` (spec §7 "An order-4 scheme": v stored, cubic interpolation,
             saturation after the read, s = 0 a known discontinuity, the integral metrics as quadrature states,
             tv_u and the grid maxima (max_z1, peak_zeta, peak_v, peak_lam, peak_obs_err) refined by the
-            extremum of the cubic through neighbouring samples; :mod:`torch_adaptive.sim._order4`; paths
-            "torchdiffeq" and "fused" (not "compiled" yet), a run from t_0 = 0, T_tr/dt and 0.75 T/dt whole).
+            extremum of the cubic through neighbouring samples; :mod:`torch_adaptive.sim._order4`; every path
+            ("torchdiffeq" and "compiled" with events=False only; "auto" runs "fused"), a run from t_0 = 0,
+            T_tr/dt and 0.75 T/dt whole).
         events: ``history="cubic_v"``, path ``"fused"``, method ``"rk4"`` only: split each plant's step at its
             events (t - tau(t) = 0, crossings of the saturation limits by v and by the delayed argument; spec
             §7 item 2); the batch runs max_b m_b + 1 sub-steps where any plant has events (zero-length padding).
