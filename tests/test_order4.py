@@ -253,7 +253,7 @@ def test_quadrature_states_against_closed_forms():
             continue
         assert errors["cubic_v"][key][1] < (1e-6 if key in QUAD_KEYS else 1e-5), (key, errors["cubic_v"][key])
         assert lsq_order(dts, errors["cubic_v"][key]) > 3.5, (key, errors["cubic_v"][key])
-        if key in ("tv_u",) + PEAK_KEYS:  # the plain grid TV misses the peak by an amount that depends on the grid's alignment
+        if key in ("tv_u",) + PEAK_KEYS:  # the plain grid TV and maxima: errors set by the grid's alignment
             assert errors["linear_u"][key][1] > 100 * errors["cubic_v"][key][1]
             continue
         order = lsq_order(dts, errors["linear_u"][key])

@@ -181,7 +181,8 @@ def test_step_for_error_by_hand():
     dt, qualifier = wp.step_for_error(table, "s", 1e-4)
     assert qualifier == "=" and dt == pytest.approx(0.04 * (1e-4 / 1.6e-5) ** 0.25)
     assert wp.step_for_error(table, "s", 1e-3) == (0.08, ">=")
-    assert wp.step_for_error(table, "s", 1e-7) == (math.nan, "none") or math.isnan(wp.step_for_error(table, "s", 1e-7)[0])
+    dt, qualifier = wp.step_for_error(table, "s", 1e-7)  # never reached
+    assert math.isnan(dt) and qualifier == "none"
 
 
 def test_scheme_table_library_equals_numpy_engine():

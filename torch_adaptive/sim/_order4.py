@@ -9,11 +9,18 @@ Three changes to the earlier scheme (``history="linear_u"``), each removing a se
 2. with ``events=True`` (fused path), each plant's step is split at its events: t - tau(t) = 0 and the
    crossings of u_min/u_max by v (the cubic through the step's stage values) and by the delayed argument (the
    history cubic), :mod:`torch_adaptive.sim._events`; the batch runs max_b m_b + 1 sub-steps, zero-length
-   padded. The literal reading of spec §7 item 2: u = sat(stage v) on every stage of a sub-step;
+   padded. ``sharp_crossings`` (default): a sub-step of a step with a crossing of v keeps one branch of sat on
+   all its stages, t* Newton-corrected; False: the literal reading, u = sat(stage v) on every stage;
 3. the integral metrics rms_z1, rms_z1_late, int_u2, int_abs_u and rms_obs_err_tr are quadrature states
    integrated through the same Runge-Kutta stages, each switched on by step index at its window's start
-   (a grid point); they take no part in the divergence test. tv_u takes the extremum correction. The grid
-   maxima (max_z1, peak_zeta, peak_v, peak_lam, peak_obs_err) are NOT refined yet: they stay second order.
+   (a grid point); they take no part in the divergence test. tv_u takes the extremum correction, and so do
+   the grid maxima (max_z1, peak_zeta, peak_v, peak_lam, peak_obs_err: the extremum of the cubic through the
+   neighbouring samples, :func:`refine_peaks`; a plant that diverges keeps its last centres unrefined).
+
+``break_at_load_step`` (default): a piecewise-constant disturbance's jump t_s is a known discontinuity of the v
+history like s = 0 (stencils never straddle it; with events a step is split at t - tau(t) = t_s). These two
+options are not in spec §7; the numpy reference (tests/reference/spec_reference.py) has both, by these names,
+and shows the literal reading is not order 4.
 
 The quadrature states ride in the metric accumulator (keys :data:`QUADRATURE_KEYS`), so the fused step keeps
 the interface of ``_simulate._make_step``.
