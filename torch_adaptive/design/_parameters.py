@@ -12,7 +12,9 @@ equation, and the rule a value must meet; the role tables of the docs and the ex
 printed from it (:func:`roles`).
 
 A value is a number (every plant) or a (B,) tensor (one a plant); it is kept as given and turned into a
-(B,) tensor of the run's dtype when the modules are built (:func:`~torch_adaptive.systems._delays.per_plant`). The
+(B,) tensor of the run's dtype when the modules are built (:func:`~torch_adaptive.systems._delays.per_plant`), so
+a tensor with ``requires_grad=True`` keeps its autograd history into the modules (``simulate(..., grad=True)``,
+docs/gradients.md); the shared parameters (grids, W0, u_pre) are numbers and refuse such a tensor. The
 run settings (T, dt, T_tr, recording, plants, path) have their own record, :class:`RunSettings`.
 
 This module imports torch only to check tensor values, so that the command line can resolve a
@@ -243,6 +245,11 @@ def check_value(name: str, value, info: ParameterInfo | None, source: str = "") 
     tensor = _numeric(value, label, expected, ValueError if source else TypeError)  # a file's value: a usage error
     if shared and tensor.numel() != 1:
         raise ValueError(f"{label}: a grid or reference-weight parameter must be one scalar for all plants")
+    if (shared or (info is not None and info.rule == "count")) and tensor.requires_grad:
+        raise ValueError(f"{label}: a shared parameter (the RBF grids lo, hi, width, nodes, nodes_S, the reference "
+                         f"weight W0, u_pre) is built into the modules as a number, so it carries no gradient; "
+                         f"pass a number (or a detached tensor). Differentiable: every per-plant parameter "
+                         f"(docs/gradients.md)")
     if source and tensor.ndim != 0:  # a file or a flag gives one number; per-plant values are the API's
         raise ValueError(f"{label}: expected {expected}, got {value!r}")
     if tensor.ndim > 1:

@@ -20,8 +20,9 @@ W rows, J stages (itemsize b bytes), as the fused step allocates it (``sim/_simu
   and :data:`POINT_OVERHEAD_BYTES` a point (its tensor objects);
 * fixed: :data:`FIXED_BYTES` (the run's Python objects and allocator arenas, what dominates at B = 1);
 * quadrature: the metric accumulators, :data:`METRIC_SLOTS` x B b (spec §9's running integrals and extrema);
-* tape: ``tape_bytes_per_step`` x K where gradients are asked for (0 today: ``simulate`` runs under
-  ``torch.no_grad``; the helper who adds gradients through the loop passes its per-step tape here).
+* tape: ``tape_bytes_per_step`` x K where gradients are asked for (``simulate(grad=True)``:
+  :func:`tape_bytes_per_step`, measured; with ``checkpoint=C``, the simulator passes the per-step share of
+  twice C steps' tape, the rebuilt chunk and its backward, plus one carried state a chunk; 0 without gradients).
 
 Measured (2026-12-18, the shared 2-core development machine, Example 2 ``proposed``, T = 40, dt = 0.04 (1,000
 steps), default recording (every 2 steps: 501 points; W bounded as 25 rows, 14 real), ``path="fused"``; real = peak
@@ -52,6 +53,8 @@ FIXED_BYTES = 4 * 1024 ** 2  # a run's fixed overhead (Python objects, allocator
 POINT_OVERHEAD_BYTES = 1024  # a recorded point's tensor objects (the rows list), measured < 1 KB
 MEMORY_SHARE = 0.9  # a run may use at most this share of the available memory
 GIB = 1024 ** 3
+TAPE_STATE_FACTOR = 3.0  # (B, N) tensors a stage keeps for the backward pass (tape_bytes_per_step), measured ~2.2
+TAPE_STAGE_NODE_BYTES = 400 * 1024  # a stage's autograd graph nodes (tape_bytes_per_step), measured ~0.32 MB
 
 
 def _count(ratio: float, what: str, detail: str) -> float:
@@ -196,6 +199,29 @@ def estimate_run(*, batch: int, state_size: int, t_end: float, dt: float, max_de
                    record_points=record_points(steps, max(1, stride)), record_width=int(record_width),
                    stages=int(stages), itemsize=int(itemsize), substeps=int(substeps),
                    tape_bytes_per_step=int(tape_bytes_per_step))
+
+
+def tape_bytes_per_step(*, batch: int, state_size: int, stages: int = 4, itemsize: int = 8,
+                        queue_slots: int = 0) -> int:
+    """Bytes of autograd tape one fused step keeps for the backward pass (``simulate(grad=True)``), on the safe side.
+
+    Each of the J stages keeps :data:`TAPE_STAGE_NODE_BYTES` of graph nodes (the autograd graph's objects: at small
+    B they are most of the tape) and the tensors its backward needs, about :data:`TAPE_STATE_FACTOR` (B, N)-sized
+    ones (the RBF bases and their products, the stage states, the masks); the queue push keeps its (B, L) index
+    copy's inputs (counted as one (B, L) buffer).
+
+    Measured (2026-12-18, the shared 2-core development machine under load; Example 1 ``proposed``, N = 316,
+    rk4, dt = 0.01, 400 steps; resident memory after the forward pass minus before, a fresh process each;
+    the saved tensors' bytes counted with ``torch.autograd.graph.saved_tensors_hooks``, unique storages):
+
+        B = 1:   RSS 1.26 MB a step (saved tensors 0.023 MB): the graph's nodes, ~0.32 MB a stage
+        B = 64:  RSS 2.37 MB a step (17.5 KB a plant; saved tensors 22.6 KB a plant, also at B = 16, 128 and
+                 for Example 2)
+
+    so the model (1.6 MB + 30 KB a plant at N = 316) is 1.2-1.7x the measured tape.
+    """
+    return int(stages * (TAPE_STAGE_NODE_BYTES + TAPE_STATE_FACTOR * batch * state_size * itemsize)
+               + batch * queue_slots * itemsize)
 
 
 def format_bytes(size: float) -> str:

@@ -50,7 +50,15 @@ from ..base._checks import check_transient
 from ..base._grid import whole_steps
 from ..base._protocols import DelaySystem, HasDiscontinuities, LowRankCapable, WarmStartable
 from ..control._lowrank import LowRankStage, coefficient_rate, materialise
-from ._budget import check_fits, delay_slots, estimate_run, record_width_bound, step_count
+from ._budget import (
+    METRIC_SLOTS,
+    check_fits,
+    delay_slots,
+    estimate_run,
+    record_width_bound,
+    step_count,
+    tape_bytes_per_step,
+)
 from ._history import DelayLine, check_delay_on_grid, read_queue
 from ._metrics import METRIC_SIGNALS, MetricWindows, OnlineMetrics, metric_result, metric_state, metric_update
 from ._order4 import (
@@ -200,6 +208,9 @@ class StepConfig:
     lowrank: bool = False  # carry the system's lowrank_states() in low rank (LOWRANK_NETWORKS)
     quadrature: object = None  # history="cubic_v": its QuadratureWindows (the order-4 scheme, spec §7); None: linear_u
     events: bool = False  # history="cubic_v": split steps at events, per plant (spec §7 item 2)
+    # grad=True: a plant that diverges in a step has the step redone with its rates masked (finite tape, no NaN
+    # gradients); eager only (a host sync on the rare step with a divergence)
+    guard: bool = False
 
 
 @dataclass(frozen=True)
@@ -271,15 +282,20 @@ def _make_step(system, queue: DelayLine, cfg: StepConfig):
         metrics = metric_update(metrics, {n: signals[n] for n in cfg.present}, steps_done * dt, active,
                                 windows)  # at t_k - t_0
 
-        def f(t: Tensor, y: Tensor) -> Tensor:
-            d, _ = evaluate(t, y, read(t, pending), t0, stage=True)
-            return torch.where(active[None, :], d, torch.zeros_like(d))
+        def stages(mask: Tensor) -> Tensor:  # the tableau with the rates of plants outside ``mask`` set to 0
+            def f(t: Tensor, y: Tensor) -> Tensor:
+                d, _ = evaluate(t, y, read(t, pending), t0, stage=True)
+                return torch.where(mask[None, :], d, torch.zeros_like(d))
 
-        k1 = torch.where(active[None, :], d0, torch.zeros_like(d0))
-        new_state = _rk_step(f, cfg.method, t0, t1, state_fm, k1)
+            k1 = torch.where(mask[None, :], d0, torch.zeros_like(d0))
+            return _rk_step(f, cfg.method, t0, t1, state_fm, k1)
+
+        new_state = stages(active)
         slot = torch.remainder(count, capacity).reshape(1)
         samples = samples.index_copy(1, slot, pending[:, None])  # push u(t_k) (spec §7)
         newly = _diverged(new_state.t(), cfg.bound) & active  # freeze at the state at t_k, flag at t_{k+1}
+        if cfg.guard and bool(newly.any()):
+            new_state = stages(active & ~newly)  # StepConfig.guard: the frozen plants' tape stays finite
         new_state = torch.where(newly[None, :], state_fm, new_state)
         t_div = torch.where(newly, t1.expand_as(t_div), t_div)
         return new_state, samples, count + 1, active & ~newly, t_div, metrics, signals
@@ -347,29 +363,38 @@ def _make_lowrank_step(system, queue: DelayLine, cfg: StepConfig, lowrank: list[
         metrics = metric_update(metrics, {n: signals[n] for n in cfg.present}, steps_done * dt, active,
                                 windows)  # at t_k - t_0
 
-        def f(t: Tensor, y: Tensor) -> Tensor:
-            d, _ = evaluate(t, y, read(t, pending), stage=True)
-            return torch.where(active[None, :], d, torch.zeros_like(d))
+        def stages(mask: Tensor) -> Tensor:  # the tableau with the rates of plants outside ``mask`` set to 0
+            def f(t: Tensor, y: Tensor) -> Tensor:
+                d, _ = evaluate(t, y, read(t, pending), stage=True)
+                return torch.where(mask[None, :], d, torch.zeros_like(d))
 
-        k1 = torch.where(active[None, :], d0, torch.zeros_like(d0))
-        y1 = _rk_step(f, cfg.method, t0, t1, y0, k1)
-        parts, offset, position = [], 0, 0
-        for i, b in enumerate(lowrank):  # reassemble the (N, B) state in state order
-            while offset < len(dense_slices) and dense_slices[offset][0] < b.start:
-                begin, stop = dense_slices[offset]
+            k1 = torch.where(mask[None, :], d0, torch.zeros_like(d0))
+            return assemble(_rk_step(f, cfg.method, t0, t1, y0, k1))
+
+        def assemble(y1: Tensor) -> Tensor:
+            parts, offset, position = [], 0, 0
+            for i, b in enumerate(lowrank):  # reassemble the (N, B) state in state order
+                while offset < len(dense_slices) and dense_slices[offset][0] < b.start:
+                    begin, stop = dense_slices[offset]
+                    parts.append(y1[position:position + stop - begin])
+                    position += stop - begin
+                    offset += 1
+                end = y1[dense_rows + i * (slots + 1):dense_rows + (i + 1) * (slots + 1)]  # (c, beta_1..beta_J)
+                parts.append(materialise(bases[i], b.weights_ref, end, factors[i]))  # W_{k+1}
+            for begin, stop in dense_slices[offset:]:
                 parts.append(y1[position:position + stop - begin])
                 position += stop - begin
-                offset += 1
-            end = y1[dense_rows + i * (slots + 1):dense_rows + (i + 1) * (slots + 1)]  # (c, beta_1..beta_J)
-            parts.append(materialise(bases[i], b.weights_ref, end, factors[i]))  # W_{k+1}
-        for begin, stop in dense_slices[offset:]:
-            parts.append(y1[position:position + stop - begin])
-            position += stop - begin
-        new_state = torch.cat(parts, dim=0)
+            return torch.cat(parts, dim=0)
+
+        new_state = stages(active)
         slot = torch.remainder(count, capacity).reshape(1)
         samples = samples.index_copy(1, slot, pending[:, None])  # push u(t_k) (spec §7)
         # as _diverged (NaN propagates through amax and fails the comparison), one reduction cheaper when compiled
         newly = ~(new_state.abs().amax(dim=0) <= cfg.bound) & active  # freeze at the state at t_k, flag at t_{k+1}
+        if cfg.guard and bool(newly.any()):
+            for stage_factors in factors:  # keep stage 1's factors (d0 is reused), drop the rest
+                del stage_factors[1:]
+            new_state = stages(active & ~newly)  # StepConfig.guard: the frozen plants' tape stays finite
         new_state = torch.where(newly[None, :], state_fm, new_state)
         t_div = torch.where(newly, t1.expand_as(t_div), t_div)
         return new_state, samples, count + 1, active & ~newly, t_div, metrics, signals
@@ -524,7 +549,7 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
              transient: float = 0.0, divergence_bound: float = 1e6, progress: bool | None = None,
              commit: bool = True, discontinuity: str = "step_start", threads: int | None = 1,
              workers: int | str = "auto", history: str = "linear_u", events: bool = False,
-             allow_large: bool = False) -> SimResult:
+             allow_large: bool = False, grad: bool = False, checkpoint: int | None = None) -> SimResult:
     """Integrate B delay systems on [t_0, t_0 + t_end] with a fixed step.
 
     Args:
@@ -563,6 +588,25 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
             ``info["events_per_plant"]`` counts them, ``info["rhs_evaluations"]`` includes the sub-steps.
         allow_large: run even where the estimate of the run's memory (:mod:`torch_adaptive.sim._budget`) exceeds
             what the machine has available (default: a ValueError with the estimate, before any allocation).
+        grad: record the autograd tape (default False: the run is under ``torch.no_grad()``, every result
+            detached). With ``grad=True`` the metrics, the recorded series and the final state carry autograd
+            history with respect to every tensor the system was built from: parameters passed as tensors with
+            ``requires_grad=True`` (``build_example(..., overrides={"C_1": c1})``; a (B,) tensor per plant or a 0-d
+            tensor for all plants; design, observer and plant parameters, initial values), so
+            ``result.metrics["rms_z1"].sum().backward()`` fills ``c1.grad``. Path ``"fused"`` only (``"auto"``
+            picks it; ``"compiled"`` and ``"torchdiffeq"`` are refused: no autograd through compiled kernels,
+            in-place queue writes), ``history="linear_u"`` only, one process (``workers`` 1 or ``"auto"``). A
+            plant that diverges is frozen as without gradients, and its step is redone with its rates masked, so
+            its gradient stays finite (its own state is constant from then on) and its neighbours' are
+            unaffected. The committed state (``commit=True``) is detached: a warm start begins a fresh tape. A
+            system that holds a tensor requiring grad is refused with ``grad=False`` (an error naming ``grad``).
+            The tape costs about :func:`~torch_adaptive.sim._budget.tape_bytes_per_step` a step, checked with the
+            rest of the run's memory (``allow_large``). See docs/gradients.md.
+        checkpoint: ``grad=True`` only: keep the tape of one chunk of this many steps at a time
+            (gradient checkpointing: each chunk runs without a tape, and again with one during the backward pass,
+            about one extra forward pass; the tape shrinks from K steps to ``checkpoint`` steps plus one carried
+            state a chunk). The gradients are those of the plain tape (the same operations, in the same order).
+            None (default): the whole tape.
 
     Returns:
         A :class:`~torch_adaptive.sim._results.SimResult`.
@@ -582,6 +626,7 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         raise ValueError(f"divergence_bound: expected > 0, got {divergence_bound!r}")
     if not isinstance(allow_large, bool):
         raise TypeError(f"allow_large: expected True or False, got {allow_large!r}")
+    path = _check_grad_options(system, grad, checkpoint, path, history, workers)
     state0 = system.pack()
     dtype, device = state0.dtype, state0.device
     t_start = float(system.clock) if isinstance(system, WarmStartable) else 0.0
@@ -607,8 +652,8 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         batch=system.batch, state_size=state0.shape[1], t_end=t_end, dt=dt, max_delay=system.delay.max_delay,
         record_stride=stride, record_width=record_width_bound(system, record, DEFAULT_RECORD),
         stages=STAGES[method], itemsize=state0.element_size(), queue_slots=queue_slots(system.delay.max_delay, dt),
-        substeps=1, tape_bytes_per_step=0),  # sub-steps (the order-4 scheme) and a tape (gradients): none yet
-        allow_large=allow_large, what="simulate: the run")
+        substeps=1, tape_bytes_per_step=_tape_per_step(system, state0, method, dt, t_end, grad, checkpoint)),
+        allow_large=allow_large, what="simulate: the run")  # sub-steps (the order-4 scheme): none yet
     grid = _grid_times(steps, dt, dtype, device, t_start)
     if discontinuity == "step_start":
         check_discontinuities(system, dt, t_start, t_end)
@@ -635,7 +680,7 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         progress = steps >= PROGRESS_MIN_STEPS and sys.stderr.isatty()
     bar = _Progress(steps, progress)
     started = time.perf_counter()
-    with torch.no_grad(), intra_op_threads(threads):
+    with (torch.enable_grad() if grad else torch.no_grad()), intra_op_threads(threads):
         if path == "torchdiffeq" and history == "cubic_v":
             run = _run_order4_torchdiffeq(system, queue, grid, steps, stride, record, transient, t_end, dt, method,
                                           divergence_bound, discontinuity, state0, bar)
@@ -645,14 +690,16 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
         else:
             run = _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt, method,
                              divergence_bound, discontinuity, state0, bar, compiled=path == "compiled",
-                             history=history, events=events)
+                             history=history, events=events, grad=grad, checkpoint=checkpoint)
             path = run.pop("path")
     extra = run.pop("extra", {})
     bar.close()
     wall = time.perf_counter() - started
     state = run["state"]
     if commit:
-        system.commit(state)
+        if grad:  # the committed state and history are detached: a warm start begins a fresh tape
+            queue.samples = queue.samples.detach()
+        system.commit(state.detach() if grad else state)
         if isinstance(system, WarmStartable):
             saturate = HistoryV(system).saturate
             if history == "cubic_v" and saturate is not None:  # the stored v as u_k = sat(v_k), the linear_u queue
@@ -668,6 +715,74 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
                   **({} if history == "linear_u" else dict(history=history, events=events)),
                   **{k: v for k, v in extra.items() if k != "extra_rhs"}),
     )
+
+
+def _grad_sources(system) -> dict[str, Tensor]:
+    """The tensors of ``system`` (buffers, parameters, tensor attributes of its modules) requiring grad, by name
+    (each tensor once)."""
+    if not isinstance(system, torch.nn.Module):
+        return {}
+    found, seen = {}, set()
+    for prefix, module in system.named_modules():
+        tensors = dict(module.named_parameters(recurse=False))
+        tensors.update(module.named_buffers(recurse=False))
+        tensors.update((k, v) for k, v in vars(module).items() if isinstance(v, Tensor))
+        for name, v in tensors.items():
+            if v.requires_grad and id(v) not in seen:
+                seen.add(id(v))
+                found[f"{prefix}.{name}" if prefix else name] = v
+    return found
+
+
+def _check_grad_options(system, grad, checkpoint, path: str, history: str, workers) -> str:
+    """The path of a run (``"auto"`` -> ``"fused"`` under ``grad``); an error naming the option otherwise."""
+    if not isinstance(grad, bool):
+        raise TypeError(f"grad: expected True or False, got {grad!r}")
+    if checkpoint is not None:
+        if isinstance(checkpoint, bool) or not isinstance(checkpoint, int) or checkpoint < 1:
+            raise ValueError(f"checkpoint: expected None or a whole number of steps >= 1, got {checkpoint!r}")
+        if not grad:
+            raise ValueError("checkpoint: chunked recomputation of the tape needs grad=True")
+    if not grad:
+        sources = _grad_sources(system)
+        if sources:
+            raise ValueError(
+                f"grad: the system holds tensors that require grad ({', '.join(list(sources)[:4])}"
+                f"{', ...' if len(sources) > 4 else ''}: parameters passed as tensors with requires_grad=True); "
+                f"pass grad=True to differentiate through the run, or pass detached values")
+        return path
+    if path == "compiled":
+        raise ValueError("path: 'compiled' has no autograd (torch.compile'd steps run without a tape); with "
+                         "grad=True use path='fused' or 'auto'")
+    if path == "torchdiffeq":
+        raise ValueError("path: 'torchdiffeq' writes its delay queue and the divergence freeze in place, which "
+                         "autograd cannot differentiate; with grad=True use path='fused' or 'auto'")
+    if history != "linear_u":
+        raise ValueError(f"history: {history!r} has no gradient support yet (its order-4 step freezes diverged "
+                         f"plants without the guard against NaN gradients); with grad=True use history='linear_u'")
+    if workers not in (1, "auto"):
+        raise ValueError(f"workers: the tape cannot cross processes; with grad=True expected 1 or 'auto', got "
+                         f"{workers!r}")
+    return "fused"
+
+
+def _tape_per_step(system, state0: Tensor, method: str, dt: float, t_end: float, grad: bool,
+                   checkpoint: int | None) -> int:
+    """Bytes of autograd tape a step (sim/_budget.py's model; 0 without ``grad``), spread over the steps when
+    ``checkpoint`` keeps one chunk of the tape plus a carried state a chunk."""
+    if not grad:
+        return 0
+    batch, size = state0.shape
+    slots = queue_slots(system.delay.max_delay, dt)
+    per_step = tape_bytes_per_step(batch=batch, state_size=size, stages=STAGES[method],
+                                   itemsize=state0.element_size(), queue_slots=slots)
+    if checkpoint is None:
+        return per_step
+    steps = step_count(t_end, dt)
+    chunk = min(checkpoint, steps)
+    carried = (batch * (size + slots) + METRIC_SLOTS * batch) * state0.element_size()  # a chunk's saved inputs
+    # the rebuilt chunk and its backward's work (measured peak: 1.7x one chunk's tape, B = 1, 400 steps by 50)
+    return math.ceil((2 * per_step * chunk + carried * math.ceil(steps / chunk)) / steps)
 
 
 def _check_order4_options(method: str, path: str, t_start: float, events) -> None:
@@ -721,8 +836,10 @@ def _record_names(record, signals) -> tuple[str, ...]:
 
 
 def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt, method, bound, discontinuity,
-               state0, bar, compiled: bool, history: str = "linear_u", events: bool = False) -> dict:
-    """The fused loop: one pure step function, eager or compiled (many steps a call)."""
+               state0, bar, compiled: bool, history: str = "linear_u", events: bool = False, grad: bool = False,
+               checkpoint: int | None = None) -> dict:
+    """The fused loop: one pure step function, eager or compiled (many steps a call); ``grad``: eager, the
+    divergence guard on (StepConfig.guard), ``checkpoint``: the steps in chunks of that many (:class:`_Checkpoint`)."""
     dtype, device, batch = state0.dtype, state0.device, state0.shape[0]
     probe_signals = _final_point(system, queue, grid[0], state0, discontinuity)  # names and shapes only
     names = _record_names(record, probe_signals)
@@ -732,7 +849,7 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
     quadrature = (quadrature_windows(float(transient), t_end, dt, steps, tuple(probe_signals))
                   if history == "cubic_v" else None)
     cfg = StepConfig(method, float(bound), discontinuity, present, names, queue.capacity,
-                     lowrank=bool(LOWRANK_NETWORKS), quadrature=quadrature, events=events)
+                     lowrank=bool(LOWRANK_NETWORKS), quadrature=quadrature, events=events, guard=grad)
     step = _make_step(system, queue, cfg)
     t_start = grid[0]
     # feature-major (N, B), row-major strides even for B = 1 (.contiguous() would keep the (1, N) strides)
@@ -783,7 +900,35 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
             blocks.append(rec_out[:recorded].clone())
             k += n
             bar.advance(n)
-    if runner is None:
+    if runner is None and checkpoint is not None:
+        keys = tuple(metrics)
+        width = sum(1 if len(shape) == 1 else shape[1] for shape in shapes.values())
+        sources = list(_grad_sources(system).values())  # what the chunks' tape ends at (the outer graph goes on)
+        sources += [b.leak for b in _lowrank_rows(system, cfg) if b.leak.requires_grad
+                    and all(b.leak is not v for v in sources)]
+
+        def chunk_of(first: int, last: int):
+            def run_chunk(state_fm, samples, count, active, t_div, *metric_values):  # steps first..last - 1
+                metrics, rows = dict(zip(keys, metric_values)), []
+                for j in range(first, last):
+                    state_fm, samples, count, active, t_div, metrics, signals = step(
+                        torch.tensor(j), t_start, windows, state_fm, samples, count, active, t_div, metrics)
+                    if j % stride == 0:
+                        rows.append(_pack_record(signals, names))
+                block = torch.stack(rows) if rows else state_fm.new_zeros(0, width, batch)  # (rows, W, B)
+                return (state_fm, samples, count, active, t_div, *(metrics[key] for key in keys), block)
+            return run_chunk
+
+        for first in range(k, steps, checkpoint):
+            last = min(first + checkpoint, steps)
+            out = _Checkpoint.apply(chunk_of(first, last), 5 + len(keys), state_fm, samples, count, active, t_div,
+                                    *(metrics[key] for key in keys), *sources)
+            state_fm, samples, count, active, t_div = out[:5]
+            metrics = dict(zip(keys, out[5:-1]))
+            if out[-1].shape[0]:
+                blocks.append(out[-1])
+            bar.advance(last - first)
+    elif runner is None:
         rows = []
         for j in range(k, steps):
             state_fm, samples, count, active, t_div, metrics, signals = step(
@@ -818,6 +963,43 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
         extra = dict(events_per_plant=metrics["events_n"].clone(), extra_rhs=int(metrics["lockstep_rhs"][0]))
     return dict(state=state, t=grid[ks].clone(), series=series, active=active, t_div=t_div,
                 metrics=result, path=path, extra=extra)
+
+
+class _Checkpoint(torch.autograd.Function):
+    """A chunk of steps whose tape is dropped after its forward and rebuilt during the backward pass.
+
+    ``apply(run, n, *carried, *sources)``: ``run(*carried) -> outputs`` (the chunk: its first ``n`` inputs are
+    the carried loop tensors); ``sources`` are the system's tensors that require grad (the parameters' buffers,
+    which ``run`` reads from the modules). The forward runs under ``no_grad`` (no graph nodes: at small B the
+    nodes, ~1 MB a step, are most of the tape); the backward runs the chunk again with the tape on, and takes
+    the gradients with respect to the carried inputs and to ``sources`` (non-leaf tensors: the engine stops at
+    them, and the outer graph carries their gradients on to the parameters). Unlike
+    ``torch.utils.checkpoint(use_reentrant=True)`` this supports ``torch.autograd.grad`` and parameters that
+    reach the chunk only through module buffers.
+    """
+
+    @staticmethod
+    def forward(ctx, run, n, *tensors):
+        ctx.run, ctx.n = run, n
+        ctx.save_for_backward(*tensors[:n])
+        ctx.sources = tensors[n:]
+        with torch.no_grad():
+            outputs = run(*tensors[:n])
+        ctx.mark_non_differentiable(*(o for o in outputs if not o.is_floating_point()))
+        return outputs
+
+    @staticmethod
+    def backward(ctx, *grads):
+        carried = [t.detach().requires_grad_(t.is_floating_point()) for t in ctx.saved_tensors]
+        with torch.enable_grad():
+            outputs = ctx.run(*carried)
+        pairs = [(o, g) for o, g in zip(outputs, grads) if g is not None and o.requires_grad]
+        wanted = [t for t in carried if t.requires_grad] + list(ctx.sources)
+        found = torch.autograd.grad([o for o, _ in pairs], wanted, [g for _, g in pairs], allow_unused=True) \
+            if pairs else [None] * len(wanted)
+        found = list(found)
+        inputs = [found.pop(0) if t.requires_grad else None for t in carried]
+        return (None, None, *inputs, *found)
 
 
 def _is_toolchain_error(err: Exception) -> bool:
