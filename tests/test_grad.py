@@ -203,3 +203,30 @@ def test_tape_estimate_bounds_the_measured_saved_tensors():
     measured = sum(seen.values()) / steps
     model = tape_bytes_per_step(batch=batch, state_size=loop.state_size, stages=4, itemsize=8, queue_slots=128)
     assert measured < model < 20 * measured + 2e6
+
+
+def test_refine_descends_counts_its_budget_and_refuses_bad_names():
+    from torch_adaptive.studies._refine import GRADIENT_COST, refine
+
+    with pytest.raises(ValueError, match=r"names: 'W0' cannot be refined"):
+        refine("example1", names=("C_1", "W0"))
+    with pytest.raises(ValueError, match=r"objective: expected one of"):
+        refine("example1", objective="median")
+    run = dict(population=2, t_end=0.8, dt=0.02, lr=0.01, names=("C_1", "K"))
+    result = refine("example1", steps=1, **run)
+    history = result.history
+    assert list(history["iteration"]) == [0, 1]
+    # one Adam step of 1 % along the gradient's signs lowers a smooth objective (first order)
+    assert history["objective"].iloc[1] < history["objective"].iloc[0]
+    forward = 2 * 40  # plants x steps
+    assert result.plant_steps == round(forward * GRADIENT_COST + forward)  # one gradient, one plain evaluation
+    # Adam's first step: lr g / (|g| + eps) in log space, |step| = lr up to eps / |g|
+    assert abs(math.log(history["C_1"].iloc[1] / get_default("C_1"))) == pytest.approx(0.01, rel=1e-3)
+    stopped = refine("example1", steps=5, budget=forward * GRADIENT_COST * 1.5, **run)
+    assert list(stopped.history["iteration"]) == [0] and stopped.plant_steps <= forward * GRADIENT_COST * 1.5
+
+
+def get_default(name):
+    from torch_adaptive.design._examples import get_example
+
+    return get_example("example1").defaults()[name]
