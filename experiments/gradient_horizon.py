@@ -3,23 +3,31 @@
 ``simulate(..., grad=True)`` differentiates a run through the whole closed loop (docs/gradients.md). Example 1
 (eq. (89), y_r = cos t, tau = 0.35 s, |u| <= 10) with the paper's design is not a tracking loop (docs/method.md,
 Findings): the outer loop goes unstable, the Nussbaum argument wanders and the trajectory is chaotic, so the
-sensitivity of rms_z1 to a design gain grows roughly exponentially with the horizon T, and gradient descent on
-long horizons follows noise. This script measures it: for each horizon T it runs the nominal plant (B = 1) with
+sensitivity of rms_z1 to a design gain may grow with the horizon T until gradient descent on long horizons
+follows noise. This script measures it: for each horizon T it runs the nominal plant (B = 1) with
 the library's parameters (``get_example("example1").defaults()``; change one through ``overrides``), takes
 
     g(T) = d rms_z1(T) / d theta,  theta = (C_1, K, sigma, gamma_S)
 
 by autograd, rms_z1(T) = sqrt((1/T) int_0^T z_1^2 dt) (the metric of spec §9 with T_tr = 0: the window starts at
-0 so that short horizons have one), and writes |g(T)| for each gain and the Euclidean norm. Long runs are
-checkpointed (``checkpoint=``, the tape of 200 steps at a time).
+0 so that short horizons have one), and writes |g(T)| for each gain and the Euclidean norm. The step is
+dt = 0.01 s by default (the derivative of the discrete map at that step; Example 1's studies run at 5e-3, where
+a run costs twice as much). Long runs are checkpointed (``checkpoint=``, the tape of 200 steps at a time).
 
 Run headless::
 
     python experiments/gradient_horizon.py --out reports/tuning [--T 0.5,1,2,3,5,10] [--dt 0.01] [--quick]
 
+Measured (2026-12-18, dt = 0.01, the default horizons; reports/tuning/example1_grad_horizon.csv): |grad| grows by
+five orders of magnitude over the first 3 s (4e-5 at T = 0.5 s, 2e-3 at 1 s, 0.06 at 2 s, 0.37 at 3 s: the
+0.35 s dead time, then the loop's growth), then levels off (1.7 at 5 s, 2.2 at 10 s) while the signs of
+d/dC_1, d/dK and d/dsigma flip between T = 5 and 10 s: the gradient of a long run says little about the
+direction that helps at another horizon.
+
 Output in --out: example1_grad_horizon.csv (one row a horizon: T, steps, rms_z1, the four derivatives, the
 norm, the wall time of forward + backward) and example1_grad_horizon.png (|g| against T, log scale).
-``--quick``: T = 0.5, 1, 2 at dt = 0.01 (about a minute on a loaded 2-core machine).
+``--quick``: T = 0.5, 1, 2 at dt = 0.01 (about two minutes on a loaded 2-core machine; the default list about
+fifteen).
 """
 
 from __future__ import annotations
@@ -70,7 +78,7 @@ def write_plot(frame, path: Path) -> None:
     ax.semilogy(frame["T"], frame["grad_norm"], "k.-", lw=2, label="|grad| (the four)")
     ax.set_xlabel("horizon T (s)")
     ax.set_ylabel("gradient magnitude")
-    ax.set_title("Example 1, proposed design: gradient of rms_z1(T) against the horizon")
+    ax.set_title("Example 1 (proposed): d rms_z1(T) / d theta against T", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

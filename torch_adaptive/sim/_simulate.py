@@ -598,7 +598,8 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
             in-place queue writes), ``history="linear_u"`` only, one process (``workers`` 1 or ``"auto"``). A
             plant that diverges is frozen as without gradients, and its step is redone with its rates masked, so
             its gradient stays finite (its own state is constant from then on) and its neighbours' are
-            unaffected. The committed state (``commit=True``) is detached: a warm start begins a fresh tape. A
+            unaffected. The committed state (``commit=True``) is detached: a warm start begins a fresh tape; the
+            loop's build is on the tape too (build it again for the next gradient, or ``retain_graph=True``). A
             system that holds a tensor requiring grad is refused with ``grad=False`` (an error naming ``grad``).
             The tape costs about :func:`~torch_adaptive.sim._budget.tape_bytes_per_step` a step, checked with the
             rest of the run's memory (``allow_large``). See docs/gradients.md.
