@@ -71,6 +71,8 @@ if TYPE_CHECKING:  # the static public list, for type checkers and IDEs (the sam
     from .studies._accuracy import StepError as StepError
     from .studies._accuracy import choose_step as choose_step
     from .studies._accuracy import estimate_error as estimate_error
+    from .studies._refine import RefineResult as RefineResult
+    from .studies._refine import refine as refine
     from .systems._dde import LinearDDE as LinearDDE
     from .systems._delays import ConstantDelay as ConstantDelay
     from .systems._delays import TimeVaryingDelay as TimeVaryingDelay
@@ -138,6 +140,8 @@ _PUBLIC = {  # name -> the module that defines it
     "StepError": "studies._accuracy",
     "choose_step": "studies._accuracy",
     "estimate_error": "studies._accuracy",
+    "RefineResult": "studies._refine",
+    "refine": "studies._refine",
     "LinearDDE": "systems._dde",
     "ConstantDelay": "systems._delays",
     "TimeVaryingDelay": "systems._delays",
