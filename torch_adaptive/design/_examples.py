@@ -193,7 +193,29 @@ def chain_example(order: int) -> ExampleSpec:
         plant_params=dict(ChainBenchmarkPlant.nominal), reference=_chain_reference,
         params=params, t_end=10.0, dt=1e-3, transient=2.0,
         description=f"order-{order} benchmark chain (tests and the cost study)", figures=EXAMPLE1.figures,
+        population=CHAIN_POPULATION, tuning_ranges=chain_tuning_ranges(order), margin_grid=("0.5:4:5", "5:80:5"),
     )
+
+
+#: The chains' population rule: g, b, a, dist +-20 %, the control direction sign(b) drawn (the Nussbaum gain's
+#: reason to be), x_1(0) = 0.2 + U(-0.2, 0.2), tau = 0.05 U(0.5, 1.5) (the PopulationSpec default).
+CHAIN_POPULATION = PopulationSpec(scaled=("g", "b", "a", "dist"), signed=("b",), initial_offset={"x0_1": 0.2})
+
+
+def chain_tuning_ranges(order: int) -> dict[str, tuple[float, float]]:
+    """The log-uniform ranges of ``tune`` on the order-n chain (spec names; :data:`SEARCH_SPACE`'s n = 2 ranges
+    of K, sigma, the rates, beta and vartheta, narrowed where the chain diverges for sure, and C_i, pi_i,
+    gamma_i for every step i)."""
+    ranges: dict[str, tuple[float, float]] = {"K": (0.2, 50.0), "K_2": (0.5, 200.0)}
+    for i in range(1, order + 1):
+        ranges[f"C_{i}"] = (0.05, 10.0)
+    for i in range(2, order + 1):
+        ranges[f"pi_{i}"] = (0.005, 0.5)
+    ranges.update(sigma=(0.01, 10.0), gamma_s1=(0.002, 2.0))
+    for i in range(1, order + 1):
+        ranges[f"gamma_{i}"] = (0.002, 2.0)
+    ranges.update(gamma_S=(0.001, 1.0), gamma_H=(0.001, 1.0), beta=(0.2, 10.0), vartheta=(0.1, 10.0))
+    return ranges
 
 
 EXAMPLES: dict[str, ExampleSpec] = {"example1": EXAMPLE1, "example2": EXAMPLE2}

@@ -1,0 +1,293 @@
+"""Defaults that track for the order-n benchmark chain (issue 15 item 2): the search and the evidence.
+
+Two modes:
+
+* ``--search N`` draws ``--candidates`` design sets for chain``N`` log-uniformly in the chain's
+  ``ExampleSpec.tuning_ranges`` (plus the observer pole p of k from (s + p)^n, design step 1) and runs
+  them as *one* batch of the simulator on the nominal plant; the ranked table goes to
+  ``reports/chains/chainN_search.csv``.
+* without ``--search``: the recorded defaults of each chain order (``torch_adaptive.design._examples``)
+  on the nominal plant (figure ``reports/chains/chain3_tracking.png``: y vs y_r, z_1, u) and on the
+  64-plant population of the chain's population rule (``reports/chains/chains.md`` / ``chains.csv``:
+  bounded share with a 95 % Wilson interval, rms_z1 quantiles).
+
+Run: ``OMP_NUM_THREADS=1 python experiments/chain_defaults.py [--orders 2 3 4 5] [--dt 5e-3]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+import torch_adaptive as ta
+from torch_adaptive.design._population import draw_plant, population_spec
+
+OUT = Path(__file__).resolve().parents[1] / "reports" / "chains"
+POLE_RANGE = (1.0, 30.0)  # the observer pole p of (s + p)^n searched (design step 1, eq. (16))
+W_H_RANGE = (0.05, 3.0)  # W_H(0), every weight: Hhat(0), the controller's first guess of the input gain H
+
+
+def observer_gains(order: int, pole) -> dict:
+    """k_i of (s + p)^n: k_i = binom(n, i) p^i (design step 1, (16)); p a float or a (B,) tensor."""
+    return {f"k_{i}": math.comb(order, i) * pole**i for i in range(1, order + 1)}
+
+
+def draw_candidates(order: int, count: int, seed: int) -> pd.DataFrame:
+    """Candidate 0: the chain's defaults; 1..count-1 log-uniform in its tuning ranges and POLE_RANGE."""
+    spec = ta.get_example(f"chain{order}")
+    ranges = dict(spec.tuning_ranges)
+    ranges["pole"] = POLE_RANGE
+    ranges["W_H_0"] = W_H_RANGE
+    rng = np.random.default_rng(seed)
+    unit = rng.random((count, len(ranges)))
+    rows = {}
+    defaults = spec.defaults()
+    for j, (name, (lo, hi)) in enumerate(ranges.items()):
+        col = np.exp(np.log(lo) + (np.log(hi) - np.log(lo)) * unit[:, j])
+        col[0] = defaults[name] if name != "pole" else defaults["k_1"] / order  # (s + p)^n: k_1 = n p
+        rows[name] = col
+    return pd.DataFrame(rows)
+
+
+def draw_around(order: int, previous: pd.DataFrame, count: int, seed: int, top: int = 4,
+                spread: float = 0.5) -> pd.DataFrame:
+    """A local search: candidate 0 is the best of ``previous`` (a ranked search table), 1..count-1 the ``top``
+    best rows in turn, each parameter times exp(N(0, spread^2)), clipped to the tuning ranges."""
+    spec = ta.get_example(f"chain{order}")
+    ranges = dict(spec.tuning_ranges)
+    ranges["pole"] = POLE_RANGE
+    ranges.setdefault("W_H_0", W_H_RANGE)
+    best = previous[previous["bounded"].astype(bool)].head(top).reset_index(drop=True)
+    defaults = spec.defaults()
+    base = pd.DataFrame({name: best[name] if name in best else defaults[name] for name in ranges})
+    rng = np.random.default_rng(seed)
+    rows = [base.iloc[0].to_numpy()]
+    for i in range(1, count):
+        row = base.iloc[(i - 1) % len(base)].to_numpy() * np.exp(spread * rng.standard_normal(len(ranges)))
+        rows.append(row)
+    frame = pd.DataFrame(np.array(rows), columns=list(ranges))
+    for name, (lo, hi) in ranges.items():
+        frame[name] = frame[name].clip(lo, hi)
+    return frame
+
+
+def run_candidates(order: int, frame: pd.DataFrame, t_end: float, dt: float, transient: float) -> pd.DataFrame:
+    """Every row of ``frame`` as one plant of one batch (nominal plant), with its metrics."""
+    batch = len(frame)
+    over = {name: torch.tensor(frame[name].to_numpy(), dtype=torch.float64) for name in frame if name != "pole"}
+    over.update(observer_gains(order, torch.tensor(frame["pole"].to_numpy(), dtype=torch.float64)))
+    loop = ta.build_example(f"chain{order}", batch=batch, overrides=over)
+    result = ta.simulate(loop, t_end, dt, transient=transient, record_every=None)
+    metrics = result.metrics_frame()
+    return pd.concat([frame.reset_index(drop=True), metrics[["bounded", "t_div", "rms_z1", "max_z1", "frac_sat",
+                                                             "n_sign_N", "peak_v"]]], axis=1)
+
+
+def screen_candidates(order: int, frame: pd.DataFrame, plants: int, t_end: float, dt: float) -> pd.DataFrame:
+    """Every row of ``frame`` on the first ``plants`` plants of the population (seed 0), one batch of
+    rows x plants; per candidate the nominal metrics, the bounded count and the worst rms_z1."""
+    spec = ta.get_example(f"chain{order}")
+    pop = population_overrides(order, plants, 0)
+    over = {name: value.repeat(len(frame)) for name, value in pop.items()}  # (rows * plants,)
+    for name in frame:
+        col = torch.tensor(frame[name].to_numpy(), dtype=torch.float64).repeat_interleave(plants)
+        over.update(observer_gains(order, col) if name == "pole" else {name: col})
+    loop = ta.build_example(spec, batch=len(frame) * plants, overrides=over)
+    metrics = ta.simulate(loop, t_end, dt, transient=min(spec.transient, t_end / 2), record_every=None).metrics_frame()
+    metrics["candidate"] = np.repeat(np.arange(len(frame)), plants)
+    grouped = metrics.groupby("candidate")
+    summary = pd.DataFrame({"bounded": grouped["bounded"].first(), "rms_z1": grouped["rms_z1"].first(),
+                            "n_bounded": grouped["bounded"].sum(),
+                            "worst_rms_z1": grouped["rms_z1"].max(), "t_div": grouped["t_div"].min()})
+    return pd.concat([frame.reset_index(drop=True), summary.reset_index(drop=True)], axis=1)
+
+
+def search(order: int, count: int, seed: int, t_end: float, dt: float, around: str | None = None,
+           plants: int = 1) -> pd.DataFrame:
+    spec = ta.get_example(f"chain{order}")
+    if around:
+        frame = draw_around(order, pd.read_csv(around), count, seed)
+    else:
+        frame = draw_candidates(order, count, seed)
+    start = time.perf_counter()
+    if plants > 1:  # the objective: every screened plant bounded, then the worst rms_z1
+        out = screen_candidates(order, frame, plants, t_end, dt)
+        out["score"] = np.where(out["n_bounded"] == plants, out["worst_rms_z1"], np.inf)
+        out["score2"] = -out["n_bounded"]
+        out = out.sort_values(["score", "score2"], kind="stable")
+        print(f"chain{order}: {count} candidates x {plants} plants, T = {t_end}, dt = {dt}: "
+              f"{time.perf_counter() - start:.0f} s")
+        return out
+    out = run_candidates(order, frame, t_end, dt, min(spec.transient, t_end / 2))
+    out["score"] = np.where(out["bounded"], out["rms_z1"], np.inf)
+    out = out.sort_values(["score"], kind="stable")
+    print(f"chain{order}: {count} candidates, T = {t_end}, dt = {dt}: {time.perf_counter() - start:.0f} s; "
+          f"{int(out['bounded'].sum())} bounded")
+    return out
+
+
+def population_overrides(order: int, n_plants: int, seed: int, design: dict | None = None) -> dict:
+    """The plants of the chain's population rule (``ExampleSpec.population``; plant 0 nominal) as (N,)
+    overrides, around the defaults updated by ``design``."""
+    spec = ta.get_example(f"chain{order}")
+    nominal = spec.defaults()
+    nominal.update(design or {})
+    plants = ta.sample_population(spec.name, n_plants, seed, nominal, dt=0.0)
+    return {name: torch.tensor(plants[name].to_numpy(), dtype=torch.float64) for name in plants if name != "plant"}
+
+
+def population_of(order: int, table: pd.DataFrame, top: int, n_plants: int, seed: int, t_end: float,
+                  dt: float) -> pd.DataFrame:
+    """The ``top`` bounded rows of a search table, each on the same ``n_plants`` plants: one batch of
+    top x n_plants; per candidate the bounded share and the rms_z1 quantiles."""
+    best = table[table["bounded"].astype(bool)].head(top).reset_index(drop=True)
+    names = [c for c in best if c in ta.get_example(f"chain{order}").defaults() or c == "pole"]
+    plants = population_overrides(order, n_plants, seed)
+    over = {name: plants[name].repeat(len(best)) for name in plants}  # (top * N,)
+    for name in names:
+        col = torch.tensor(best[name].to_numpy(), dtype=torch.float64).repeat_interleave(n_plants)
+        if name == "pole":
+            over.update(observer_gains(order, col))
+        else:
+            over[name] = col
+    spec = ta.get_example(f"chain{order}")
+    start = time.perf_counter()
+    loop = ta.build_example(spec, batch=len(best) * n_plants, overrides=over)
+    result = ta.simulate(loop, t_end, dt, transient=min(spec.transient, t_end / 2), record_every=None)
+    metrics = result.metrics_frame()
+    metrics["candidate"] = np.repeat(np.arange(len(best)), n_plants)
+    print(f"chain{order}: {len(best)} candidates x {n_plants} plants: {time.perf_counter() - start:.0f} s")
+    rows = []
+    for c, group in metrics.groupby("candidate"):
+        rows.append(dict(candidate=c, **population_row(group), nominal_rms_z1=float(group["rms_z1"].iloc[0])))
+    return pd.concat([best[names], pd.DataFrame(rows)], axis=1)
+
+
+def population_row(metrics: pd.DataFrame) -> dict:
+    """Bounded share with its Wilson 95 % interval and the rms_z1 quantiles among the bounded plants."""
+    from torch_adaptive.studies._summary import wilson_interval
+
+    bounded = metrics["bounded"].astype(bool)
+    k, n = int(bounded.sum()), len(metrics)
+    lo, hi = wilson_interval(k, n)
+    rms = metrics.loc[bounded, "rms_z1"]
+    q = rms.quantile([0.5, 0.9, 1.0]) if k else pd.Series([np.nan] * 3, index=[0.5, 0.9, 1.0])
+    return dict(plants=n, bounded=k, share=k / n, wilson_lo=lo, wilson_hi=hi, rms_z1_median=float(q[0.5]),
+                rms_z1_q90=float(q[0.9]), rms_z1_max=float(q[1.0]))
+
+
+def tracking_figure(order: int, dt: float, path: Path) -> pd.DataFrame:
+    """y vs y_r, z_1 and u of the nominal chain with its defaults, at ``dt`` and at the example's own step;
+    returns both runs' metrics."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    spec = ta.get_example(f"chain{order}")
+    fig, axes = plt.subplots(3, 1, figsize=(7, 6.5), sharex=True)
+    rows = []
+    for step, style in ((dt, "-"), (spec.dt, ":")):
+        r = ta.simulate(ta.build_example(spec), spec.t_end, step, transient=spec.transient,
+                        record_every=max(step, 0.01))
+        t = r.t.numpy()
+        axes[0].plot(t, r.series["y"][:, 0].numpy(), style, label=f"y (dt = {step:g})")
+        axes[1].plot(t, r.series["z1"][:, 0].numpy(), style, label=f"dt = {step:g}")
+        axes[2].plot(t, r.series["u"][:, 0].numpy(), style, label=f"dt = {step:g}")
+        rows.append(r.metrics_frame().assign(dt=step))
+    axes[0].plot(t, r.series["y_ref"][:, 0].numpy(), "k--", lw=0.8, label="y_r = 0.5 sin(0.5 t)")
+    for ax, label in zip(axes, ("y = x_1", "z_1 = y - y_r", "u = sat(v)")):
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[1].axvspan(0, spec.transient, color="0.9", zorder=0)
+    axes[2].set_xlabel("t")
+    fig.suptitle(f"chain{order}, nominal plant, defaults (proposed design); grey: the transient")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return pd.concat(rows, ignore_index=True)
+
+
+def report(orders, n_plants: int, seed: int, dt: float) -> pd.DataFrame:
+    """For each order: the nominal rms_z1 and the population table of its defaults."""
+    rows = []
+    for order in orders:
+        spec = ta.get_example(f"chain{order}")
+        start = time.perf_counter()
+        if order == 3:
+            nominal = tracking_figure(order, dt, OUT / "chain3_tracking.png")
+            print(nominal[["dt", "bounded", "rms_z1", "max_z1", "frac_sat", "n_sign_N"]].to_string())
+        over = population_overrides(order, n_plants, seed)
+        r = ta.simulate(ta.build_example(spec, batch=n_plants, overrides=over), spec.t_end, dt,
+                        transient=spec.transient, record_every=None)
+        metrics = r.metrics_frame()
+        row = dict(example=spec.name, dt=dt, nominal_bounded=bool(metrics["bounded"].iloc[0]),
+                   nominal_rms_z1=float(metrics["rms_z1"].iloc[0]), **population_row(metrics))
+        rows.append(row)
+        print(f"chain{order}: {time.perf_counter() - start:.0f} s: {row}")
+    return pd.DataFrame(rows)
+
+
+def write_table(frame: pd.DataFrame, path: Path) -> None:
+    frame.to_csv(path.with_suffix(".csv"), index=False)
+    shown = frame.assign(share=frame["share"].map(lambda v: f"{100 * v:.1f} %"),
+                         wilson=[f"[{100 * lo:.1f}, {100 * hi:.1f}] %" for lo, hi in
+                                 zip(frame["wilson_lo"], frame["wilson_hi"])])
+    shown = shown[["example", "dt", "nominal_bounded", "nominal_rms_z1", "plants", "bounded", "share", "wilson",
+                   "rms_z1_median", "rms_z1_q90", "rms_z1_max"]]
+    text = ["# The chains' defaults on their population", "",
+            "Written by `experiments/chain_defaults.py`. Each order's defaults (`torch_adaptive.design._examples."
+            "chain_example`, proposed design) on the nominal plant and on 64 plants of the chain population rule "
+            "(plant 0 nominal; g, b, a, dist +-20 %, sign(b) drawn, x_1(0) = 0.2 + U(-0.2, 0.2), "
+            "tau = 0.05 U(0.5, 1.5); seed 0). rms_z1 after the transient t = 2 (spec §9); quantiles among the "
+            "bounded plants; share of bounded plants with its Wilson 95 % interval.", "",
+            shown.to_markdown(index=False, floatfmt=".4g"), "",
+            "![chain3 tracking](chain3_tracking.png)", ""]
+    path.with_suffix(".md").write_text("\n".join(text))
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--search", type=int, default=None, metavar="N", help="search chainN's defaults")
+    parser.add_argument("--candidates", type=int, default=128)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--T", type=float, default=10.0)
+    parser.add_argument("--dt", type=float, default=5e-3)
+    parser.add_argument("--tag", default="")
+    parser.add_argument("--around", default=None, metavar="CSV", help="a local search around a search table's best")
+    parser.add_argument("--population-of", dest="population_of", default=None, metavar="CSV",
+                        help="run the best rows of a search table on the population")
+    parser.add_argument("--top", type=int, default=4)
+    parser.add_argument("--screen", type=int, default=1, metavar="P", help="score each candidate on P plants")
+    parser.add_argument("--orders", type=int, nargs="+", default=[2, 3, 4, 5])
+    parser.add_argument("--plants", type=int, default=64)
+    args = parser.parse_args(argv)
+    OUT.mkdir(parents=True, exist_ok=True)
+    if args.population_of is not None:
+        order = int(Path(args.population_of).name.split("_")[0][5:])
+        out = population_of(order, pd.read_csv(args.population_of), args.top, args.plants, args.seed, args.T, args.dt)
+        out.to_csv(OUT / f"chain{order}_population{args.tag}.csv", index=False)
+        with pd.option_context("display.width", 250, "display.max_columns", 40):
+            print(out.to_string(float_format=lambda v: f"{v:.4g}"))
+        return
+    if args.search is not None:
+        out = search(args.search, args.candidates, args.seed, args.T, args.dt, args.around, args.screen)
+        path = OUT / f"chain{args.search}_search{args.tag}.csv"
+        out.to_csv(path, index=False)
+        with pd.option_context("display.width", 250, "display.max_columns", 40):
+            print(out.head(15).to_string(float_format=lambda v: f"{v:.4g}"))
+        return
+    frame = report(args.orders, args.plants, args.seed, args.dt)
+    write_table(frame, OUT / "chains")
+    print(frame.to_string(float_format=lambda v: f"{v:.4g}"))
+
+
+if __name__ == "__main__":
+    main()
