@@ -182,9 +182,9 @@ def population_row(metrics: pd.DataFrame) -> dict:
                 rms_z1_q90=float(q[0.9]), rms_z1_max=float(q[1.0]))
 
 
-def tracking_figure(order: int, dt: float, path: Path) -> pd.DataFrame:
-    """y vs y_r, z_1 and u of the nominal chain with its defaults, at ``dt`` and at the example's own step;
-    returns both runs' metrics."""
+def tracking_figure(order: int, dt: float, sets: dict, path: Path) -> pd.DataFrame:
+    """y vs y_r, z_1 and u of the nominal chain under each named set of ``sets`` (label -> overrides) at
+    ``dt``; returns the runs' metrics."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -193,45 +193,66 @@ def tracking_figure(order: int, dt: float, path: Path) -> pd.DataFrame:
     spec = ta.get_example(f"chain{order}")
     fig, axes = plt.subplots(3, 1, figsize=(7, 6.5), sharex=True)
     rows = []
-    for step, style in ((dt, "-"), (spec.dt, ":")):
-        r = ta.simulate(ta.build_example(spec), spec.t_end, step, transient=spec.transient,
-                        record_every=max(step, 0.01))
+    for label, over in sets.items():
+        r = ta.simulate(ta.build_example(spec, overrides=over), spec.t_end, dt, transient=spec.transient,
+                        record_every=max(dt, 0.01))
         t = r.t.numpy()
-        axes[0].plot(t, r.series["y"][:, 0].numpy(), style, label=f"y (dt = {step:g})")
-        axes[1].plot(t, r.series["z1"][:, 0].numpy(), style, label=f"dt = {step:g}")
-        axes[2].plot(t, r.series["u"][:, 0].numpy(), style, label=f"dt = {step:g}")
-        rows.append(r.metrics_frame().assign(dt=step))
+        axes[0].plot(t, r.series["y"][:, 0].numpy(), label=f"y ({label})")
+        axes[1].plot(t, r.series["z1"][:, 0].numpy(), label=label)
+        axes[2].plot(t, r.series["u"][:, 0].numpy(), label=label)
+        rows.append(r.metrics_frame().assign(set=label, dt=dt))
     axes[0].plot(t, r.series["y_ref"][:, 0].numpy(), "k--", lw=0.8, label="y_r = 0.5 sin(0.5 t)")
     for ax, label in zip(axes, ("y = x_1", "z_1 = y - y_r", "u = sat(v)")):
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
+    axes[1].set_ylim(-1.5, 1.5)
     axes[1].axvspan(0, spec.transient, color="0.9", zorder=0)
     axes[2].set_xlabel("t")
-    fig.suptitle(f"chain{order}, nominal plant, defaults (proposed design); grey: the transient")
+    fig.suptitle(f"chain{order}, nominal plant (proposed design, dt = {dt:g}); grey: the transient; "
+                 "a diverged run stops", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return pd.concat(rows, ignore_index=True)
 
 
+def best_found(order: int) -> dict:
+    """The most robust set the search found for chain``order`` (``CHAIN_BEST_FOUND`` of the examples module),
+    with the observer gains of its pole; {} where none was searched."""
+    from torch_adaptive.design._examples import CHAIN_BEST_FOUND
+
+    found = dict(CHAIN_BEST_FOUND.get(order, {}))
+    if "pole" in found:
+        found.update(observer_gains(order, found.pop("pole")))
+    return found
+
+
 def report(orders, n_plants: int, seed: int, dt: float) -> pd.DataFrame:
-    """For each order: the nominal rms_z1 and the population table of its defaults."""
+    """For each order: the nominal rms_z1 and the population table of its defaults, and of the best set
+    found where there is one."""
     rows = []
     for order in orders:
         spec = ta.get_example(f"chain{order}")
-        start = time.perf_counter()
+        sets = {"defaults": {}}
+        if best_found(order):
+            sets["best found"] = best_found(order)
         if order == 3:
-            nominal = tracking_figure(order, dt, OUT / "chain3_tracking.png")
-            print(nominal[["dt", "bounded", "rms_z1", "max_z1", "frac_sat", "n_sign_N"]].to_string())
-        over = population_overrides(order, n_plants, seed)
-        r = ta.simulate(ta.build_example(spec, batch=n_plants, overrides=over), spec.t_end, dt,
-                        transient=spec.transient, record_every=None)
-        metrics = r.metrics_frame()
-        row = dict(example=spec.name, dt=dt, nominal_bounded=bool(metrics["bounded"].iloc[0]),
-                   nominal_rms_z1=float(metrics["rms_z1"].iloc[0]), **population_row(metrics))
-        rows.append(row)
-        print(f"chain{order}: {time.perf_counter() - start:.0f} s: {row}")
+            nominal = tracking_figure(order, dt, sets, OUT / "chain3_tracking.png")
+            print(nominal[["set", "dt", "bounded", "t_div", "rms_z1", "max_z1", "frac_sat", "n_sign_N"]].to_string())
+        for label, design in sets.items():
+            start = time.perf_counter()
+            over = population_overrides(order, n_plants, seed)
+            over.update(design)
+            r = ta.simulate(ta.build_example(spec, batch=n_plants, overrides=over), spec.t_end, dt,
+                            transient=spec.transient, record_every=None)
+            metrics = r.metrics_frame()
+            metrics.assign(example=spec.name, set=label).to_csv(OUT / f"chain{order}_{label.replace(' ', '_')}"
+                                                                f"_per_plant.csv", index=False)
+            row = dict(example=spec.name, set=label, dt=dt, nominal_bounded=bool(metrics["bounded"].iloc[0]),
+                       nominal_rms_z1=float(metrics["rms_z1"].iloc[0]), **population_row(metrics))
+            rows.append(row)
+            print(f"chain{order} {label}: {time.perf_counter() - start:.0f} s: {row}", flush=True)
     return pd.DataFrame(rows)
 
 
@@ -240,7 +261,7 @@ def write_table(frame: pd.DataFrame, path: Path) -> None:
     shown = frame.assign(share=frame["share"].map(lambda v: f"{100 * v:.1f} %"),
                          wilson=[f"[{100 * lo:.1f}, {100 * hi:.1f}] %" for lo, hi in
                                  zip(frame["wilson_lo"], frame["wilson_hi"])])
-    shown = shown[["example", "dt", "nominal_bounded", "nominal_rms_z1", "plants", "bounded", "share", "wilson",
+    shown = shown[["example", "set", "dt", "nominal_bounded", "nominal_rms_z1", "plants", "bounded", "share", "wilson",
                    "rms_z1_median", "rms_z1_q90", "rms_z1_max"]]
     text = ["# The chains' defaults on their population", "",
             "Written by `experiments/chain_defaults.py`. Each order's defaults (`torch_adaptive.design._examples."

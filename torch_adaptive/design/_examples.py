@@ -169,7 +169,27 @@ def chain_example(order: int) -> ExampleSpec:
     """The order-n benchmark family (n = 2..5), :class:`~torch_adaptive.systems._plants.ChainBenchmarkPlant`.
 
     Observer gains from (s + 6)^n; the W_S grid uses 4 points an axis up to n = 3, 3 for n = 4 and
-    2 for n = 5 (4^(n+2) nodes would be 16,384 at n = 5).
+    2 for n = 5 (4^(n+2) nodes would be 16,384 at n = 5). Population rule :data:`CHAIN_POPULATION`
+    (sign(b) drawn), tune ranges :func:`chain_tuning_ranges`.
+
+    These defaults do not track, and the search for ones that do failed (issue 15 item 2; the defaults are kept,
+    so the tests and the cost study that use them stay bit-identical). Evidence, experiments/chain_defaults.py
+    and reports/chains/:
+
+    * n = 3, defaults: nominal plant diverges at t = 3.62 s (dt = 1e-3; 23 sign changes of N, 72 % of the
+      time saturated).
+    * Inequality (76) is infeasible for every observer gain of every order: gbar'^2 (4 + 3 u_m) = 1 x 64 >= 4
+      (g = 1, u_m = 20; ``check chain3``), so the design procedure gives no guarantee to aim at.
+    * n = 3 search, nominal plant, T = 10, dt = 5e-3: 256 sets log-uniform in the tune ranges, the observer pole
+      p in (s + p)^3 in [1, 30] and W_H(0) in [0.05, 3]: 21 bounded, best rms_z1 0.231; two local rounds of 256
+      (log-normal spread 0.5 around the best 4): best rms_z1 0.0895 (goal <= 0.1 met on the nominal plant).
+    * The 8 best on 64 population plants: bounded 16-84 %; the 0.0895 set 51.6 %; the most robust,
+      :data:`CHAIN_BEST_FOUND` [3], 84.4 % (54/64, Wilson 95 % [73.6, 91.3] %) with nominal rms_z1 0.144 and
+      median rms_z1 0.81 among the bounded plants (the plants of the other polarity, sign(b) < 0, track badly).
+    * 48 sets around the 4 most robust, each on 8 plants: 4 bounded on all 8, their worst rms_z1 >= 2.38.
+
+    n = 2, 4, 5 were not searched (the population table of their defaults is in reports/chains/chains.md where
+    it was run).
     """
     if order not in (2, 3, 4, 5):
         raise ValueError(f"order: the benchmark family has n = 2..5, got {order!r}")
@@ -196,6 +216,15 @@ def chain_example(order: int) -> ExampleSpec:
         population=CHAIN_POPULATION, tuning_ranges=chain_tuning_ranges(order), margin_grid=("0.5:4:5", "5:80:5"),
     )
 
+
+#: The most robust design set a search found for an order (spec names; ``pole``: the observer gains of
+#: (s + pole)^n), which the defaults do not use because it does not meet the tracking goal (rms_z1 <= 0.1 on the
+#: nominal plant and bounded on >= 90 % of 64 plants; see :func:`chain_example`). experiments/chain_defaults.py.
+CHAIN_BEST_FOUND: dict[int, dict[str, float]] = {
+    3: dict(K=6.441, K_2=5.95, C_1=0.969, C_2=0.2839, C_3=0.426, pi_2=0.1798, pi_3=0.07822, sigma=0.1955,
+            gamma_s1=0.6348, gamma_1=0.01423, gamma_2=0.01571, gamma_3=0.06139, gamma_S=0.006243, gamma_H=0.1171,
+            beta=0.5564, vartheta=1.528, W_H_0=0.4532, pole=2.665),
+}
 
 #: The chains' population rule: g, b, a, dist +-20 %, the control direction sign(b) drawn (the Nussbaum gain's
 #: reason to be), x_1(0) = 0.2 + U(-0.2, 0.2), tau = 0.05 U(0.5, 1.5) (the PopulationSpec default).
