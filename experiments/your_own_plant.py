@@ -87,8 +87,9 @@ class ArmReference(nn.Module):
 
 # The controller's parameters (spec names; docs/method.md). Observer gains: the gain `check` proposes for
 # inequality (76) (design step 2; the first try, (s + 6)^3 = k (18, 108, 216), fails it); a 4-node grid on
-# [-2, 2] for every network input, 2 nodes an axis for the W_S network (2^5 = 32 nodes); the rest is the
-# built-in chain3's defaults (the library's order-3 benchmark), a first guess that tune then improves.
+# [-2, 2] for every network input, 2 nodes an axis for the W_S network (2^5 = 32 nodes); the rest is the set
+# the search for the built-in order-3 chain found (torch_adaptive.design._examples.CHAIN_BEST_FOUND[3]), a first
+# guess that tune then improves.
 PARAMS = dict(
     k_1=8.931, k_2=43.86, k_3=35.63,
     lo=-2.0, hi=2.0, width=2.0, nodes=4, nodes_S=2,
