@@ -185,7 +185,9 @@ def chain_example(order: int) -> ExampleSpec:
       (log-normal spread 0.5 around the best 4): best rms_z1 0.0895 (goal <= 0.1 met on the nominal plant).
     * The 8 best on 64 population plants: bounded 16-84 %; the 0.0895 set 51.6 %; the most robust,
       :data:`CHAIN_BEST_FOUND` [3], 84.4 % (54/64, Wilson 95 % [73.6, 91.3] %) with nominal rms_z1 0.144 and
-      median rms_z1 0.81 among the bounded plants (the plants of the other polarity, sign(b) < 0, track badly).
+      median rms_z1 0.81 among the bounded plants (rerun with the 4-digit values below: nominal 0.145, 54/64).
+      The other polarity is what fails: sign(b) > 0: 27/27 bounded, median rms_z1 0.175; sign(b) < 0: 27/37
+      bounded, median 2.07 among them. The defaults: 1/64 bounded.
     * 48 sets around the 4 most robust, each on 8 plants: 4 bounded on all 8, their worst rms_z1 >= 2.38.
 
     n = 2, 4, 5 were not searched (the population table of their defaults is in reports/chains/chains.md where
