@@ -257,6 +257,7 @@ def report(orders, n_plants: int, seed: int, dt: float) -> pd.DataFrame:
 
 
 def write_table(frame: pd.DataFrame, path: Path) -> None:
+    """``path``.csv and ``path``.md (the table with its caption and the figure)."""
     frame.to_csv(path.with_suffix(".csv"), index=False)
     shown = frame.assign(share=frame["share"].map(lambda v: f"{100 * v:.1f} %"),
                          wilson=[f"[{100 * lo:.1f}, {100 * hi:.1f}] %" for lo, hi in
@@ -270,6 +271,11 @@ def write_table(frame: pd.DataFrame, path: Path) -> None:
             "tau = 0.05 U(0.5, 1.5); seed 0). rms_z1 after the transient t = 2 (spec §9); quantiles among the "
             "bounded plants; share of bounded plants with its Wilson 95 % interval.", "",
             shown.to_markdown(index=False, floatfmt=".4g"), "",
+            "`best found`: `CHAIN_BEST_FOUND[3]`, the most robust set of the searches in "
+            "`chain3_search*.csv` (nominal plant; `_screen1`: 8 plants a set) and `chain3_population.csv` (the 8 "
+            "best on 64 plants); no set met rms_z1 <= 0.1 on the nominal plant together with >= 90 % bounded, so "
+            "the defaults are unchanged (see `chain_example`'s docstring). Orders not listed were not run. "
+            "Per-plant metrics: `chain3_defaults_per_plant.csv`, `chain3_best_found_per_plant.csv`.", "",
             "![chain3 tracking](chain3_tracking.png)", ""]
     path.with_suffix(".md").write_text("\n".join(text))
 

@@ -190,8 +190,8 @@ def chain_example(order: int) -> ExampleSpec:
       bounded, median 2.07 among them. The defaults: 1/64 bounded.
     * 48 sets around the 4 most robust, each on 8 plants: 4 bounded on all 8, their worst rms_z1 >= 2.38.
 
-    n = 2, 4, 5 were not searched (the population table of their defaults is in reports/chains/chains.md where
-    it was run).
+    n = 2, defaults (not searched): nominal bounded, rms_z1 0.306 (> 0.1); 46/64 plants bounded (71.9 %,
+    [59.9, 81.4] %). n = 4, 5: neither searched nor run on the population (the time ran out).
     """
     if order not in (2, 3, 4, 5):
         raise ValueError(f"order: the benchmark family has n = 2..5, got {order!r}")
