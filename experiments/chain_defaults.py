@@ -1,17 +1,29 @@
 """Defaults that track for the order-n benchmark chain (issue 15 item 2): the search and the evidence.
 
-Two modes:
+Modes (every candidate set of a search runs as *one* batch of the simulator, T = 10, dt = 5e-3):
 
-* ``--search N`` draws ``--candidates`` design sets for chain``N`` log-uniformly in the chain's
-  ``ExampleSpec.tuning_ranges`` (plus the observer pole p of k from (s + p)^n, design step 1) and runs
-  them as *one* batch of the simulator on the nominal plant; the ranked table goes to
-  ``reports/chains/chainN_search.csv``.
-* without ``--search``: the recorded defaults of each chain order (``torch_adaptive.design._examples``)
-  on the nominal plant (figure ``reports/chains/chain3_tracking.png``: y vs y_r, z_1, u) and on the
-  64-plant population of the chain's population rule (``reports/chains/chains.md`` / ``chains.csv``:
-  bounded share with a 95 % Wilson interval, rms_z1 quantiles).
+* ``--search N``: ``--candidates`` design sets for chain``N``, log-uniform in the chain's
+  ``ExampleSpec.tuning_ranges`` plus the observer pole p of k from (s + p)^n (design step 1) and W_H(0),
+  candidate 0 the defaults, on the nominal plant; ``--around CSV``: a local search (log-normal spread 0.5)
+  around the best 4 rows of an earlier table; ``--screen P``: each set on the first P plants of the population,
+  ranked by its worst rms_z1 among sets bounded on all P. Writes ``reports/chains/chainN_search[TAG].csv``.
+* ``--population-of CSV --top K``: the K best rows of a search table on the 64-plant population
+  (``chainN_population[TAG].csv``: bounded share, Wilson 95 % interval, rms_z1 quantiles).
+* neither: each order's defaults (and ``CHAIN_BEST_FOUND``'s set where there is one) on the nominal plant
+  (figure ``chain3_tracking.png``: y vs y_r, z_1, u) and on the 64 plants of the chain's population rule
+  (``chains.md`` / ``chains.csv``, per-plant CSVs).
 
-Run: ``OMP_NUM_THREADS=1 python experiments/chain_defaults.py [--orders 2 3 4 5] [--dt 5e-3]``.
+What produced reports/chains/ (issue 15 item 2; load average 7-10 on 2 cores, about 1.5 to 15 minutes a run)::
+
+    python experiments/chain_defaults.py --search 3 --candidates 256 --seed 0
+    python experiments/chain_defaults.py --search 3 --candidates 256 --seed 1 --around chain3_search.csv --tag _local1
+    python experiments/chain_defaults.py --search 3 --candidates 256 --seed 2 --around reports/chains/chain3_search_local1.csv --tag _local2
+    python experiments/chain_defaults.py --population-of MERGED_local1_local2.csv --top 8
+    python experiments/chain_defaults.py --search 3 --candidates 48 --seed 3 --around POPULATION_BY_SHARE.csv --screen 8 --tag _screen1
+    python experiments/chain_defaults.py --orders 3 2
+
+(MERGED: the local1 and local2 tables sorted by score; POPULATION_BY_SHARE: chain3_population.csv sorted by
+its bounded share.) Run with ``OMP_NUM_THREADS=1`` from the repository root.
 """
 
 from __future__ import annotations
@@ -26,7 +38,6 @@ import pandas as pd
 import torch
 
 import torch_adaptive as ta
-from torch_adaptive.design._population import draw_plant, population_spec
 
 OUT = Path(__file__).resolve().parents[1] / "reports" / "chains"
 POLE_RANGE = (1.0, 30.0)  # the observer pole p of (s + p)^n searched (design step 1, eq. (16))
