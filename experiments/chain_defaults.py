@@ -18,13 +18,14 @@ What produced reports/chains/ (issue 15 item 2; load average 7-10 on 2 cores, ab
     python experiments/chain_defaults.py --search 3 --candidates 256 --seed 0
     python experiments/chain_defaults.py --search 3 --candidates 256 --seed 1 --around SEARCH.csv --tag _local1
     python experiments/chain_defaults.py --search 3 --candidates 256 --seed 2 --around LOCAL1.csv --tag _local2
-    python experiments/chain_defaults.py --population-of MERGED_local1_local2.csv --top 8
+    python experiments/chain_defaults.py --population-of chain3_merged.csv --top 8
     python experiments/chain_defaults.py --search 3 --candidates 48 --seed 3 --around BY_SHARE.csv --screen 8 \\
         --tag _screen1
     python experiments/chain_defaults.py --orders 3 2
 
-(SEARCH, LOCAL1: reports/chains/chain3_search.csv, chain3_search_local1.csv; MERGED: the local1 and local2
-tables sorted by score; BY_SHARE: chain3_population.csv sorted by its bounded share.) Run with ``OMP_NUM_THREADS=1`` from the repository root.
+(SEARCH, LOCAL1: reports/chains/chain3_search.csv, chain3_search_local1.csv; chain3_merged.csv: the local1 and
+local2 tables sorted by score; BY_SHARE: chain3_population.csv sorted by its bounded share.) Run with
+``OMP_NUM_THREADS=1`` from the repository root.
 """
 
 from __future__ import annotations
