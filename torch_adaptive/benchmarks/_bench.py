@@ -153,11 +153,52 @@ def _parallel(batch: int, t_end: float, work: Path, processes: int = 2) -> tuple
     return max(o.scalars["wall_s"] for o in outs), time.perf_counter() - started
 
 
-def _timed_process(cmd: list[str], threads: int, cwd: Path | None = None) -> tuple[float, int, str]:
-    """(wall seconds, exit status, tail of the output) of one fresh process."""
+def _timed_process(cmd: list[str], threads: int, cwd: Path | None = None,
+                   env: dict | None = None) -> tuple[float, int, str]:
+    """(wall seconds, exit status, tail of the output) of one fresh process (``env``: variables added)."""
     started = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=wp.thread_env(threads), cwd=cwd, check=False)
+    proc = subprocess.run(cmd, capture_output=True, text=True, env={**wp.thread_env(threads), **(env or {})},
+                          cwd=cwd, check=False)
     return time.perf_counter() - started, proc.returncode, (proc.stdout + proc.stderr)[-1500:]
+
+
+# whole-process commands as a user types them (label, full arguments, quick arguments); ``{out}`` is a fresh folder
+CLI_COMMANDS = (
+    ("simulate example2, one plant", ("simulate", "example2", "--no-progress", "--out", "{out}"),
+     ("simulate", "example2", "--T", "0.2", "--no-figures", "--no-progress", "--out", "{out}")),
+    ("simulate example2 --plants 1024 --accuracy 1e-3",
+     ("simulate", "example2", "--plants", "1024", "--accuracy", "1e-3", "--no-figures", "--no-progress", "--out",
+      "{out}"),
+     ("simulate", "example2", "--plants", "8", "--T", "0.4", "--accuracy", "0.5", "--no-figures", "--no-progress",
+      "--out", "{out}")),
+    ("ablate example2, 2 variants, 32 plants",
+     ("ablate", "example2", "--variants", "proposed", "no_dsc", "--plants", "32", "--out", "{out}"),
+     ("ablate", "example2", "--variants", "proposed", "no_dsc", "--plants", "4", "--T", "0.2", "--executor",
+      "serial", "--accuracy", "0.5", "--out", "{out}")),
+)
+
+
+def cli_rows(work: Path, quick: bool, threads: int) -> tuple[list[dict], list[str]]:
+    """Whole-process timings of :data:`CLI_COMMANDS` (subprocesses of ``python -m torch_adaptive``), each run
+    twice with one fresh accuracy-probe cache: ``first`` (an empty probe cache, the compile caches as they
+    are) and ``again`` (the probe runs read from the cache).
+
+    Returns:
+        (rows of section ``"whole process CLI"``, the tail of each run's output, in the same order).
+    """
+    rows, tails = [], []
+    with tempfile.TemporaryDirectory(prefix="torch_adaptive_cli_cache_") as cache:
+        for i, (label, full, short) in enumerate(CLI_COMMANDS):
+            for run in ("first", "again"):
+                out = work / f"cli_{i}_{run}"
+                args = [a.format(out=out) for a in (short if quick else full)]
+                wall, code, tail = _timed_process([sys.executable, "-m", "torch_adaptive", *args], threads,
+                                                  env={"TORCH_ADAPTIVE_CACHE": cache})
+                rows.append(dict(section="whole process CLI", example="example2", command=label, run=run,
+                                 args=" ".join(args[:-2]), threads=threads, process_s=wall, path=f"exit {code}",
+                                 error=tail[-300:] if code else ""))
+                tails.append(tail)
+    return rows, tails
 
 
 def readme_snippet(readme: Path) -> str | None:
@@ -358,14 +399,13 @@ def run_benchmarks(out_dir: Path | str, *, quick: bool = False, progress: bool =
                                      path=label, compile_s=out.scalars["compile_s"], process_s=out.process_s))
         bar.update()
         # 7. the command line and the README snippet, whole processes as a user runs them
-        cli_dir = work / "cli"
-        wall, code, tail = _timed_process([sys.executable, "-m", "torch_adaptive", "simulate", "example2", "--out",
-                                           str(cli_dir), *settings.cli_args], cores)
-        match = re.search(r"steps\) in ([\d.]+) s", tail)  # the command prints its integration time
-        info["cli"] = dict(wall_s=wall, code=code, tail=tail, args=" ".join(settings.cli_args),
-                           integration_s=float(match.group(1)) if match else math.nan)
-        rows.append(dict(section="simulate command", example="example2", batch=1, threads=cores,
-                         process_s=wall, path=f"exit {code}"))
+        # one-plant simulate (the target row), the 1024-plant accuracy run and a 2-variant ablate, each twice
+        cli_table, tails = cli_rows(work, settings.quick, cores)
+        rows += cli_table
+        first = cli_table[0]  # simulate example2, one plant, an empty probe cache (it has no probe)
+        match = re.search(r"steps\) in ([\d.]+) s", tails[0])  # the command prints its integration time
+        info["cli"] = dict(wall_s=first["process_s"], code=int(first["path"].split()[-1]), tail=tails[0],
+                           args=" ".join(settings.cli_args), integration_s=float(match.group(1)) if match else math.nan)
         snippet = readme_snippet(wp.REPO_ROOT / "README.md") if settings.readme else None
         if snippet is not None:
             wall, code, tail = _timed_process([sys.executable, "-c", snippet], cores, cwd=work)
@@ -770,6 +810,14 @@ def _markdown(studies, frame, cx, targets, info, settings: BenchSettings, figure
                   f"T = {mem['T']:g}, compile included): {mem['peak_rss_mb']:.0f} MB; the recorded series take "
                   f"{mem['record_mb_per_sample']:.2f} MB a sample, so T = {W2_T:g} ({mem['n_rec_full']} samples) "
                   f"projects to {mem['projected_mb']:.0f} MB.", ""]
+    cli_table = frame[frame.section == "whole process CLI"]
+    if len(cli_table):
+        lines += ["## Whole processes of the command line", "",
+                  "`python -m torch_adaptive ...` as a user runs it (fresh processes, every core, the compile caches "
+                  "as they are), each twice with one fresh accuracy-probe cache: `first` (the probe simulated), "
+                  "`again` (its runs read from the cache).", "",
+                  cli_table.reindex(columns=["command", "run", "args", "process_s", "path"]).to_markdown(
+                      index=False, floatfmt=".3g"), ""]
     if "cold_compile_s" in info:
         lines += [f"Compile (B = 8, W2 step): cold {info['cold_compile_s']:.1f} s (empty inductor cache), warm "
                   f"{info['warm_compile_s']:.1f} s (same cache, new process).", ""]

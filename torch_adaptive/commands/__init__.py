@@ -82,12 +82,16 @@ def add_accuracy_argument(parser: argparse.ArgumentParser, *, default: float | N
     from ..studies._accuracy import NICE_STEPS, PROBE_PLANTS
 
     ladder = ", ".join(f"{dt:g}" for dt in NICE_STEPS)
-    when = (f"default {default:g}; with --dt the error at that step is estimated and reported" if default else
-            "default: off, the example's dt; with --dt the error at that step is estimated and reported")
+    when = (f"default {default:g}; with --dt no probe runs unless --accuracy or --estimate-error is given" if default
+            else "default: off, the example's dt; with --dt the error at that step is estimated and reported")
     parser.add_argument("--accuracy", type=relative_error, default=None, metavar="REL",
                         help=f"choose the largest step of {ladder} (those compatible with the run's grid) whose "
                              f"reported metrics change by at most REL between dt and dt/2 (probe: plant 0 and "
                              f"{PROBE_PLANTS} population plants); {when}")
+    parser.add_argument("--estimate-error", dest="estimate_error", action="store_true",
+                        help="estimate the numerical error of the run's step (the probe at dt and dt/2) even where "
+                             "the step is given (--dt); probe runs are cached on disk "
+                             "(~/.cache/torch_adaptive, $TORCH_ADAPTIVE_CACHE; 'off' turns the cache off)")
 
 
 def add_record_argument(parser: argparse.ArgumentParser) -> None:

@@ -126,6 +126,30 @@ def resolve_study(args: argparse.Namespace, examples=EXAMPLES) -> StudySetup:
                       record_every_given=None if record_every is None else float(record_every))
 
 
+def probe_wanted(args: argparse.Namespace, config: dict, dt_given) -> bool:
+    """Whether a study runs its accuracy probe: always when it chooses the step; with a given step (``--dt`` or
+    the config's ``[run] dt``) only when asked, by ``--estimate-error``, ``--accuracy`` or the config's
+    ``[accuracy] rel`` (the probe then estimates the given step's error); the study's default REL alone does
+    not make a given step pay for a probe."""
+    if dt_given is None:
+        return True
+    accuracy_table = config.get("accuracy", {})
+    return bool(getattr(args, "estimate_error", False) or getattr(args, "accuracy", None) is not None
+                or (isinstance(accuracy_table, dict) and accuracy_table.get("rel") is not None))
+
+
+def study_step(setup: StudySetup, args: argparse.Namespace, variant: str, overrides: dict, delays=()):
+    """The probe of a study (:meth:`StudySetup.choose_step`) where :func:`probe_wanted`, and the run at its step.
+
+    Returns:
+        (the StepChoice, or None where the given step is not probed; the study's run at that step).
+    """
+    if not probe_wanted(args, setup.config, setup.dt_given):
+        return None, setup.run
+    step = setup.choose_step(variant, overrides, delays)
+    return step, setup.run_at(step)
+
+
 STUDY_KEYS = {"ablation": {"variants": list, "seed": int}, "tune": {"samples": int, "seed": int, "method": str}}
 
 

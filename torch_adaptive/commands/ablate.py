@@ -12,8 +12,8 @@ Defaults: N = 64, seed 0, T = the example's (20 s / 40 min), transient = the exa
 short horizons), dt = the largest grid-compatible step whose metrics (``proposed``, or the first
 variant, on plant 0 and 3 population plants) change by at most REL = ``--accuracy`` (default 1e-3)
 between dt and dt/2, tau >= dt for every plant (``torch_adaptive.studies._accuracy``); where none does, 1e-3 s
-(Example 1) / 1e-2 min (Example 2, spec §7). ``--dt`` overrides the choice; its error is still
-estimated. The step and its error are in the summary's caption and the manifest.
+(Example 1) / 1e-2 min (Example 2, spec §7). ``--dt`` overrides the choice; its error is estimated
+only with ``--estimate-error`` or an explicit ``--accuracy`` (probe runs are cached on disk). The step and its error are in the summary's caption and the manifest.
 
 Study options may also come from --config: ``[ablation]`` variants and seed (flags win).
 Writes DIR/per_plant.csv, DIR/summary.{md,csv,tex}, DIR/figures/*.png, DIR/manifest.json and
@@ -53,7 +53,8 @@ from . import (
     study_settings,
     variant_names,
 )
-from ._common import add_sweep_arguments, check_count, check_names, config_source, given, resolve_study, study_table
+from ._common import (add_sweep_arguments, check_count, check_names, config_source, given, resolve_study, study_step,
+                      study_table)
 
 EXAMPLES = ("example1", "example2")
 
@@ -81,7 +82,8 @@ def register(subparsers) -> None:
                         help="use the best set of DIR/<variant>/best.toml (torch-adaptive tune) for each variant")
     parser.add_argument("--T", dest="T", type=positive_float, default=None, help="horizon (default: the example's)")
     parser.add_argument("--dt", type=positive_float, default=None,
-                        help="RK4 step (default: the one --accuracy chooses); its error is still estimated")
+                        help="RK4 step (default: the one --accuracy chooses); its error is estimated with "
+                             "--estimate-error or --accuracy")
     parser.add_argument("--transient", type=nonnegative_float, default=None, metavar="T_TR",
                         help="T_tr of the metrics (default: the config's, else the example's, or T/4 when that "
                              "leaves less than half of T)")
@@ -127,8 +129,8 @@ def run(args: argparse.Namespace) -> int:
     setup.check_step(probed_design, delays)
     check_output(args, subfolders=("chunks", "figures"))  # what could fail late: checked before the work
     # --- every input is valid: the work starts here
-    step = setup.choose_step(probed, probed_design, delays)
-    plans = [plan_ablation(setup.example, folder, run=setup.run_at(step), step=step, seed=s, **settings)
+    step, run_at_step = study_step(setup, args, probed, probed_design, delays)  # no probe for a given --dt
+    plans = [plan_ablation(setup.example, folder, run=run_at_step, step=step, seed=s, **settings)
              for s, folder in folders.items()]
     plans = ready_study(plans, args)  # sizes at the chosen step; --allow-large
     claim_output(args, subfolders=("chunks", "figures"),  # another run's folder refused (before the sweep)

@@ -40,7 +40,8 @@ from . import (
     study_settings,
     variant_names,
 )
-from ._common import add_sweep_arguments, check_count, check_names, config_source, given, resolve_study
+from ._common import (add_sweep_arguments, check_count, check_names, config_source, given, resolve_study,
+                      study_step)
 
 EXAMPLES = ("example1", "example2")
 
@@ -66,7 +67,8 @@ def register(subparsers) -> None:
     add_parameter_arguments(parser)
     parser.add_argument("--T", dest="T", type=positive_float, default=None, help="horizon (default: the example's)")
     parser.add_argument("--dt", type=positive_float, default=None,
-                        help="RK4 step (default: the one --accuracy chooses); its error is still estimated")
+                        help="RK4 step (default: the one --accuracy chooses); its error is estimated with "
+                             "--estimate-error or --accuracy")
     add_accuracy_argument(parser, default=1e-3)
     add_sweep_arguments(parser, default_chunk=128)
     parser.add_argument("--no-figures", action="store_true", help="skip the heatmaps")
@@ -133,8 +135,8 @@ def run(args: argparse.Namespace) -> int:
     setup.check_step(setup.overrides, delays)
     check_output(args, figures=not args.no_figures, subfolders=("chunks",))  # what could fail late
     # --- every input is valid: the work starts here
-    step = setup.choose_step(probed, setup.overrides, delays)
-    plan = plan_margins(setup.example, Path(args.out), run=setup.run_at(step), step=step, **settings)
+    step, run_at_step = study_step(setup, args, probed, setup.overrides, delays)  # no probe for a given --dt
+    plan = plan_margins(setup.example, Path(args.out), run=run_at_step, step=step, **settings)
     plan = ready_study([plan], args)[0]  # sizes at the chosen step; --allow-large
     claim_output(args, figures=not args.no_figures, subfolders=("chunks",),  # another run's folder refused
                  settings=study_settings("margins", plan.all_tasks, plan.run))

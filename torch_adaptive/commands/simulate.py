@@ -11,8 +11,10 @@ h_hat, I), ``DIR/<example>_metrics.csv`` (spec §9, one row a plant), ``DIR/mani
 
 The step is the example's (spec §7) unless ``--dt`` or ``--accuracy REL`` is given: the latter chooses
 the largest grid-compatible step whose metrics change by at most REL between dt and dt/2
-(``torch_adaptive.studies._accuracy``; with ``--dt`` too, that step's error is estimated); the choice and the
-error go into the manifest and config.toml, so ``simulate --config DIR/config.toml`` repeats the run.
+(``torch_adaptive.studies._accuracy``; with ``--dt`` too, that step's error is estimated); ``--estimate-error``
+alone estimates the error of the run's step at REL = 1e-3. The choice and the error go into the manifest and
+config.toml, so ``simulate --config DIR/config.toml`` repeats the run. Probe runs are cached on disk
+(``~/.cache/torch_adaptive/probe``; ``$TORCH_ADAPTIVE_CACHE`` moves it, ``off`` turns it off).
 
 The metrics are taken after T_tr: ``--transient``, else the config's ``[run] transient`` (recorded with
 its T), else the rule of ``ablate`` and ``tune`` (the example's T_tr, or T/4 where that leaves less than
@@ -89,6 +91,11 @@ def resolve_simulation(args: argparse.Namespace) -> tuple[RunSetup, str]:
     if transient != setup.transient:  # the same setup at this T_tr (its parameters are not resolved again)
         setup = setup.with_run(transient=transient)
         setup.check_step()  # the accuracy request checked with this T_tr
+    if getattr(args, "estimate_error", False) and setup.accuracy is None:  # the error of the run's own step
+        from ..studies._accuracy import DEFAULT_REL
+
+        setup = replace(setup, accuracy=DEFAULT_REL, dt_given=True)
+        setup.check_step()
     return setup, note
 
 

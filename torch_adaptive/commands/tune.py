@@ -15,7 +15,7 @@ the transient, diverged runs ranked last.
 
 Step: the largest grid-compatible step whose metrics (candidate 0, the example's set, on plant 0 and
 3 population plants) change by at most REL = ``--accuracy`` (default 1e-3) between dt and dt/2
-(``torch_adaptive.studies._accuracy``); ``--dt`` overrides the choice and its error is still estimated. The
+(``torch_adaptive.studies._accuracy``); ``--dt`` overrides the choice (its error estimated with ``--estimate-error`` or ``--accuracy``). The
 step and the error are in the ranked table's caption and the manifest.
 
 The objective's T_tr is ``--transient``, else the config's, else the example's T_tr or T/4 where that leaves
@@ -58,6 +58,7 @@ from ._common import (
     design_argument,
     given,
     resolve_study,
+    study_step,
     study_table,
 )
 
@@ -80,7 +81,8 @@ def register(subparsers) -> None:
     add_parameter_arguments(parser)
     parser.add_argument("--T", dest="T", type=positive_float, default=None, help="horizon (default: the example's)")
     parser.add_argument("--dt", type=positive_float, default=None,
-                        help="RK4 step (default: the one --accuracy chooses); its error is still estimated")
+                        help="RK4 step (default: the one --accuracy chooses); its error is estimated with "
+                             "--estimate-error or --accuracy")
     parser.add_argument("--transient", type=nonnegative_float, default=None,
                         help="T_tr of the objective, < T (default: the config's [run] transient, else the "
                              "example's, or T/4 where that leaves less than half of T)")
@@ -124,9 +126,9 @@ def run(args: argparse.Namespace) -> int:
     # --- every input is valid: the work starts here
     from ..studies._sweep import open_executor, run_sweep
 
-    step = setup.choose_step(variant, setup.overrides)  # probed on candidate 0, the example's set
+    step, run_at_step = study_step(setup, args, variant, setup.overrides)  # candidate 0, the example's set
     plan = plan_tuning(setup.example, variant, int(samples), out, seed=int(seed), method=method,
-                       base=setup.overrides, run=setup.run_at(step), chunk_size=args.chunk_size, workers=workers,
+                       base=setup.overrides, run=run_at_step, chunk_size=args.chunk_size, workers=workers,
                        step=step)
     plan = ready_study([plan], args)[0]  # sizes at the chosen step; --allow-large
     claim_output(args, out / variant, figures=False, subfolders=("chunks",),  # one run a variant folder

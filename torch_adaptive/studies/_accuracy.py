@@ -264,6 +264,56 @@ class StepError:
     bounded_mismatch: int
 
 
+PROBE_CACHE_VERSION = 1  # bumped when the stored record changes
+
+
+def probe_cache_path(key: dict):
+    """Where the metrics of the probe run ``key`` (:meth:`_Prober.run_key`) are kept: a JSON file named by the
+    key's SHA-256 under ``<cache dir>/probe`` (:func:`~torch_adaptive.sim._compile_cache.cache_dir`), or None
+    where the cache is off (``TORCH_ADAPTIVE_CACHE=off``). Identical inputs read the stored metrics instead of
+    simulating again; any changed input (the code included) is another file."""
+    import hashlib
+    import json
+
+    from ..sim._compile_cache import cache_dir
+
+    root = cache_dir()
+    if root is None:
+        return None
+    text = json.dumps({"version": PROBE_CACHE_VERSION, **key}, sort_keys=True)
+    return root / "probe" / f"{hashlib.sha256(text.encode()).hexdigest()}.json"
+
+
+def _read_probe_run(path) -> dict | None:
+    """The stored metrics at ``path`` (name -> per-plant list), or None (absent, off, unreadable)."""
+    import json
+
+    if path is None:
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    metrics = record.get("metrics") if isinstance(record, dict) else None
+    return metrics if isinstance(metrics, dict) else None
+
+
+def _write_probe_run(path, metrics: dict) -> None:
+    """Store a probe run's metrics atomically (a write that fails leaves the run uncached, nothing else)."""
+    import json
+    import os
+
+    if path is None:
+        return
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps({"metrics": metrics}))
+        os.replace(tmp, path)
+    except OSError:
+        pass
+
+
 class _Prober:
     """Batched probe runs of one example / variant / horizon, each step simulated once."""
 
@@ -281,21 +331,50 @@ class _Prober:
         self.runs: dict[str, dict] = {}
         self.wall_s = 0.0
         self.steps = 0
+        self.cached = 0  # runs read from the on-disk cache (probe_cache_path)
 
     def metrics(self, dt: float) -> dict:
         key = f"{dt:.12g}"
         if key not in self.runs:
-            from ..design._examples import build_example
-            from ..sim._simulate import simulate
-
             started = time.perf_counter()
-            loop = build_example(self.example, self.variant, batch=self.batch, overrides=self.overrides)
-            result = simulate(loop, self.t_end, dt, record_every=None, transient=self.transient, path=self.path,
-                              commit=False)
-            self.runs[key] = {name: values.tolist() for name, values in result.metrics.items()}
+            stored = probe_cache_path(self.run_key(dt))
+            cached = _read_probe_run(stored)
+            if cached is None:
+                from ..design._examples import build_example
+                from ..sim._simulate import simulate
+
+                loop = build_example(self.example, self.variant, batch=self.batch, overrides=self.overrides)
+                result = simulate(loop, self.t_end, dt, record_every=None, transient=self.transient, path=self.path,
+                                  commit=False)
+                cached = {name: values.tolist() for name, values in result.metrics.items()}
+                _write_probe_run(stored, cached)
+            else:
+                self.cached += 1
+            self.runs[key] = cached
             self.wall_s += time.perf_counter() - started
             self.steps += round(self.t_end / dt)
         return self.runs[key]
+
+    def run_key(self, dt: float) -> dict:
+        """Everything one probe run's metrics depend on (the on-disk cache's key, :func:`probe_cache_path`): the
+        code (package source, torch, torchdiffeq), example, variant, every parameter of every probed plant (the
+        population's seed and size, the parameter set), T, T_tr, dt, the simulator path and the default dtype."""
+        import torch
+
+        from ._sweep import code_identity
+
+        def plain(value):
+            if isinstance(value, torch.Tensor):
+                return {"tensor": [float(v) for v in value.flatten().tolist()], "dtype": str(value.dtype),
+                        "shape": list(value.shape)}
+            if value is None or isinstance(value, (str, bool, int)):
+                return value
+            return repr(float(value)) if isinstance(value, float) else repr(value)
+
+        return {"kind": "probe_run", "code": code_identity(), "example": self.example, "variant": self.variant,
+                "batch": self.batch, "overrides": {k: plain(v) for k, v in sorted(self.overrides.items())},
+                "t_end": repr(self.t_end), "transient": repr(self.transient), "dt": repr(float(dt)),
+                "path": self.path, "dtype": str(torch.get_default_dtype())}
 
     def estimate(self, dt: float) -> StepError:
         changes, mismatched = relative_changes(self.metrics(dt), self.metrics(0.5 * dt))
@@ -332,7 +411,8 @@ class StepChoice:
         error_dt: where the error was measured (dt, except for a fallback without a floor: the finest
             probed step).
         probe_wall_s: seconds spent in probe runs. probe_steps: grid steps integrated by them (each run a
-            batch of ``probe_plants`` plants). probe_plants: plant 0 plus the population plants.
+            batch of ``probe_plants`` plants; runs read from the cache counted too). probe_plants: plant 0 plus
+            the population plants. probe_cached: probe runs read from the on-disk cache.
         example, variant, seed, t_end, transient: what was probed. note: why the search stopped, if it failed.
         floor: ((dt, error), ...) of the error floor the search stopped at (:func:`error_floor`), else ().
     """
@@ -357,6 +437,7 @@ class StepChoice:
     bounded_mismatch: int = 0
     candidates: tuple = field(default_factory=tuple)
     floor: tuple = ()  # ((dt, error), ...) of a measured error floor (see error_floor), else empty
+    probe_cached: int = 0  # probe runs read from the on-disk cache (probe_cache_path) instead of simulated
 
     def caption(self) -> str:
         """The caption line of every table computed at this step."""
@@ -379,7 +460,8 @@ class StepChoice:
                 "bounded_mismatch": self.bounded_mismatch,
                 "probed": [[dt, error] for dt, error in self.probed], "candidates": list(self.candidates),
                 "probe_wall_s": self.probe_wall_s, "probe_steps": self.probe_steps,
-                "probe_plants": self.probe_plants, "floor": [[dt, error] for dt, error in self.floor],
+                "probe_plants": self.probe_plants, "probe_cached": self.probe_cached,
+                "floor": [[dt, error] for dt, error in self.floor],
                 "variant": self.variant, "seed": self.seed,
                 "t_end": self.t_end, "transient": self.transient, "note": self.note, "caption": self.caption()}
 
@@ -557,7 +639,8 @@ def choose_step(example: str, variant: str, overrides: dict | None, t_end: float
                 break
     last = probed[-1]
     common = dict(rel=rel, per_metric=dict(last.per_metric), probed=tuple((p.dt, p.error) for p in probed),
-                  probe_wall_s=prober.wall_s, probe_steps=prober.steps, probe_plants=prober.batch, example=example,
+                  probe_wall_s=prober.wall_s, probe_steps=prober.steps, probe_plants=prober.batch,
+                  probe_cached=prober.cached, example=example,
                   variant=variant, seed=seed, t_end=float(t_end), transient=float(transient),
                   bounded_mismatch=last.bounded_mismatch, candidates=ladder)
     if dt is not None or last.error <= rel:
