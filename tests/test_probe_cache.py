@@ -167,3 +167,21 @@ def test_simulate_estimate_error_estimates_the_run_step(cache):
     assert setup.accuracy == accuracy.DEFAULT_REL and setup.dt_given and setup.dt == 0.01
     args.estimate_error = False
     assert resolve_simulation(args)[0].accuracy is None  # without it: no probe
+
+
+def test_the_cache_lives_in_the_user_cache_dir(monkeypatch, tmp_path):
+    from torch_adaptive.base._provenance import PACKAGE_ROOT
+    from torch_adaptive.base._user_cache import cache_dir
+
+    monkeypatch.delenv("TORCH_ADAPTIVE_CACHE", raising=False)
+    monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert cache_dir() == tmp_path / "home" / ".cache" / "torch_adaptive"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_dir() == tmp_path / "xdg" / "torch_adaptive"
+    monkeypatch.setenv("TORCH_ADAPTIVE_CACHE", str(tmp_path / "mine"))
+    assert cache_dir() == tmp_path / "mine"
+    monkeypatch.setenv("TORCH_ADAPTIVE_CACHE", "off")
+    assert cache_dir() is None
+    monkeypatch.delenv("TORCH_ADAPTIVE_CACHE")
+    assert PACKAGE_ROOT.parent not in cache_dir().parents  # never inside the repository

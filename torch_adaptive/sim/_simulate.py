@@ -43,7 +43,6 @@ import warnings
 from dataclasses import dataclass
 
 import torch
-import torchdiffeq
 from torch import Tensor
 
 from ..base._checks import check_transient
@@ -885,6 +884,8 @@ def _run_torchdiffeq(system, queue, grid, steps, stride, record, transient, t_en
             bar.advance(min(200, steps - k))
 
     func.on_step = on_step
+    import torchdiffeq  # here, not at the top: it imports scipy.integrate (~0.5 s), which only this path needs
+
     solution = torchdiffeq.odeint(func, state0, grid[[0, -1]], method=method,
                                   options={"grid_constructor": lambda f, y0, t: grid})
     state = solution[-1].clone()

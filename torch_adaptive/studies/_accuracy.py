@@ -269,13 +269,13 @@ PROBE_CACHE_VERSION = 1  # bumped when the stored record changes
 
 def probe_cache_path(key: dict):
     """Where the metrics of the probe run ``key`` (:meth:`_Prober.run_key`) are kept: a JSON file named by the
-    key's SHA-256 under ``<cache dir>/probe`` (:func:`~torch_adaptive.sim._compile_cache.cache_dir`), or None
+    key's SHA-256 under ``<cache dir>/probe`` (:func:`~torch_adaptive.base._user_cache.cache_dir`), or None
     where the cache is off (``TORCH_ADAPTIVE_CACHE=off``). Identical inputs read the stored metrics instead of
     simulating again; any changed input (the code included) is another file."""
     import hashlib
     import json
 
-    from ..sim._compile_cache import cache_dir
+    from ..base._user_cache import cache_dir
 
     root = cache_dir()
     if root is None:
