@@ -19,11 +19,14 @@ def test_every_command_runs_twice_on_one_fresh_probe_cache(tmp_path, monkeypatch
 
     monkeypatch.setattr(bench, "_timed_process", timed)
     rows, tails = bench.cli_rows(tmp_path, quick, threads=2)
-    assert [(r["command"], r["run"]) for r in rows] == [(c[0], run) for c in bench.CLI_COMMANDS
-                                                         for run in ("first", "again")]
+    expected = [(c[0], "first") for c in bench.CLI_COMMANDS[:1]]  # one plant: no probe, one run
+    expected += [(c[0], run) for c in bench.CLI_COMMANDS[1:] for run in ("first", "again")]
+    assert [(r["command"], r["run"]) for r in rows] == expected
     caches = {env["TORCH_ADAPTIVE_CACHE"] for _, env in calls}
     assert len(caches) == 1 and not str(next(iter(caches))).startswith(str(tmp_path))  # one cache, not the output
-    for (cmd, _), (label, full, short) in zip(calls, [c for c in bench.CLI_COMMANDS for _ in range(2)]):
+    commands = [bench.CLI_COMMANDS[0]] + [c for c in bench.CLI_COMMANDS[1:] for _ in range(2)]
+    assert len(calls) == len(commands)
+    for (cmd, _), (label, full, short) in zip(calls, commands):
         assert cmd[:3] == [sys.executable, "-m", "torch_adaptive"]
         assert cmd[3:-1] == list(short if quick else full)[:-1] and cmd[-1].startswith(str(tmp_path))
     assert len({cmd[-1] for cmd, _ in calls}) == len(calls)  # a fresh --out each run

@@ -142,10 +142,11 @@ def test_a_given_step_is_probed_only_when_asked(args, config, dt_given, probes):
     from torch_adaptive.commands._common import probe_wanted, study_step
 
     assert probe_wanted(args, config, dt_given) is probes
-    setup = _Setup(config=config, dt_given=dt_given, run="the given run", probed=[])
+    setup = _Setup(config=config, dt_given=dt_given, run=SimpleNamespace(dt=0.01), probed=[])
     step, run = study_step(setup, args, "proposed", {})
     assert (setup.probed == ["proposed"]) is probes
-    assert (step, run) == ((SimpleNamespace(dt=0.02), ("run at", 0.02)) if probes else (None, "the given run"))
+    # unprobed: the run at the given step, as run_at builds it for a probe's choice of that step
+    assert (step, run) == ((SimpleNamespace(dt=0.02), ("run at", 0.02)) if probes else (None, ("run at", 0.01)))
 
 
 @pytest.mark.parametrize("command", ["simulate", "ablate", "margins", "tune"])

@@ -82,7 +82,7 @@ class BenchSettings:
 
 def full_settings() -> BenchSettings:
     """The full benchmark (~30-40 min on 2 cores; the report lists every size)."""
-    return BenchSettings(sweeps=wp.full_setups(), w2_rows=((64, W2_T, "auto"),))
+    return BenchSettings(sweeps=wp.full_setups())  # B = 1 and 1024 come from the sweep (a B = 64 row bought nothing)
 
 
 def quick_settings() -> BenchSettings:
@@ -180,8 +180,8 @@ CLI_COMMANDS = (
 
 def cli_rows(work: Path, quick: bool, threads: int) -> tuple[list[dict], list[str]]:
     """Whole-process timings of :data:`CLI_COMMANDS` (subprocesses of ``python -m torch_adaptive``), each run
-    twice with one fresh accuracy-probe cache: ``first`` (an empty probe cache, the compile caches as they
-    are) and ``again`` (the probe runs read from the cache).
+    with one fresh accuracy-probe cache: ``first`` (an empty probe cache, the compile caches as they are) and,
+    for the commands that probe, ``again`` (the probe runs read from the cache).
 
     Returns:
         (rows of section ``"whole process CLI"``, the tail of each run's output, in the same order).
@@ -189,7 +189,7 @@ def cli_rows(work: Path, quick: bool, threads: int) -> tuple[list[dict], list[st
     rows, tails = [], []
     with tempfile.TemporaryDirectory(prefix="torch_adaptive_cli_cache_") as cache:
         for i, (label, full, short) in enumerate(CLI_COMMANDS):
-            for run in ("first", "again"):
+            for run in ("first", "again") if "--accuracy" in full or full[0] != "simulate" else ("first",):
                 out = work / f"cli_{i}_{run}"
                 args = [a.format(out=out) for a in (short if quick else full)]
                 wall, code, tail = _timed_process([sys.executable, "-m", "torch_adaptive", *args], threads,

@@ -144,8 +144,10 @@ def study_step(setup: StudySetup, args: argparse.Namespace, variant: str, overri
     Returns:
         (the StepChoice, or None where the given step is not probed; the study's run at that step).
     """
-    if not probe_wanted(args, setup.config, setup.dt_given):
-        return None, setup.run
+    if not probe_wanted(args, setup.config, setup.dt_given):  # the run a probe at the given dt would give
+        from types import SimpleNamespace
+
+        return None, setup.run_at(SimpleNamespace(dt=setup.run.dt))
     step = setup.choose_step(variant, overrides, delays)
     return step, setup.run_at(step)
 
