@@ -29,8 +29,9 @@ alone is re-run at dt and dt/2: its own numerical error is in the caption and be
 
 Step: the largest grid-compatible step whose metrics (candidate 0, the example's set, on plant 0 and
 7 population plants) change by at most REL = ``--accuracy`` (default 1e-3) between dt and dt/2
-(``torch_adaptive.studies._accuracy``); ``--dt`` overrides the choice and its error is still estimated. The
-probe's record is in the manifest; the ranked table's caption gives the winner's own error.
+(``torch_adaptive.studies._accuracy``); ``--dt`` overrides the choice (its error estimated with
+``--estimate-error`` or ``--accuracy``). The probe's record is in the manifest; the ranked table's caption gives
+the winner's own error.
 
 The objective's T_tr is ``--transient``, else the config's, else the example's T_tr or T/4 where that leaves
 less than half of T; config.toml records it with T, dt, the recording interval and the simulator path.
@@ -74,6 +75,7 @@ from ._common import (
     design_argument,
     given,
     resolve_study,
+    study_step,
     study_table,
 )
 
@@ -107,7 +109,8 @@ def register(subparsers) -> None:
     add_parameter_arguments(parser)
     parser.add_argument("--T", dest="T", type=positive_float, default=None, help="horizon (default: the example's)")
     parser.add_argument("--dt", type=positive_float, default=None,
-                        help="RK4 step (default: the one --accuracy chooses); its error is still estimated")
+                        help="RK4 step (default: the one --accuracy chooses); its error is estimated with "
+                             "--estimate-error or --accuracy")
     parser.add_argument("--transient", type=nonnegative_float, default=None,
                         help="T_tr of the objective, < T (default: the config's [run] transient, else the "
                              "example's, or T/4 where that leaves less than half of T)")
@@ -155,8 +158,8 @@ def run(args: argparse.Namespace) -> int:
     # --- every input is valid: the work starts here
     from ..studies._sweep import open_executor, run_sweep
 
-    step = setup.choose_step(variant, setup.overrides, delays)  # probed on candidate 0, the example's set
-    plan = plan_tuning(setup.example, variant, int(samples), out, run=setup.run_at(step), step=step, **search)
+    step, run_at_step = study_step(setup, args, variant, setup.overrides, delays)  # candidate 0, the example's set
+    plan = plan_tuning(setup.example, variant, int(samples), out, run=run_at_step, step=step, **search)
     plan = ready_study([plan], args)[0]  # sizes at the chosen step; --allow-large
     claim_output(args, out / variant, figures=False, subfolders=("chunks",),  # one run a variant folder
                  settings=study_settings("tune", plan.tasks, plan.run))
