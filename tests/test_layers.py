@@ -177,3 +177,53 @@ def test_static_public_list_matches_the_lazy_one():
     import torch_adaptive
 
     assert static == dict(torch_adaptive._PUBLIC)
+
+
+def import_cycles(package: Path = PACKAGE) -> list[list[str]]:
+    """Every cycle of the graph "module A imports module B" (module-level and function-level imports, package
+    ``__init__`` files left out: a package re-exporting its modules is no cycle), as module lists."""
+    modules = {_module_name(p, package): p for p in package.rglob("*.py") if p.name != "__init__.py"}
+    graph = {m: sorted({t for _, t in _imports(p, package) if t in modules and t != m}) for m, p in modules.items()}
+    cycles, state = [], {}  # state: 1 on the path, 2 done
+
+    def visit(node: str, path: list[str]) -> None:
+        state[node] = 1
+        for nxt in graph[node]:
+            if state.get(nxt) == 1:
+                cycles.append(path[path.index(nxt):] + [nxt])
+            elif nxt not in state:
+                visit(nxt, path + [nxt])
+        state[node] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [m])
+    return cycles
+
+
+# Known loops, all late name look-ups inside functions of design/ (an example or design named by a string resolves
+# through the registry, which holds the built-in ones): to be broken by moving get_example / design_of into the
+# registry. No other loop may appear; sim/ and studies/ have none (issue 16 item 3: simulate <-> parallel).
+KNOWN_CYCLES = [
+    ["design._examples", "design._population", "design._examples"],
+    ["design._examples", "design._registry", "design._examples"],
+    ["design._registry", "design._variants", "design._registry"],
+]
+
+
+def test_no_import_cycles():
+    """No two modules import each other, directly or around a loop, beyond the known look-ups of design/."""
+    found = [[m.replace("torch_adaptive.", "") for m in cycle] for cycle in import_cycles()]
+    assert found == KNOWN_CYCLES
+
+
+def test_an_import_cycle_is_caught(tmp_path):
+    """The check itself can fail: a copy where sim/_parallel imports sim/_simulate inside a function is flagged."""
+    import shutil
+
+    copy = tmp_path / "torch_adaptive"
+    shutil.copytree(PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    victim = copy / "sim" / "_parallel.py"
+    victim.write_text(victim.read_text() + "\n\ndef _late():\n    from ._simulate import simulate  # a loop\n")
+    cycles = import_cycles(copy)
+    assert any({"torch_adaptive.sim._simulate", "torch_adaptive.sim._parallel"} <= set(c) for c in cycles)

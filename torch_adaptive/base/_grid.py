@@ -11,6 +11,7 @@ import math
 GRID_TOLERANCE = 1e-9  # relative: a / dt is "whole" within this (of max(1, |a|))
 
 MAX_STEPS = 2**53  # step counts beyond this are not exact in float64
+RECORD_AT_LEAST = 0.05  # the default recording interval: the smallest multiple of dt >= this
 
 
 def whole_steps(value: float, dt: float) -> int | None:
@@ -36,3 +37,8 @@ def check_whole_steps(value: float, dt: float, name: str) -> int:
     if steps is None:
         raise ValueError(f"{name}={value:g}: expected a whole number of steps dt={dt:g} ({value / dt:g} steps)")
     return steps
+
+
+def default_record_every(dt: float, at_least: float = RECORD_AT_LEAST) -> float:
+    """The default recording interval: the smallest multiple of dt that is >= ``at_least`` (0.05)."""
+    return max(1, math.ceil(at_least / dt - GRID_TOLERANCE)) * dt

@@ -225,7 +225,7 @@ class RunSetup:
     def with_step(self, step) -> RunSetup:
         """This setup at the step a :class:`~torch_adaptive.studies._accuracy.StepChoice` gives (record_every derived
         from it unless given)."""
-        from ..studies._accuracy import default_record_every
+        from ..base._grid import default_record_every
 
         record_every = self.record_every_given or default_record_every(step.dt, DEFAULT_RECORD_EVERY)
         return replace(self.with_run(dt=step.dt, record_every=record_every), step=step)
@@ -359,7 +359,7 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
     if accuracy is None or dt_given:
         check_whole_steps(T, dt, "T")
     if accuracy is not None and not dt_given:  # checked against the candidates; derived again from the choice
-        from ..studies._accuracy import default_record_every
+        from ..base._grid import default_record_every
 
         dt = _provisional_step(T, dt, record_given)
         record_every = record_given or default_record_every(dt, DEFAULT_RECORD_EVERY)
@@ -374,8 +374,7 @@ def resolve_run(args: argparse.Namespace) -> RunSetup:
 
 def _record_interval(given: float | None, dt: float) -> float:
     """A given recording interval (checked: a multiple of dt), else the smallest multiple of dt >= 0.05."""
-    from ..base._grid import is_multiple
-    from ..studies._accuracy import default_record_every
+    from ..base._grid import default_record_every, is_multiple
 
     if given is None:
         return default_record_every(dt, DEFAULT_RECORD_EVERY)

@@ -67,7 +67,7 @@ def _to_bytes(obj) -> bytes:
     return buffer.getvalue()
 
 
-def _worker(system, index, kwargs, conn, parent_pid: int | None = None) -> None:
+def _worker(run, system, index, kwargs, conn, parent_pid: int | None = None) -> None:
     die_with_parent(parent_pid)  # never outlive the parent, however it ends (kill -9 included)
     try:
         import torch._inductor.config as inductor_config
@@ -75,10 +75,9 @@ def _worker(system, index, kwargs, conn, parent_pid: int | None = None) -> None:
         inductor_config.compile_threads = 1  # no compile-worker pool inherited across the fork
         torch.set_num_threads(1)
         from ..base._protocols import WarmStartable
-        from ._simulate import simulate
 
         part = select_plants(system, index)
-        result = simulate(part, workers=1, progress=False, **kwargs)
+        result = run(part, workers=1, progress=False, **kwargs)
         history = (part.input_history, part.input_count, part.input_dt, part.clock) \
             if isinstance(part, WarmStartable) else None
         conn.send_bytes(_to_bytes(("ok", result, history)))  # bytes: no shared-memory handles to outlive us
@@ -88,15 +87,16 @@ def _worker(system, index, kwargs, conn, parent_pid: int | None = None) -> None:
         conn.close()
 
 
-def simulate_in_processes(system, workers: int, kwargs: dict):
-    """Run ``simulate(system, **kwargs)`` with the plants split over ``workers`` forked processes."""
+def simulate_in_processes(run, system, workers: int, kwargs: dict):
+    """Run ``run(system, **kwargs)`` (the simulator's ``simulate``, passed in: this module does not import the
+    simulator, which imports it) with the plants split over ``workers`` forked processes."""
     batch = system.batch
     bounds = [round(i * batch / workers) for i in range(workers + 1)]
     context = multiprocessing.get_context("fork")
     jobs = []
     for lo, hi in zip(bounds[:-1], bounds[1:]):
         parent, child = context.Pipe(duplex=False)
-        proc = context.Process(target=_worker, args=(system, slice(lo, hi), kwargs, child, os.getpid()),
+        proc = context.Process(target=_worker, args=(run, system, slice(lo, hi), kwargs, child, os.getpid()),
                                daemon=True)
         proc.start()
         child.close()

@@ -19,8 +19,8 @@ load step) are evaluated at the step's start t_k at every stage of the step (``d
   from its ``callback_step`` hook (which re-evaluates the system at t_k: one extra evaluation a step);
 * ``path="fused"``: the same tableau in a loop of our own that reuses the stage-1 evaluation; one
   pure function does a whole step (stages, queue push, metrics, divergence check);
-* ``path="compiled"``: that step through ``torch.compile`` (one compiled step a call, cached on disk;
-  or, with :data:`COMPILED_LOOP` = ``"while_loop"``, many steps a call, not cacheable); it falls back to
+* ``path="compiled"``: that step through ``torch.compile`` (one compiled step a call, driven from Python;
+  inductor's on-disk caches keep the kernels, Dynamo re-traces the step in each process); it falls back to
   ``"fused"`` with a warning where the compiler toolchain is missing.
 
 After each step a plant whose state is non-finite or exceeds ``divergence_bound`` is frozen at
@@ -72,6 +72,7 @@ from ._order4 import (
     order4_windows,
     run_order4_torchdiffeq,
 )
+from ._parallel import default_workers, simulate_in_processes
 from ._results import SimResult
 from ._tableau import TABLEAUX
 
@@ -87,7 +88,6 @@ MIN_QUEUE_SLOTS = 128  # the queue's length is a power of two, at least this (qu
 CHUNK_STEPS = 200  # about this many steps per compiled call
 RECORD_ROWS = 8  # at most this many recorded grid points per compiled call
 COMPILE_OPTIONS = {"cpp_wrapper": True}
-COMPILED_LOOP = "python"  # "python": one compiled step a call (cacheable); "while_loop": n a call
 DEFAULT_RECORD_EVERY = 0.05  # record_every="auto": the smallest multiple of dt at least this long
 PROGRESS_MIN_STEPS = 2000  # progress=None shows a bar on runs at least this long, on a terminal
 # the fused/compiled step carries the states a system declares in ``lowrank_states()`` (sigma-modified networks
@@ -425,17 +425,14 @@ def _compiled_chunk(system, step, cfg: StepConfig, rows: int, metric_keys: tuple
     k % stride == 0 into row (k - k0) // stride of a (rows + 1, W, B) block like ``rec`` (the last row is
     scratch): the caller picks n so that at most ``rows`` such steps fall in one call.
 
-    :data:`COMPILED_LOOP` ``"python"`` (default): one compiled step a call, driven from Python (~0.1-0.3 ms of
-    overhead a step; the compiled graph goes into inductor's on-disk FX graph cache, so a new process
-    compiles in seconds). ``"while_loop"``: the n steps inside the compiled graph (no per-step overhead, but
-    inductor does not cache graphs with a while_loop: every process compiles from scratch, ~1-2 min).
+    One compiled step a call, driven from Python (~0.1-0.3 ms of overhead a step; the compiled graph goes into
+    inductor's on-disk FX graph cache, so a new process compiles in seconds). A ``torch.while_loop`` over the n
+    steps (no per-step overhead) was measured and dropped: inductor does not cache graphs with a while_loop, so
+    every process compiled from scratch (~1-2 min).
     """
     cache = system.__dict__.setdefault("_compiled_chunks", {})
-    key = (cfg, rows, metric_keys, shapes, COMPILED_LOOP)
+    key = (cfg, rows, metric_keys, shapes)
     if key in cache:
-        return cache[key]
-    if COMPILED_LOOP == "while_loop":
-        cache[key] = _while_loop_chunk(step, cfg, rows, metric_keys)
         return cache[key]
 
     def one(k, dt, t_start, transient, late_start, state_fm, samples, count, active, t_div, *metric_values):
@@ -476,37 +473,8 @@ def _compiled_chunk(system, step, cfg: StepConfig, rows: int, metric_keys: tuple
     return run
 
 
-def _while_loop_chunk(step, cfg: StepConfig, rows: int, metric_keys: tuple[str, ...]):
-    """:func:`_compiled_chunk`'s ``run`` as one compiled ``while_loop`` over the steps."""
-    from torch._higher_order_ops.while_loop import while_loop
-
-    def run(n, k0, stride, dt, t_start, transient, late_start, state_fm, samples, count, active, t_div, rec,
-            *metric_values):
-        windows = MetricWindows(dt, transient, late_start, cfg.present)
-
-        def body(i, n, state_fm, samples, count, active, t_div, rec, *metric_values):
-            k = k0 + i
-            metrics = dict(zip(metric_keys, metric_values))
-            state_fm, samples, count, active, t_div, metrics, signals = step(
-                k, t_start, windows, state_fm, samples, count, active, t_div, metrics)
-            row = torch.where(torch.remainder(k, stride) == 0, torch.div(i, stride, rounding_mode="floor"),
-                              torch.full_like(i, rows)).reshape(1)
-            rec = rec.index_copy(0, row, _pack_record(signals, cfg.record)[None])
-            return (i + 1, n.clone(), state_fm, samples, count, active, t_div, rec,
-                    *(metrics[key] for key in metric_keys))
-
-        def cond(i, n, *rest):
-            return i < n
-
-        i = torch.zeros_like(n)
-        return while_loop(cond, body, (i, n, state_fm, samples, count, active, t_div, rec, *metric_values))
-
-    return torch.compile(run, fullgraph=True, dynamic=False, options=COMPILE_OPTIONS)
-
-
 def _resolve_workers(workers, system, path: str, steps: int) -> int:
     if workers == "auto":
-        from ._parallel import default_workers
 
         if path != "compiled" or not isinstance(system, torch.nn.Module):
             return 1
@@ -688,7 +656,6 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
     check_delay_on_grid(system.delay, grid, dt, queue.capacity)
     workers = _resolve_workers(workers, system, path, steps)
     if workers > 1:  # every input is valid: split the plants over processes
-        from ._parallel import simulate_in_processes
 
         kwargs = dict(t_end=t_end, dt=dt, method=method, path=path, record_every=record_every, record=record,
                       transient=transient, divergence_bound=divergence_bound, commit=commit,
@@ -696,7 +663,7 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
                       events=events, allow_large=True,  # the whole batch was checked here
                       **({} if history == "linear_u" else dict(sharp_crossings=sharp_crossings,
                                                                break_at_load_step=break_at_load_step)))
-        return simulate_in_processes(system, workers, kwargs)
+        return simulate_in_processes(simulate, system, workers, kwargs)
     if isinstance(system, WarmStartable):
         system.restore_input_history(queue)  # a warm start continues the delay history
     if progress is None:

@@ -60,7 +60,10 @@ import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from ..base._grid import GRID_TOLERANCE, is_multiple  # the whole-steps rule (spec §7), written once
+from ..base._grid import (  # the whole-steps rule (spec §7), written once
+    GRID_TOLERANCE,
+    is_multiple,
+)
 
 PROBED_METRICS = ("rms_z1", "rms_z1_late", "max_z1", "z1_final", "int_abs_u", "int_u2", "tv_u", "peak_lam",
                   "peak_zeta", "rms_obs_err_tr")
@@ -80,7 +83,6 @@ PLATEAU_ORDER = 0.75  # ... with a least-squares order below this (a converging 
 CONVERGING_ORDER = 0.9  # REL is declared out of reach only after two probes that fall about like dt or faster
 OPTIMISTIC_ORDER = 2.0  # the extrapolation's order (at least): linear interpolation of the delayed input
 LATE_FRACTION = 0.75  # rms_z1_late's window [0.75 T, T] (metrics.OnlineMetrics)
-RECORD_AT_LEAST = 0.05  # the default recording interval: the smallest multiple of dt >= this
 
 
 class AccuracyWarning(UserWarning):
@@ -88,11 +90,6 @@ class AccuracyWarning(UserWarning):
 
 
 # ------------------------------------------------------------------------------------------------ grid
-def default_record_every(dt: float, at_least: float = RECORD_AT_LEAST) -> float:
-    """The default recording interval: the smallest multiple of dt that is >= ``at_least`` (0.05)."""
-    return max(1, math.ceil(at_least / dt - GRID_TOLERANCE)) * dt
-
-
 def check_rel(rel, name: str = "--accuracy") -> float:
     """REL as a float in (0, 1).
 

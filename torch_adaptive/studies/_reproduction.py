@@ -21,8 +21,9 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from ..base._grid import default_record_every
 from ..design._files import write_text_atomic
-from ._accuracy import default_record_every, with_accuracy
+from ._accuracy import with_accuracy
 
 SHOWN_METRICS = ("bounded", "t_div", "rms_z1", "max_z1", "rms_z1_late", "z1_final", "int_abs_u", "int_u2",
                  "tv_u", "frac_sat", "n_sign_N", "peak_zeta", "peak_v", "peak_lam", "peak_obs_err",

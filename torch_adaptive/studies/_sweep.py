@@ -57,11 +57,10 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from ..base._children import die_with_parent
-from ..base._grid import check_whole_steps, is_multiple
+from ..base._grid import check_whole_steps, default_record_every, is_multiple
 from ..base._provenance import PACKAGE_ROOT, package_source_digest, source_digest  # noqa: F401 - re-exported
 from ..design._files import check_free_space, check_writable, remove_stale_failures, write_text_atomic
 from ..design._parameters import RunSettings
-from ._accuracy import default_record_every
 
 EXECUTORS = ("process", "thread", "serial", "dask")
 STUDY_DT = {"example1": 1e-3, "example2": 1e-2}  # spec §7: dt = 1e-2 is adequate for Example 2 studies
