@@ -33,7 +33,7 @@ class ConstantDelay(nn.Module):
 
     @property
     def max_delay(self) -> float:
-        return float(self.tau.max())
+        return float(self.tau.detach().max())
 
     def forward(self, t: Tensor) -> Tensor:
         """tau(t): (B,)."""
