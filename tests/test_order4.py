@@ -268,7 +268,9 @@ def test_example2_matches_the_reference_with_and_without_events():
     refined maxima) of the fused and torchdiffeq paths (events off) and of the fused path with events (two
     crossings of u_min = 0, the stage-cubic rule ``crossing="stages"``), both with sharp crossings (the
     default) and with the literal reading (sat of the stage v on every stage), equal the reference's (1e-12 in
-    y, 1e-9 relative in the metrics; measured <= 3e-15); sharp crossings change int_u2 by ~2e-5."""
+    y, 1e-9 relative in the metrics; measured <= 3e-15); sharp crossings change int_u2 by ~2e-5. tau/dt is
+    whole here on purpose: with events off the library splits no step, the reference splits at t = tau
+    (spec §7 item 1; make_order4_step's docstring), so events-off runs agree only where tau/dt is whole."""
     R = _reference()
     T, T_tr, dt = 1.44, 0.72, 0.045
     int_u2 = {}
@@ -295,7 +297,9 @@ def test_batch_with_events_is_the_reference_plant_by_plant():
     t_s = 0.8 min (the break: stencils never straddle t_s, a split at t_s + tau): each plant splits at its own
     events (4, 2, 4 of them: crossings of u_min, t = tau, t_s + tau), the batch pads; every plant equals its own
     single reference run under the library's defaults (sharp crossings, break), y to 1e-12 and every metric to
-    1e-9 relative (measured <= 1e-14); fused = torchdiffeq to 1e-12 with events off (the break on both)."""
+    1e-9 relative (measured <= 1e-14); fused = torchdiffeq to 1e-12 with events off (the break on both; neither
+    path splits at t = tau without events, unlike the reference's events-off mode, so these two are compared
+    with each other, not with the reference)."""
     R = _reference()
     T, T_tr, dt, taus = 1.6, 0.8, 0.04, [0.18, 0.2, 0.13]
     overrides = {"tau": np.array(taus), "t_step": np.full(3, 0.8)}
@@ -358,6 +362,50 @@ def test_example1_jump_at_s0_is_a_known_discontinuity():
     errors = _errors("example1", 2.0, 0.0, dts, 0.00625, 0.05, events=True)
     for key, values in errors.items():
         assert lsq_order(dts, values) >= 3.5, (key, values)
+
+
+# plant 5 of the seed-0 Example 1 population (sample_population(..., dt=0.0125)): |v| reaches ~1e5 in the
+# first second while u sits at +-10, so inside one step v can cross both limits and the cubic through the
+# stage values misclassifies the sub-steps' branch of sat (spec §7 item 2, the sharp-crossing guard)
+UNRESOLVED_PLANT = {"g1": 0.2725048791787321, "b2": 5.734527208121333, "a2": 14.400016185120107,
+                    "d1_amp": 0.17440196157216065, "d2_amp": 0.11635732330793697, "x0_1": 2.3851672064756304,
+                    "x0_2": 1.5332883192585893, "tau": 0.4757561549775783}
+
+
+def test_sharp_crossing_guard_on_an_unresolved_crossing(monkeypatch):
+    """Example 1, the nominal plant and UNRESOLVED_PLANT, T = 2 s, dt = 0.05, events on, the defaults: the
+    guard (a kept branch that differs from sat(v) at a stage by more than half of u_max - u_min falls back to
+    plain sat) fires on both, and the library still equals the reference plant by plant (y 1e-12, every metric
+    1e-9 relative; measured <= 1e-14). int_u2 of the unresolved plant is within 1e-2 of the reference's at
+    dt = 0.00625 (measured 1.4e-3; without the guard 1.4e2, checked here through the library's constant)."""
+    from torch_adaptive.sim import _order4
+
+    R = _reference()
+    T, T_tr, dt = 2.0, 0.5, 0.05
+    overrides = {key: torch.tensor([default, UNRESOLVED_PLANT[key]], dtype=torch.float64)
+                 for key, default in (("g1", 0.3), ("b2", 7.0), ("a2", 15.0), ("d1_amp", 0.2), ("d2_amp", 0.1),
+                                      ("x0_1", 1.5), ("x0_2", 1.0), ("tau", 0.35))}
+
+    def run():
+        return simulate(build_example("example1", batch=2, overrides=overrides), T, dt, path="fused",
+                        history="cubic_v", events=True, transient=T_tr, record_every=dt, record=("y",))
+
+    r = run()
+    fine = R.simulate_reference("example1", "proposed", T=T, dt=0.00625, history="cubic_v", events=True,
+                                transient=T_tr, overrides=UNRESOLVED_PLANT, **_order4_events(R))
+    for b in range(2):
+        ref = R.simulate_reference("example1", "proposed", T=T, dt=dt, history="cubic_v", events=True,
+                                   transient=T_tr, overrides={k: float(v[b]) for k, v in overrides.items()},
+                                   **_order4_events(R))
+        assert float(r.info["events_per_plant"][b]) == len(ref["events"])
+        assert np.abs(r.series["y"][:, b].numpy() - ref["y"]).max() < 1e-12
+        for key in AGREED_KEYS:
+            assert _close(float(r.metrics[key][b]), ref["metrics"][key]), (b, key)
+    error = abs(float(r.metrics["int_u2"][1]) / fine["metrics"]["int_u2"] - 1)
+    assert error < 1e-2, error
+    monkeypatch.setattr(_order4, "BRANCH_TOLERANCE", math.inf)  # the guard off: the wrong branch is kept
+    unguarded = abs(float(run().metrics["int_u2"][1]) / fine["metrics"]["int_u2"] - 1)
+    assert unguarded > 10.0, unguarded
 
 
 @pytest.mark.slow  # one compile of the order-4 step: ~1-2 min on a quiet machine (11 min measured under load)

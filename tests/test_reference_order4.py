@@ -324,3 +324,34 @@ def test_batch_reproduces_single_runs_on_example1_with_the_classical_tableau():
         assert len(r["events"]) == rb["n_events"][b]
         for key in ("y", "u", "v", "lambda"):
             assert np.abs(rb[key][:, b] - r[key]).max() / max(np.abs(r[key]).max(), 1e-3) < 1e-11, (b, key)
+
+
+# plant 5 of the seed-0 Example 1 population: |v| reaches ~1e5 while u sits at +-10 (the sharp-crossing guard)
+UNRESOLVED_PLANT = {"g1": 0.2725048791787321, "b2": 5.734527208121333, "a2": 14.400016185120107,
+                    "d1_amp": 0.17440196157216065, "d2_amp": 0.11635732330793697, "x0_1": 2.3851672064756304,
+                    "x0_2": 1.5332883192585893, "tau": 0.4757561549775783}
+
+
+def test_sharp_crossing_guard_batch_single_and_effect(monkeypatch):
+    """Example 1, the nominal plant and UNRESOLVED_PLANT, T = 2 s, dt = 0.05, the defaults (sharp crossings):
+    the guard (_branch_astray: a kept branch differing from sat(v) at a stage by more than BRANCH_TOLERANCE
+    (u_max - u_min) -> plain sat, no Newton step) is the same rule in the batch and the single path (equal to
+    rounding, same event counts); int_u2 of the unresolved plant is within 1e-2 of the run at dt = 0.00625
+    (measured 1.4e-3), and with the guard off (BRANCH_TOLERANCE = inf) off by more than 10 (measured 1.4e2)."""
+    kw = dict(T=2.0, history="cubic_v", transient=0.5, events=True, crossing="stages", sharp_crossings=True,
+              break_at_load_step=True)
+    params = {k: np.array([v0, UNRESOLVED_PLANT[k]]) for k, v0 in (("g1", 0.3), ("b2", 7.0), ("a2", 15.0),
+              ("d1_amp", 0.2), ("d2_amp", 0.1), ("x0_1", 1.5), ("x0_2", 1.0), ("tau", 0.35))}
+    rb = R.simulate_reference_batch("example1", params=params, dt=0.05, **kw)
+    for b in range(2):
+        r = R.simulate_reference("example1", overrides={k: float(v[b]) for k, v in params.items()}, dt=0.05, **kw)
+        assert len(r["events"]) == rb["n_events"][b]
+        assert np.abs(rb["y"][:, b] - r["y"]).max() < 1e-12
+        for key, value in r["metrics"].items():
+            if not math.isnan(value):
+                assert rb["metrics"][key][b] == pytest.approx(value, rel=1e-12, abs=1e-14), (b, key)
+    fine = R.simulate_reference("example1", overrides=UNRESOLVED_PLANT, dt=0.00625, **kw)["metrics"]["int_u2"]
+    assert rel(rb["metrics"]["int_u2"][1], fine) < 1e-2
+    monkeypatch.setattr(R, "BRANCH_TOLERANCE", math.inf)
+    unguarded = R.simulate_reference("example1", overrides=UNRESOLVED_PLANT, dt=0.05, **kw)["metrics"]["int_u2"]
+    assert rel(unguarded, fine) > 10.0

@@ -91,6 +91,13 @@ Two additions the spec does not state, each an option, because the scheme as wri
   errors / dt^4 scattering 0.1..13 over dt = 0.04..0.01, growing like 1/dt). Even with the branch kept,
   the error of the crossing time costs ~|v'| delta^2/2 with |v'| ~ 50-100 at Example 2's crossings, and the
   stage-cubic root alone (delta ~ 1.5e-4 at dt = 0.02) made int_u2 5e-7; the Newton step removes that.
+  The guard (:func:`_branch_astray`, the library's ``branch_astray``, the same rule): where the kept branch
+  differs from sat(v) at a stage of a sub-step by more than BRANCH_TOLERANCE = 0.5 (u_max - u_min), the
+  crossing is not resolved by the step (Example 1 plants where |v| reaches 1e5 inside a step while u sits at
+  +-10: the stage cubic misplaces t* or misclassifies a sub-step, int_u2 off by up to 1e2 relative at
+  dt = 0.05) and that plant's step is redone with plain sat and no Newton step. A resolved crossing misses
+  the bound by O(h^2) at the stages, so as dt -> 0 the guard stops firing and the order is kept (Example 2's
+  W2 over 8 plants unchanged: 2.0e-4, 1.2e-5, 7.3e-7 at dt = 0.08, 0.04, 0.02).
 * ``break_at_load_step`` (default False, as the spec): Example 2's load step t_s is a known discontinuity of
   the v history too: v has a corner at t_s (the state derivative jumps), so stencils, the history cubic
   for crossings and the metrics' extremum refinement never mix samples on both sides of t_s, and a step is
@@ -401,6 +408,21 @@ def _branch(v: float, branch: int, lo: float, hi: float) -> float:
 def _branch_np(v, branch, lo, hi):
     """:func:`_branch` per plant ((B,) branch codes)."""
     return np.where(branch == 2, np.clip(v, lo, hi), np.where(branch < 0, lo, np.where(branch > 0, hi, v)))
+
+
+BRANCH_TOLERANCE = 0.5  # the sharp-crossing guard: a kept branch may differ from sat(v) by half of u_max - u_min
+
+
+def _branch_astray(branch, vs, lo, hi):
+    """The guard of ``sharp_crossings`` (per plant: (B,) codes, vs (S, B); or floats): True where the kept branch
+    (-1 / 0 / +1; 2 = plain sat) differs from sat(v) at some stage value v of the sub-step by more than
+    BRANCH_TOLERANCE (u_max - u_min). A resolved crossing misses the bound by O(h^2) at the stages and keeps its
+    branch; an unresolved one (|v| >> u_max - u_min within a step: the stage cubic misplaces t* or misclassifies
+    a sub-step) differs by about the span, and that plant's step is redone with plain sat (no Newton step)."""
+    vs = np.asarray(vs, dtype=float)
+    kept = np.where(branch < 0, lo, np.where(branch > 0, hi, vs))
+    gap = np.any(np.abs(kept - np.clip(vs, lo, hi)) > BRANCH_TOLERANCE * (np.asarray(hi) - np.asarray(lo)), axis=0)
+    return gap & (np.asarray(branch) != 2)
 
 
 class _Grid:
@@ -843,7 +865,9 @@ def simulate_reference(
         sharp_crossings: cubic_v with events only (default :data:`DEFAULT_SHARP_CROSSINGS`): a sub-step next
             to a crossing of v evaluates u on one branch of sat (u_min, v or u_max) on all its stages instead of
             sat(stage v), and t* gets one Newton correction from v at the sub-step boundary (the step is then
-            redone); the spec says neither; False is the literal reading (see the module docstring).
+            redone) unless the guard (:func:`_branch_astray`) finds the branch astray from sat(v) at a stage by
+            more than half of u_max - u_min (then plain sat, no Newton step, for that plant's step); the spec
+            says neither; False is the literal reading (see the module docstring).
 
     Returns:
         dict of arrays: ``t, y, y_ref, v, u, zeta, zeta2, nussbaum, nussbaum2, lambda, z1, z2, hhat, I``
@@ -2163,6 +2187,7 @@ def _simulate_single_order4(example, variant, P, T, dt, T_tr, record_every, disc
         bounds = [t0, *merged, (k + 1) * dt]
         s_new, dq, v_at = s, np.zeros(_N_QUAD), {}
         ka, ua, va = k1, u1, v1
+        astray = False
         for a, b in zip(bounds[:-1], bounds[1:]):
             side = side_of(a)  # no sub-step straddles t - tau = 0
             # a sub-step between crossings of v keeps its branch of sat on every stage: a stage value at the
@@ -2172,9 +2197,11 @@ def _simulate_single_order4(example, variant, P, T, dt, T_tr, record_every, disc
                 ka, ua, sga = rhs(a, s_new, u_delayed(a, side, k), True, t0 if at_start else a, branch)
                 n_rhs += 1
                 va = v_at[a] = sga["v"]
-            s_new, dqi, _ = substep(a, b - a, b, s_new, ka, ua, va, side, t0, on, branch)
+            s_new, dqi, vs = substep(a, b - a, b, s_new, ka, ua, va, side, t0, on, branch)
             dq = dq + dqi
-        return s_new, dq, v_at
+            if branch is not None:  # the guard: does the kept branch agree with sat(v) at the stages?
+                astray = astray or bool(_branch_astray(branch, np.reshape(vs, (-1, 1)), umin, umax)[0])
+        return s_new, dq, v_at, astray
 
     n_rec = n_steps // record_every + 1
     rec = {key: np.zeros(n_rec) for key in _SIGNAL_KEYS}
@@ -2232,7 +2259,10 @@ def _simulate_single_order4(example, variant, P, T, dt, T_tr, record_every, disc
                 s_new, dq, _ = trial if trial is not None else substep(t0, dt, t1, s, k1, u1, sig["v"], side0, t0, on)
             else:  # sub-steps at the plant's own event times (spec §7 item 2)
                 sharp = branch_at if cur and sharp_crossings else None
-                s_new, dq, v_at = run_substeps(merged, t0, s, k1, u1, sig["v"], on, sharp)
+                s_new, dq, v_at, astray = run_substeps(merged, t0, s, k1, u1, sig["v"], on, sharp)
+                if sharp is not None and astray:  # the guard (_branch_astray): plain sat, no Newton step
+                    sharp = None
+                    s_new, dq, v_at, _ = run_substeps(merged, t0, s, k1, u1, sig["v"], on, None)
                 if sharp is not None:  # one Newton step on each crossing of v: t* -= (v(t*) - bound) / v'
                     moved = []
                     for e in merged:
@@ -2243,7 +2273,7 @@ def _simulate_single_order4(example, variant, P, T, dt, T_tr, record_every, disc
                     moved = merge(moved)
                     if moved != merged:
                         merged = moved
-                        s_new, dq, _ = run_substeps(merged, t0, s, k1, u1, sig["v"], on, sharp)
+                        s_new, dq, _, _ = run_substeps(merged, t0, s, k1, u1, sig["v"], on, sharp)
                 event_times += merged
             if not np.all(np.isfinite(s_new)) or np.max(np.abs(s_new)) > _DIVERGENCE_BOUND:
                 diverged_at = t1
@@ -2416,6 +2446,7 @@ def _simulate_batch_order4(example, variant, P, B, T, dt, T_tr, record_every, di
         s_sub, dq_sub = s, np.zeros((B, _N_QUAD))
         v_at = np.full((B, M), np.nan)
         ka, ua, va = k1, u1, v1
+        astray = np.zeros(B, dtype=bool)
         for i in range(M + 1):
             a, b = bounds[:, i], bounds[:, i + 1]
             h = b - a
@@ -2429,11 +2460,13 @@ def _simulate_batch_order4(example, variant, P, B, T, dt, T_tr, record_every, di
                 ka, ua, sga = rhs(a, s_sub, u_delayed(a, side, k), True, t0 if at_start else a, branch)
                 n_rhs += 1
                 va = v_at[:, i - 1] = sga["v"]
-            s_i, dq_i, _ = substep(a, h, b, s_sub, ka, ua, va, side, t0, on, branch)
+            s_i, dq_i, vs = substep(a, h, b, s_sub, ka, ua, va, side, t0, on, branch)
             live = h > 0
             s_sub = np.where(live[:, None], s_i, s_sub)
             dq_sub = dq_sub + np.where(live[:, None], dq_i, 0.0)
-        return s_sub, dq_sub, v_at
+            if branch is not None:  # the guard: does the kept branch agree with sat(v) at the stages?
+                astray |= _branch_astray(branch, np.stack(vs), umin, umax) & live
+        return s_sub, dq_sub, v_at, astray
 
     ks_rec = np.arange(0, n_steps + 1, record_every)
     n_rec = ks_rec.size
@@ -2504,8 +2537,10 @@ def _simulate_batch_order4(example, variant, P, B, T, dt, T_tr, record_every, di
                 n_split_steps += 1
                 n_events += count
                 sharp = (c_branch, w0_branch, sc_branch) if sharp_crossings and has_cur.any() else None
-                s_sub, dq_sub, v_at = run_substeps(ev[:, :M], M, t0, s, k1, u1, sig["v"], on, has_cur, sharp)
+                s_sub, dq_sub, v_at, astray = run_substeps(ev[:, :M], M, t0, s, k1, u1, sig["v"], on, has_cur,
+                                                           sharp)
                 if sharp is not None:  # one Newton step on each crossing of v: t* -= (v(t*) - bound) / v'
+                    keep = has_cur & ~astray  # the guard (_branch_astray): a branch astray -> plain sat, no Newton
                     e = ev[:, :M]
                     lev = np.where(tag[:, :M] == 1, umin[:, None], umax[:, None])
                     c = sharp[0]
@@ -2513,13 +2548,14 @@ def _simulate_batch_order4(example, variant, P, B, T, dt, T_tr, record_every, di
                     dP = c[1][:, None] + (2.0 * c[2][:, None] + 3.0 * c[3][:, None] * w) * w  # dP/dw
                     slope = dP * sc_branch[:, None] / dt
                     e2 = e - (v_at - lev) / slope
-                    ok2 = (tag[:, :M] > 0) & (slope != 0) & np.isfinite(e2) & (e2 > t0 + tol) & (e2 < t1 - tol)
+                    ok2 = ((tag[:, :M] > 0) & (slope != 0) & np.isfinite(e2) & (e2 > t0 + tol) & (e2 < t1 - tol)
+                           & keep[:, None])
                     e2 = np.where(ok2, e2, e)
-                    if np.any(ok2 & (e2 != e)):
+                    if np.any(ok2 & (e2 != e)) or astray.any():
                         ev, tag = merge_events(np.where(np.isnan(e), np.nan, e2), tag[:, :M])
                         count = np.sum(~np.isnan(ev), axis=1)
                         M = int(count.max())
-                        s_sub, dq_sub, _ = run_substeps(ev[:, :M], M, t0, s, k1, u1, sig["v"], on, has_cur, sharp)
+                        s_sub, dq_sub, _, _ = run_substeps(ev[:, :M], M, t0, s, k1, u1, sig["v"], on, keep, sharp)
                 if trial is not None:
                     split = (count > 0)[:, None]
                     s_new, dq = np.where(split, s_sub, trial[0]), np.where(split, dq_sub, trial[1])

@@ -10,12 +10,15 @@ Three changes to the earlier scheme (``history="linear_u"``), each removing a se
    crossings of u_min/u_max by v (the cubic through the step's stage values) and by the delayed argument (the
    history cubic), :mod:`torch_adaptive.sim._events`; the batch runs max_b m_b + 1 sub-steps, zero-length
    padded. ``sharp_crossings`` (default): a sub-step of a step with a crossing of v keeps one branch of sat on
-   all its stages, t* Newton-corrected; False: the literal reading, u = sat(stage v) on every stage;
+   all its stages, t* Newton-corrected, unless the guard finds the branch astray (:func:`branch_astray`: at a
+   stage the kept branch differs from sat(v) by more than half of u_max - u_min; the plant's step is then
+   redone with plain sat, uncorrected); False: the literal reading, u = sat(stage v) on every stage;
 3. the integral metrics rms_z1, rms_z1_late, int_u2, int_abs_u and rms_obs_err_tr are quadrature states
    integrated through the same Runge-Kutta stages, each switched on by step index at its window's start
    (a grid point); they take no part in the divergence test. tv_u takes the extremum correction, and so do
    the grid maxima (max_z1, peak_zeta, peak_v, peak_lam, peak_obs_err: the extremum of the cubic through the
-   neighbouring samples, :func:`refine_peaks`; a plant that diverges keeps its last centres unrefined).
+   neighbouring samples, :func:`refine_peaks`; a plant that diverges gets its last centre refined with the
+   stencils shifted inwards, as at the end of a run).
 
 ``break_at_load_step`` (default): a piecewise-constant disturbance's jump t_s is a known discontinuity of the v
 history like s = 0 (stencils never straddle it; with events a step is split at t - tau(t) = t_s). These two
@@ -167,6 +170,11 @@ def quadrature_metrics(metrics: dict[str, Tensor], grid_metrics: dict[str, Tenso
     return out
 
 
+def _eager() -> bool:
+    """True outside torch.compile: the early exits on data (a host sync) are taken only there."""
+    return not torch.compiler.is_compiling()
+
+
 TV_KEYS = ("tv_lag1", "tv_lag2", "tv_lag3", "tv_correction")  # u_{k-1}, u_{k-2}, u_{k-3}; the summed correction
 
 
@@ -186,6 +194,8 @@ def tv_extremum_correction(samples: Tensor, count: Tensor, rows: Tensor, pending
     """
     d1, d2 = u_centre - u_before, u_after - u_centre
     strict = d1 * d2 < 0
+    if _eager() and not bool((strict & (centre >= 1)).any()):  # no strict extremum: no correction (eager only)
+        return torch.zeros_like(u_centre)
     direction = torch.where(d1 > 0, 1.0, -1.0).to(u_centre.dtype)  # +1: a maximum
     best = None
     for first in (centre - 1, centre):  # the segments [t_{c-1}, t_c] and [t_c, t_{c+1}]
@@ -261,6 +271,8 @@ def refine_peaks(metrics: dict[str, Tensor], out: dict[str, Tensor], last: Tenso
         condition = active & (x_0.abs() > x_m.abs()) & (x_0.abs() > x_p.abs()) & (centre >= 1) & (last >= 3)
         if key == "max_z1":
             condition = condition & (centre >= transient_step)
+        if _eager() and not bool(condition.any()):  # no strict maximum here: nothing to refine (eager only)
+            continue
         direction = torch.where(x_0 < 0, -1.0, 1.0).to(lag.dtype)
         best = x_0.abs()
         for first in (centre - 1, centre):
@@ -338,6 +350,27 @@ def sat_branch(system, branch: Tensor | None):
         del saturation.forward
 
 
+BRANCH_TOLERANCE = 0.5  # the sharp-crossing guard: a kept branch may differ from sat(v) by half of u_max - u_min
+
+
+def branch_astray(branch: Tensor, v_stages: Tensor, limits) -> Tensor:
+    """The guard of ``sharp_crossings``: (B,) bool, True where the kept branch (codes -1 / 0 / +1; 2: plain sat)
+    differs from sat(v) at some stage value v of the sub-step ((S, B)) by more than
+    :data:`BRANCH_TOLERANCE` (u_max - u_min).
+
+    Near a resolved crossing the stage values miss the bound by O(h^2) and the branch is what order 4 needs;
+    where the crossing is not resolved (|v| >> |u_max - u_min| inside one step, so the cubic through the stage
+    values misplaces t* or misclassifies a sub-step) the difference is of the size of the span, and the step is
+    redone with plain sat (the literal reading) for that plant. As dt -> 0 the guard never fires on a smooth
+    crossing, so it does not change the order.
+    """
+    lo, hi = limits
+    clipped = torch.minimum(torch.maximum(v_stages, lo), hi)  # sat(v), (2)
+    kept = torch.where(branch < 0, lo, torch.where(branch > 0, hi, v_stages))  # (S, B)
+    gap = ((kept - clipped).abs() > BRANCH_TOLERANCE * (hi - lo)).any(dim=0)
+    return gap & (branch != 2)
+
+
 def tv_limits(system):
     """(u_min, u_max) of the system's actuator, or None (no saturation)."""
     return system.input_limits() if hasattr(system, "input_limits") else None
@@ -375,7 +408,18 @@ def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: Quad
     plant with a crossing of v in the step evaluates the current u on one branch of sat per sub-step
     (u_min, v or u_max, classified by the stage cubic at the sub-step's midpoint) on all its stages, and each
     crossing time gets one Newton correction t* -= (v(t*) - bound) / v'(t*) (v(t*) from the sub-step's first
-    stage, v' from the stage cubic), after which the sub-steps are run again.
+    stage, v' from the stage cubic), after which the sub-steps are run again. The guard (:func:`branch_astray`,
+    the reference's ``_branch_astray``, the same rule): a plant whose kept branch differs from sat(v) at any
+    stage of a sub-step of nonzero length by more than :data:`BRANCH_TOLERANCE` (u_max - u_min) gets no Newton
+    correction and plain sat on every stage of the rerun (the crossing is not resolved by the step: Example 1
+    plants where |v| reaches 1e5 within a step).
+
+    Without ``events`` no step is split, not even at t - tau(t) = 0 where tau/dt is not whole (nor at
+    t_s + tau with the load-step break), although spec §7 item 1 makes that a known split and the reference's
+    events-off mode takes it: the library and the reference agree with events off only where tau/dt is whole
+    (and t_s + tau a grid point). The torchdiffeq path (one grid for the batch) and the compiled path (a fixed
+    number of evaluations a step) cannot split per plant; this eager path could, and does not yet (the
+    comparison tests use whole tau/dt with events off and say so).
     """
     history, rows, capacity = queue.history, queue._rows, cfg.capacity
     rule = HistoryV(system)
@@ -448,10 +492,14 @@ def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: Quad
             if most > 0:  # max_b m_b + 1 sub-steps, each plant between its own events, zero-length padding
                 classify = stage_cubic if sharp and bool(has_crossing.any()) else None
 
-                def run_substeps(times: Tensor, most: int):
+                def run_substeps(times: Tensor, most: int, keep: Tensor):
+                    """The sub-steps at ``times``; ``keep`` (B,): plants that keep a branch of sat per sub-step.
+                    Returns the state, the increments, v at the events (B, M) and (B,) bool: a kept branch
+                    that disagreed with sat(v) at some stage by more than the branch tolerance."""
                     ends = torch.where(torch.isnan(times[:, :most]), t1, times[:, :most])  # (B, M)
                     bounds = torch.cat([t0.expand(ends.shape[0], 1), ends, t1.expand(ends.shape[0], 1)], dim=1)
                     y, total, v_at = state_fm, [torch.zeros_like(x) for x in increments], []
+                    astray = torch.zeros_like(keep)
                     for i in range(most + 1):
                         a, b = bounds[:, i], bounds[:, i + 1]
                         side = step_side(a, system.delay(a), dt)
@@ -459,7 +507,7 @@ def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: Quad
                         if classify is not None:  # the sub-step's branch of sat, by v at its midpoint
                             v_mid = cubic(classify, (0.5 * (a + b) - t0) / dt * 3.0)
                             on = torch.where(v_mid < limits[0], -1, torch.where(v_mid > limits[1], 1, 0))
-                            branch = torch.where(has_crossing, on, 2)
+                            branch = torch.where(keep, on, 2)
                         if i == 0:
                             first, first_rates, v_first = slope1, rates1, pending
                         else:
@@ -468,13 +516,17 @@ def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: Quad
                             first_rates = [masked(g) for g in integrands(sub_signals, k, quad)]
                             v_first = rule.store(sub_signals)
                             v_at.append(v_first)
-                        y, parts, _ = substep(a, b, y, first, first_rates, v_first, side, branch)
+                        y, parts, v_sub = substep(a, b, y, first, first_rates, v_first, side, branch)
                         total = [x + p for x, p in zip(total, parts)]
-                    return y, total, torch.stack(v_at, dim=1)  # v at the events, (B, M)
+                        if branch is not None:
+                            astray = astray | (branch_astray(branch, torch.stack(v_sub), limits) & (b > a))
+                    return y, total, torch.stack(v_at, dim=1), astray  # v at the events, (B, M)
 
-                y, total, v_at = run_substeps(times, most)
+                keep = has_crossing
+                y, total, v_at, astray = run_substeps(times, most, keep)
                 extra += (most + 1) * tableau.stages - 1  # the sub-steps' evaluations beyond the trial's stage 1
-                if classify is not None:  # one Newton step on each crossing of v
+                if classify is not None:  # one Newton step on each crossing of v (kept branches only)
+                    keep = has_crossing & ~astray  # the guard: a branch astray from sat(v) -> plain sat
                     e, tag = times[:, :most], tags[:, :most]
                     level = torch.where(tag == 1, limits[0][:, None], limits[1][:, None])
                     w = (e - t0) / dt * 3.0
@@ -483,12 +535,12 @@ def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: Quad
                     corrected = e - (v_at - level) / slope
                     tol = EVENT_TOLERANCE * dt
                     ok = ((tag > 0) & (slope != 0) & torch.isfinite(corrected) & (corrected > t0 + tol)
-                          & (corrected < t1 - tol))
+                          & (corrected < t1 - tol) & keep[:, None])
                     corrected = torch.where(ok, corrected, e)
-                    if bool((ok & (corrected != e)).any()):
+                    if bool((ok & (corrected != e)).any()) or bool(astray.any()):
                         times, tags = merge_tagged(corrected, tag, t0, t1, dt)
                         most = int((~torch.isnan(times)).sum(dim=1).max())
-                        y, total, _ = run_substeps(times, most)
+                        y, total, _, _ = run_substeps(times, most, keep)
                         extra += (most + 1) * tableau.stages - 1
                 split = (~torch.isnan(times)).sum(dim=1) > 0
                 new_state = torch.where(split[None, :], y, new_state)
@@ -498,6 +550,12 @@ def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: Quad
         samples = samples.index_copy(1, slot, pending[:, None])  # push v_k (spec §7 item 1)
         newly = diverged(new_state.t(), cfg.bound) & active  # quadrature states take no part (§7 item 3)
         new_state = torch.where(newly[None, :], state_fm, new_state)
+        # a plant that stops here saw its last sample k: its last centre k - 1, stencils shifted inwards (§7 item 3)
+        refine_peaks(metrics, grid_metrics, k, 1, newly, quad.transient_step, k_break)
+        if "tv_correction" in metrics:
+            change = tv_extremum_correction(samples, count, rows, pending, grid_metrics["tv_lag3"],
+                                            grid_metrics["tv_lag2"], grid_metrics["tv_lag1"], k - 1, limits, k_break)
+            grid_metrics["tv_correction"] = grid_metrics["tv_correction"] + torch.where(newly, change, 0.0)
         t_div = torch.where(newly, t1.expand_as(t_div), t_div)
         kept = active & ~newly
         for key, increment in zip(quad.keys, increments):
@@ -639,10 +697,21 @@ def run_order4_torchdiffeq(system, queue: DelayLine, grid: Tensor, steps: int, s
             for n in names[0]:
                 series.setdefault(n, []).append(signals[n].clone())
 
+    def close(newly: Tensor, last: int, pending: Tensor | None) -> None:
+        """Plants that stop after sample ``last``: their last centre last - 1, stencils shifted inwards
+        (§7 item 3); ``pending``: v at index queue.count, or None."""
+        refine_peaks(peaks, peaks, torch.tensor(last), 1, newly, quad.transient_step, func.k_break)
+        if tv is not None:
+            change = tv_extremum_correction(queue.samples, queue.count, queue._rows, pending, tv["tv_lag3"],
+                                            tv["tv_lag2"], tv["tv_lag1"], torch.tensor(last - 1), limits,
+                                            func.k_break)
+            tv["tv_correction"] = tv["tv_correction"] + torch.where(newly, change, 0.0)
+
     def on_step(t0: Tensor, y0: Tensor) -> None:
         k = progress["k"]
         newly = diverged(y0[:, :size], bound) & func.active
         if bool(newly.any()):  # freeze at the last finite state, quadrature states included (in place)
+            close(newly, k - 1, None)  # the queue holds v_0..v_{k-1}
             y0[newly] = progress["last_good"][newly]
             t_div[newly] = grid[k]
             func.active = func.active & ~newly
@@ -668,6 +737,7 @@ def run_order4_torchdiffeq(system, queue: DelayLine, grid: Tensor, steps: int, s
     end = solution[-1].clone()
     newly = diverged(end[:, :size], bound) & func.active
     if bool(newly.any()):
+        close(newly, steps - 1, func.pending)  # the queue holds v_0..v_{K-2}, pending v_{K-1}
         end[newly] = progress["last_good"][newly]
         t_div[newly] = grid[-1]
         func.active = func.active & ~newly
