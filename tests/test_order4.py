@@ -269,8 +269,7 @@ def test_example2_matches_the_reference_with_and_without_events():
     crossings of u_min = 0, the stage-cubic rule ``crossing="stages"``), both with sharp crossings (the
     default) and with the literal reading (sat of the stage v on every stage), equal the reference's (1e-12 in
     y, 1e-9 relative in the metrics; measured <= 3e-15); sharp crossings change int_u2 by ~2e-5. tau/dt is
-    whole here on purpose: with events off the library splits no step, the reference splits at t = tau
-    (spec §7 item 1; make_order4_step's docstring), so events-off runs agree only where tau/dt is whole."""
+    whole here so that the torchdiffeq path (which cannot split at t = tau, spec §7 item 1) agrees too."""
     R = _reference()
     T, T_tr, dt = 1.44, 0.72, 0.045
     int_u2 = {}
@@ -297,9 +296,10 @@ def test_batch_with_events_is_the_reference_plant_by_plant():
     t_s = 0.8 min (the break: stencils never straddle t_s, a split at t_s + tau): each plant splits at its own
     events (4, 2, 4 of them: crossings of u_min, t = tau, t_s + tau), the batch pads; every plant equals its own
     single reference run under the library's defaults (sharp crossings, break), y to 1e-12 and every metric to
-    1e-9 relative (measured <= 1e-14); fused = torchdiffeq to 1e-12 with events off (the break on both; neither
-    path splits at t = tau without events, unlike the reference's events-off mode, so these two are compared
-    with each other, not with the reference)."""
+    1e-9 relative (measured <= 1e-14). Events off (the break on): the fused path still splits at the known
+    discontinuities t = tau and t_s + tau (spec §7 item 1) and equals the reference's events-off mode plant by
+    plant; torchdiffeq (one grid for the batch) cannot split, so it equals fused (1e-12) only on the plant whose
+    tau/dt is whole (tau = 0.2) and differs on the other two."""
     R = _reference()
     T, T_tr, dt, taus = 1.6, 0.8, 0.04, [0.18, 0.2, 0.13]
     overrides = {"tau": np.array(taus), "t_step": np.full(3, 0.8)}
@@ -317,10 +317,17 @@ def test_batch_with_events_is_the_reference_plant_by_plant():
     assert r.info["rhs_evaluations"] > 4 * 40  # the sub-steps of the lockstep batch are counted
     runs = [simulate(build_example("example2", batch=3, overrides=overrides), T, dt, path=path, history="cubic_v",
                      transient=T_tr, record_every=dt, record=("y",)) for path in ("fused", "torchdiffeq")]
-    assert float((runs[0].series["y"] - runs[1].series["y"]).abs().max()) < 1e-12
+    for b, tau in enumerate(taus):
+        ref = R.simulate_reference("example2", "proposed", T=T, dt=dt, history="cubic_v", events=False,
+                                   transient=T_tr, overrides={"tau": tau, "t_step": 0.8}, break_at_load_step=True)
+        assert np.abs(runs[0].series["y"][:, b].numpy() - ref["y"]).max() < 1e-12, tau
+        for key in AGREED_KEYS:
+            assert _close(float(runs[0].metrics[key][b]), ref["metrics"][key]), (tau, key)
+        gap = float((runs[0].series["y"][:, b] - runs[1].series["y"][:, b]).abs().max())
+        assert (gap < 1e-12) == (tau == 0.2), (tau, gap)  # torchdiffeq: no split at t = tau, t_s + tau
     for key in AGREED_KEYS:
-        a, b = runs[0].metrics[key], runs[1].metrics[key]
-        assert bool(((a - b).abs() < 1e-12 * b.abs().clamp(min=1.0)).all()), key
+        a, b = runs[0].metrics[key][1], runs[1].metrics[key][1]
+        assert bool((a - b).abs() < 1e-12 * b.abs().clamp(min=1.0)), key
 
 
 # ------------------------------------------------------------------------------------------- orders
@@ -406,6 +413,31 @@ def test_sharp_crossing_guard_on_an_unresolved_crossing(monkeypatch):
     monkeypatch.setattr(_order4, "BRANCH_TOLERANCE", math.inf)  # the guard off: the wrong branch is kept
     unguarded = abs(float(run().metrics["int_u2"][1]) / fine["metrics"]["int_u2"] - 1)
     assert unguarded > 10.0, unguarded
+
+
+@pytest.mark.parametrize("bound", [4.0779, 47.547])
+def test_a_stopped_plant_gets_its_last_centre_refined(monkeypatch, bound):
+    """Example 1, T = 2 s, dt = 0.025, with a divergence bound that the state passes at t = 0.975 (4.0779: a
+    strict extremum of u at the last centre, tv_u) or 1.45 (47.547: one of the observer error, peak_obs_err):
+    the plant stops there, and its last centre is refined with the stencils shifted inwards as at the end of
+    a run (spec §7 item 3), as the reference does: every metric equals the reference's run under the same
+    bound (1e-9 relative; without the refinement tv_u resp. peak_obs_err differ by 4e-7 resp. 3e-3), and the
+    torchdiffeq path (events off) equals the fused one (1e-12)."""
+    R = _reference()
+    monkeypatch.setattr(R, "_DIVERGENCE_BOUND", bound)
+    T, T_tr, dt = 2.0, 0.5, 0.025
+    ref = R.simulate_reference("example1", "proposed", T=T, dt=dt, history="cubic_v", events=True,
+                               transient=T_tr, **_order4_events(R))
+    runs = {(path, events): simulate(build_example("example1"), T, dt, path=path, history="cubic_v", events=events,
+                                     transient=T_tr, record_every=dt, record=("y",), divergence_bound=bound)
+            for path, events in (("fused", True), ("fused", False), ("torchdiffeq", False))}
+    r = runs["fused", True]
+    assert not bool(r.bounded[0]) and float(r.t_div[0]) == pytest.approx(float(ref["diverged_at"]), abs=1e-12)
+    for key in AGREED_KEYS:
+        assert _close(float(r.metrics[key][0]), ref["metrics"][key]), key
+    for key in AGREED_KEYS:
+        a, b = float(runs["fused", False].metrics[key][0]), float(runs["torchdiffeq", False].metrics[key][0])
+        assert abs(a - b) <= 1e-12 * max(abs(b), 1.0) or (math.isnan(a) and math.isnan(b)), key
 
 
 @pytest.mark.slow  # one compile of the order-4 step: ~1-2 min on a quiet machine (11 min measured under load)

@@ -12,7 +12,9 @@ Three changes to the earlier scheme (``history="linear_u"``), each removing a se
    padded. ``sharp_crossings`` (default): a sub-step of a step with a crossing of v keeps one branch of sat on
    all its stages, t* Newton-corrected, unless the guard finds the branch astray (:func:`branch_astray`: at a
    stage the kept branch differs from sat(v) by more than half of u_max - u_min; the plant's step is then
-   redone with plain sat, uncorrected); False: the literal reading, u = sat(stage v) on every stage;
+   redone with plain sat, uncorrected); False: the literal reading, u = sat(stage v) on every stage. Without
+   events the fused eager path still splits at the known discontinuities (t - tau(t) = 0, t_s + tau), the
+   torchdiffeq and compiled paths cannot (:func:`make_order4_step`);
 3. the integral metrics rms_z1, rms_z1_late, int_u2, int_abs_u and rms_obs_err_tr are quadrature states
    integrated through the same Runge-Kutta stages, each switched on by step index at its window's start
    (a grid point); they take no part in the divergence test. tv_u takes the extremum correction, and so do
@@ -414,12 +416,13 @@ def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: Quad
     correction and plain sat on every stage of the rerun (the crossing is not resolved by the step: Example 1
     plants where |v| reaches 1e5 within a step).
 
-    Without ``events`` no step is split, not even at t - tau(t) = 0 where tau/dt is not whole (nor at
-    t_s + tau with the load-step break), although spec §7 item 1 makes that a known split and the reference's
-    events-off mode takes it: the library and the reference agree with events off only where tau/dt is whole
-    (and t_s + tau a grid point). The torchdiffeq path (one grid for the batch) and the compiled path (a fixed
-    number of evaluations a step) cannot split per plant; this eager path could, and does not yet (the
-    comparison tests use whole tau/dt with events off and say so).
+    Without ``events`` a step is split only at the known discontinuities: t - tau(t) = 0 where tau/dt is not
+    whole (spec §7 item 1) and, with the load-step break, t - tau(t) = t_s, as in the reference's events-off
+    mode. Only this eager path splits there: the torchdiffeq path (one grid for the batch) and the compiled
+    path (a fixed number of evaluations a step, :func:`_eager` is False while tracing) cannot split per
+    plant, so with events off they equal this path (and the reference) only where tau/dt is whole and t_s +
+    tau a grid point. Without events the split's evaluations are not in ``info["rhs_evaluations"]`` (the
+    simulator keeps the count with events only).
     """
     history, rows, capacity = queue.history, queue._rows, cfg.capacity
     rule = HistoryV(system)
@@ -480,17 +483,19 @@ def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: Quad
 
         slope1, rates1 = slope_of(d0), [masked(g) for g in integrands(signals, k, quad)]
         new_state, increments, v_stages = substep(t0, t1, state_fm, slope1, rates1, pending, after_zero)
-        if events:
-            stage_cubic = newton_coefficients(*v_stages, 4)  # v on the step, w = 3 (t - t_k) / dt (3/8 rule)
+        if events or _eager():  # events off: only the known splits t - tau(t) = 0, t_s + tau (§7 item 1), eager
+            # v on the step, w = 3 (t - t_k) / dt (3/8 rule); without events no crossing is looked for
+            stage_cubic = newton_coefficients(*v_stages, 4) if events else None
             candidates, tags, has_crossing = _events(system, samples, count, rows, dt, t0, t1, pending, stage_cubic,
-                                                     limits, k_break)
+                                                     limits if events else None, k_break)
             times, tags = merge_tagged(candidates, tags, t0, t1, dt, keep=active)
             n_events = (~torch.isnan(times)).sum(dim=1)  # m_b
             most = int(n_events.max())
-            grid_metrics["events_n"] = metrics["events_n"] + torch.where(active, n_events, 0).to(state_fm.dtype)
+            if "events_n" in metrics:
+                grid_metrics["events_n"] = metrics["events_n"] + torch.where(active, n_events, 0).to(state_fm.dtype)
             extra = 0
             if most > 0:  # max_b m_b + 1 sub-steps, each plant between its own events, zero-length padding
-                classify = stage_cubic if sharp and bool(has_crossing.any()) else None
+                classify = stage_cubic if events and sharp and bool(has_crossing.any()) else None
 
                 def run_substeps(times: Tensor, most: int, keep: Tensor):
                     """The sub-steps at ``times``; ``keep`` (B,): plants that keep a branch of sat per sub-step.
@@ -545,7 +550,8 @@ def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: Quad
                 split = (~torch.isnan(times)).sum(dim=1) > 0
                 new_state = torch.where(split[None, :], y, new_state)
                 increments = [torch.where(split, x, p) for x, p in zip(total, increments)]
-            grid_metrics["lockstep_rhs"] = metrics["lockstep_rhs"] + extra
+            if "lockstep_rhs" in metrics:
+                grid_metrics["lockstep_rhs"] = metrics["lockstep_rhs"] + extra
         slot = torch.remainder(count, capacity).reshape(1)
         samples = samples.index_copy(1, slot, pending[:, None])  # push v_k (spec §7 item 1)
         newly = diverged(new_state.t(), cfg.bound) & active  # quadrature states take no part (§7 item 3)
