@@ -384,7 +384,7 @@ def test_sharp_crossing_guard_on_an_unresolved_crossing(monkeypatch):
     guard (a kept branch that differs from sat(v) at a stage by more than half of u_max - u_min falls back to
     plain sat) fires on both, and the library still equals the reference plant by plant (y 1e-12, every metric
     1e-9 relative; measured <= 1e-14). int_u2 of the unresolved plant is within 1e-2 of the reference's at
-    dt = 0.00625 (measured 1.4e-3; without the guard 1.4e2, checked here through the library's constant)."""
+    dt = 0.00625 (measured 2.3e-3; without the guard 1.4e2, checked here through the library's constant)."""
     from torch_adaptive.sim import _order4
 
     R = _reference()

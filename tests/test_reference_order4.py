@@ -337,7 +337,7 @@ def test_sharp_crossing_guard_batch_single_and_effect(monkeypatch):
     the guard (_branch_astray: a kept branch differing from sat(v) at a stage by more than BRANCH_TOLERANCE
     (u_max - u_min) -> plain sat, no Newton step) is the same rule in the batch and the single path (equal to
     rounding, same event counts); int_u2 of the unresolved plant is within 1e-2 of the run at dt = 0.00625
-    (measured 1.4e-3), and with the guard off (BRANCH_TOLERANCE = inf) off by more than 10 (measured 1.4e2)."""
+    (measured 2.3e-3), and with the guard off (BRANCH_TOLERANCE = inf) off by more than 10 (measured 1.4e2)."""
     kw = dict(T=2.0, history="cubic_v", transient=0.5, events=True, crossing="stages", sharp_crossings=True,
               break_at_load_step=True)
     params = {k: np.array([v0, UNRESOLVED_PLANT[k]]) for k, v0 in (("g1", 0.3), ("b2", 7.0), ("a2", 15.0),
