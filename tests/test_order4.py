@@ -268,7 +268,8 @@ def test_example2_matches_the_reference_with_and_without_events():
     refined maxima) of the fused and torchdiffeq paths (events off) and of the fused path with events (two
     crossings of u_min = 0, the stage-cubic rule ``crossing="stages"``), both with sharp crossings (the
     default) and with the literal reading (sat of the stage v on every stage), equal the reference's (1e-12 in
-    y, 1e-9 relative in the metrics; measured <= 3e-15); sharp crossings change int_u2 by ~2e-5."""
+    y, 1e-9 relative in the metrics; measured <= 3e-15); sharp crossings change int_u2 by ~2e-5. tau/dt is
+    whole here so that the torchdiffeq path (which cannot split at t = tau, spec §7 item 1) agrees too."""
     R = _reference()
     T, T_tr, dt = 1.44, 0.72, 0.045
     int_u2 = {}
@@ -295,7 +296,10 @@ def test_batch_with_events_is_the_reference_plant_by_plant():
     t_s = 0.8 min (the break: stencils never straddle t_s, a split at t_s + tau): each plant splits at its own
     events (4, 2, 4 of them: crossings of u_min, t = tau, t_s + tau), the batch pads; every plant equals its own
     single reference run under the library's defaults (sharp crossings, break), y to 1e-12 and every metric to
-    1e-9 relative (measured <= 1e-14); fused = torchdiffeq to 1e-12 with events off (the break on both)."""
+    1e-9 relative (measured <= 1e-14). Events off (the break on): the fused path still splits at the known
+    discontinuities t = tau and t_s + tau (spec §7 item 1) and equals the reference's events-off mode plant by
+    plant; torchdiffeq (one grid for the batch) cannot split, so it equals fused (1e-12) only on the plant whose
+    tau/dt is whole (tau = 0.2) and differs on the other two."""
     R = _reference()
     T, T_tr, dt, taus = 1.6, 0.8, 0.04, [0.18, 0.2, 0.13]
     overrides = {"tau": np.array(taus), "t_step": np.full(3, 0.8)}
@@ -313,10 +317,17 @@ def test_batch_with_events_is_the_reference_plant_by_plant():
     assert r.info["rhs_evaluations"] > 4 * 40  # the sub-steps of the lockstep batch are counted
     runs = [simulate(build_example("example2", batch=3, overrides=overrides), T, dt, path=path, history="cubic_v",
                      transient=T_tr, record_every=dt, record=("y",)) for path in ("fused", "torchdiffeq")]
-    assert float((runs[0].series["y"] - runs[1].series["y"]).abs().max()) < 1e-12
+    for b, tau in enumerate(taus):
+        ref = R.simulate_reference("example2", "proposed", T=T, dt=dt, history="cubic_v", events=False,
+                                   transient=T_tr, overrides={"tau": tau, "t_step": 0.8}, break_at_load_step=True)
+        assert np.abs(runs[0].series["y"][:, b].numpy() - ref["y"]).max() < 1e-12, tau
+        for key in AGREED_KEYS:
+            assert _close(float(runs[0].metrics[key][b]), ref["metrics"][key]), (tau, key)
+        gap = float((runs[0].series["y"][:, b] - runs[1].series["y"][:, b]).abs().max())
+        assert (gap < 1e-12) == (tau == 0.2), (tau, gap)  # torchdiffeq: no split at t = tau, t_s + tau
     for key in AGREED_KEYS:
-        a, b = runs[0].metrics[key], runs[1].metrics[key]
-        assert bool(((a - b).abs() < 1e-12 * b.abs().clamp(min=1.0)).all()), key
+        a, b = runs[0].metrics[key][1], runs[1].metrics[key][1]
+        assert bool((a - b).abs() < 1e-12 * b.abs().clamp(min=1.0)), key
 
 
 # ------------------------------------------------------------------------------------------- orders
@@ -358,6 +369,75 @@ def test_example1_jump_at_s0_is_a_known_discontinuity():
     errors = _errors("example1", 2.0, 0.0, dts, 0.00625, 0.05, events=True)
     for key, values in errors.items():
         assert lsq_order(dts, values) >= 3.5, (key, values)
+
+
+# plant 5 of the seed-0 Example 1 population (sample_population(..., dt=0.0125)): |v| reaches ~1e5 in the
+# first second while u sits at +-10, so inside one step v can cross both limits and the cubic through the
+# stage values misclassifies the sub-steps' branch of sat (spec §7 item 2, the sharp-crossing guard)
+UNRESOLVED_PLANT = {"g1": 0.2725048791787321, "b2": 5.734527208121333, "a2": 14.400016185120107,
+                    "d1_amp": 0.17440196157216065, "d2_amp": 0.11635732330793697, "x0_1": 2.3851672064756304,
+                    "x0_2": 1.5332883192585893, "tau": 0.4757561549775783}
+
+
+def test_sharp_crossing_guard_on_an_unresolved_crossing(monkeypatch):
+    """Example 1, the nominal plant and UNRESOLVED_PLANT, T = 2 s, dt = 0.05, events on, the defaults: the
+    guard (a kept branch that differs from sat(v) at a stage by more than half of u_max - u_min falls back to
+    plain sat) fires on both, and the library still equals the reference plant by plant (y 1e-12, every metric
+    1e-9 relative; measured <= 1e-14). int_u2 of the unresolved plant is within 1e-2 of the reference's at
+    dt = 0.00625 (measured 2.3e-3; without the guard 1.4e2, checked here through the library's constant)."""
+    from torch_adaptive.sim import _order4
+
+    R = _reference()
+    T, T_tr, dt = 2.0, 0.5, 0.05
+    overrides = {key: torch.tensor([default, UNRESOLVED_PLANT[key]], dtype=torch.float64)
+                 for key, default in (("g1", 0.3), ("b2", 7.0), ("a2", 15.0), ("d1_amp", 0.2), ("d2_amp", 0.1),
+                                      ("x0_1", 1.5), ("x0_2", 1.0), ("tau", 0.35))}
+
+    def run():
+        return simulate(build_example("example1", batch=2, overrides=overrides), T, dt, path="fused",
+                        history="cubic_v", events=True, transient=T_tr, record_every=dt, record=("y",))
+
+    r = run()
+    fine = R.simulate_reference("example1", "proposed", T=T, dt=0.00625, history="cubic_v", events=True,
+                                transient=T_tr, overrides=UNRESOLVED_PLANT, **_order4_events(R))
+    for b in range(2):
+        ref = R.simulate_reference("example1", "proposed", T=T, dt=dt, history="cubic_v", events=True,
+                                   transient=T_tr, overrides={k: float(v[b]) for k, v in overrides.items()},
+                                   **_order4_events(R))
+        assert float(r.info["events_per_plant"][b]) == len(ref["events"])
+        assert np.abs(r.series["y"][:, b].numpy() - ref["y"]).max() < 1e-12
+        for key in AGREED_KEYS:
+            assert _close(float(r.metrics[key][b]), ref["metrics"][key]), (b, key)
+    error = abs(float(r.metrics["int_u2"][1]) / fine["metrics"]["int_u2"] - 1)
+    assert error < 1e-2, error
+    monkeypatch.setattr(_order4, "BRANCH_TOLERANCE", math.inf)  # the guard off: the wrong branch is kept
+    unguarded = abs(float(run().metrics["int_u2"][1]) / fine["metrics"]["int_u2"] - 1)
+    assert unguarded > 10.0, unguarded
+
+
+@pytest.mark.parametrize("bound", [4.0779, 47.547])
+def test_a_stopped_plant_gets_its_last_centre_refined(monkeypatch, bound):
+    """Example 1, T = 2 s, dt = 0.025, with a divergence bound that the state passes at t = 0.975 (4.0779: a
+    strict extremum of u at the last centre, tv_u) or 1.45 (47.547: one of the observer error, peak_obs_err):
+    the plant stops there, and its last centre is refined with the stencils shifted inwards as at the end of
+    a run (spec §7 item 3), as the reference does: every metric equals the reference's run under the same
+    bound (1e-9 relative; without the refinement tv_u resp. peak_obs_err differ by 4e-7 resp. 3e-3), and the
+    torchdiffeq path (events off) equals the fused one (1e-12)."""
+    R = _reference()
+    monkeypatch.setattr(R, "_DIVERGENCE_BOUND", bound)
+    T, T_tr, dt = 2.0, 0.5, 0.025
+    ref = R.simulate_reference("example1", "proposed", T=T, dt=dt, history="cubic_v", events=True,
+                               transient=T_tr, **_order4_events(R))
+    runs = {(path, events): simulate(build_example("example1"), T, dt, path=path, history="cubic_v", events=events,
+                                     transient=T_tr, record_every=dt, record=("y",), divergence_bound=bound)
+            for path, events in (("fused", True), ("fused", False), ("torchdiffeq", False))}
+    r = runs["fused", True]
+    assert not bool(r.bounded[0]) and float(r.t_div[0]) == pytest.approx(float(ref["diverged_at"]), abs=1e-12)
+    for key in AGREED_KEYS:
+        assert _close(float(r.metrics[key][0]), ref["metrics"][key]), key
+    for key in AGREED_KEYS:
+        a, b = float(runs["fused", False].metrics[key][0]), float(runs["torchdiffeq", False].metrics[key][0])
+        assert abs(a - b) <= 1e-12 * max(abs(b), 1.0) or (math.isnan(a) and math.isnan(b)), key
 
 
 @pytest.mark.slow  # one compile of the order-4 step: ~1-2 min on a quiet machine (11 min measured under load)
