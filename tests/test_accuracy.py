@@ -15,6 +15,7 @@ import torch
 
 from torch_adaptive.cli import main
 from torch_adaptive.design._config import load_config
+from torch_adaptive.base._grid import default_record_every
 from torch_adaptive.design._examples import build_example
 from torch_adaptive.sim._simulate import simulate
 from torch_adaptive.studies import _accuracy as accuracy
@@ -26,7 +27,6 @@ from torch_adaptive.studies._accuracy import (
     StepRules,
     check_rel,
     choose_step,
-    default_record_every,
     probe_population,
     relative_changes,
     step_rules,

@@ -38,7 +38,6 @@ from contextlib import contextmanager
 from dataclasses import dataclass, replace
 
 import torch
-import torchdiffeq
 from torch import Tensor
 
 from ._events import EVENT_TOLERANCE, _stationary_points, cubic, cubic_roots, merge_tagged, newton_coefficients
@@ -738,6 +737,8 @@ def run_order4_torchdiffeq(system, queue: DelayLine, grid: Tensor, steps: int, s
 
     func.on_step = on_step
     y0 = torch.cat([state0, state0.new_zeros(batch, len(quad.keys))], dim=1)
+    import torchdiffeq  # here, not at the top: it pulls scipy.integrate into every simulate process
+
     solution = torchdiffeq.odeint(func, y0, grid[[0, -1]], method=method,
                                   options={"grid_constructor": lambda f, y, t: grid})
     end = solution[-1].clone()

@@ -556,7 +556,9 @@ def simulate(system, t_end: float, dt: float, *, method: str = "rk4", path: str 
             events (t - tau(t) = 0, crossings of the saturation limits by v and by the delayed argument; spec
             §7 item 2); the batch runs max_b m_b + 1 sub-steps where any plant has events (zero-length padding).
             ``info["events_per_plant"]`` counts them, ``info["rhs_evaluations"]`` includes the sub-steps.
-            Without events no step is split (also not at t - tau = 0 when tau/dt is not whole).
+            Without events, the fused path still splits a plant's step at its known breaks (t - tau(t) = 0 where
+            tau/dt is not whole, and t_s + tau with ``break_at_load_step``), as the reference does; the torchdiffeq
+            (one grid for the batch) and compiled (fixed evaluations a step) paths do not.
         sharp_crossings: ``history="cubic_v"`` with events (default True; None: the default): a sub-step next to
             a crossing of v evaluates the current u on one branch of sat (u_min, v or u_max, classified at the
             sub-step's midpoint) on all its stages, and t* gets one Newton correction; False is the literal
@@ -855,7 +857,8 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
     metrics = metric_state(batch, windows, dtype, device)
     if quadrature is not None:  # quadrature states, tv_u's and the maxima's extremum refinement (spec §7 item 3)
         metrics.update(order4_state(batch, quadrature, present, dtype, device))
-    if events:  # per plant: events split at; the batch: evaluations beyond steps x stages (lockstep)
+    counted = events or (quadrature is not None and not compiled)  # the eager order-4 step splits, events or not
+    if counted:  # per plant: events split at; the batch: evaluations beyond steps x stages (lockstep)
         metrics.update(events_n=torch.zeros(batch, dtype=dtype, device=device),
                        lockstep_rhs=torch.zeros(batch, dtype=dtype, device=device))
     samples, count = queue.samples.clone(), queue.count.clone()
@@ -950,7 +953,7 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
     if quadrature is not None:
         result = order4_result(metrics, result, quadrature, system, queue, signals, active, dt)
     extra = {}
-    if events:
+    if counted:
         extra = dict(events_per_plant=metrics["events_n"].clone(), extra_rhs=int(metrics["lockstep_rhs"][0]))
     return dict(state=state, t=grid[ks].clone(), series=series, active=active, t_div=t_div,
                 metrics=result, path=path, extra=extra)
