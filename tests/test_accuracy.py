@@ -13,9 +13,9 @@ import pandas as pd
 import pytest
 import torch
 
+from torch_adaptive.base._grid import default_record_every
 from torch_adaptive.cli import main
 from torch_adaptive.design._config import load_config
-from torch_adaptive.base._grid import default_record_every
 from torch_adaptive.design._examples import build_example
 from torch_adaptive.sim._simulate import simulate
 from torch_adaptive.studies import _accuracy as accuracy
