@@ -244,8 +244,14 @@ def test_expand_ranges_and_missing_declarations(tmp_path):
     assert ranges["C_3"] == (1, 3) and ranges["C_2"] == (0.5, 5)
     assert expand_ranges({"gamma_s1": (1, 2), "x_i": (1, 2)}, 3) == {"gamma_s1": (1, 2), "x_i": (1, 2)}  # not families
     assert list(expand_ranges({"C_{i}": (0.05, 20.0)}, 2)) == ["C_1", "C_2"] and "pi_2" in SEARCH_SPACE
+    from dataclasses import replace
+
+    from torch_adaptive.design._examples import get_example
+
+    bare = replace(get_example("chain3"), population=None, tuning_ranges=None)  # an order-3 spec declaring neither
     with pytest.raises(ValueError, match="add ExampleSpec.tuning_ranges.*add ExampleSpec.population"):
-        check_declarations("chain3")  # neither declared: both named in one message
+        check_declarations(bare)  # both named in one message
+    check_declarations("chain3")  # the chains declare both
 
 
 # ---------------------------------------------------------------------------------------- command line
