@@ -3,6 +3,7 @@
     torch-adaptive tune EXAMPLE --samples N [--seed S] [--variant V] [--method {sobol,lhs}]
                         [--objective {nominal,mean,qP,cvarP}] [--population M] [--population-seed S]
                         [--max-frac-sat F] [--max-tv X]
+                        [--refine adam --refine-steps N [--refine-starts K] [--refine-lr LR]]
                         [--config FILE] [--set NAME=VALUE ...] [--T T] [--dt DT] [--transient T_TR]
                         [--accuracy REL] [--chunk-size C] [--executor {process,thread,serial,dask}]
                         [--workers W] --out DIR
@@ -26,6 +27,13 @@ that violates one is infeasible and ranks after the feasible ones (marked in the
 candidates with a diverged plant rank last. A winner that saturates more than half of the time
 (frac_sat > 0.5) is flagged bang-bang: a warning on stderr, in the caption and in best.toml. The winner
 alone is re-run at dt and dt/2: its own numerical error is in the caption and best.toml.
+
+Refinement (--refine adam): after the search, the K = --refine-starts (default 4) best feasible candidates are
+refined by N = --refine-steps Adam steps (rate --refine-lr in log space, default 0.05) on a smooth surrogate of
+the objective on the same plants (mean; a smooth maximum for qP, cvarP), through simulate(grad=True); each
+refined set is re-scored exactly as the search's candidates and ranked with them (column refined; a refined set
+that violates a constraint is infeasible). The plant-steps of the search, the refinement (a gradient counted as
+the forward passes it costs) and the re-scoring are in the caption and the manifest (docs/gradients.md).
 
 Step: the largest grid-compatible step whose metrics (candidate 0, the example's set, on plant 0 and
 7 population plants) change by at most REL = ``--accuracy`` (default 1e-3) between dt and dt/2
@@ -104,6 +112,14 @@ def register(subparsers) -> None:
                         help="constraint: frac_sat <= F (0..1); violators rank after the feasible candidates")
     parser.add_argument("--max-tv", dest="max_tv", type=float, default=None, metavar="X",
                         help="constraint: tv_u <= X (>= 0); violators rank after the feasible candidates")
+    parser.add_argument("--refine", default=None, metavar="METHOD",
+                        help="after the search, refine the best feasible candidates by gradient: adam")
+    parser.add_argument("--refine-steps", dest="refine_steps", type=int, default=None, metavar="N",
+                        help="Adam steps a refined candidate (with --refine; default 10)")
+    parser.add_argument("--refine-starts", dest="refine_starts", type=int, default=None, metavar="K",
+                        help="best feasible candidates refined (with --refine; default 4)")
+    parser.add_argument("--refine-lr", dest="refine_lr", type=float, default=None, metavar="LR",
+                        help="Adam's learning rate in log space (with --refine; default 0.05)")
     add_parameter_arguments(parser)
     parser.add_argument("--T", dest="T", type=positive_float, default=None, help="horizon (default: the example's)")
     parser.add_argument("--dt", type=positive_float, default=None,
@@ -142,6 +158,7 @@ def run(args: argparse.Namespace) -> int:
     if method not in ("sobol", "lhs"):
         raise ValueError(f"{where} {method!r}: expected 'sobol' or 'lhs'")
     objective, constraints = study_objective(args, setup.config, cfg, int(seed))
+    refinement = study_refinement(args)
     workers = default_workers() if args.workers is None else args.workers
     check_declarations(setup.example, objective)  # every declaration the example lacks, named at once
     check_study_args(None, args, rows=int(samples) * objective.plants, variants=1, rows_flag="--samples")
@@ -158,6 +175,7 @@ def run(args: argparse.Namespace) -> int:
     step = setup.choose_step(variant, setup.overrides, delays)  # probed on candidate 0, the example's set
     plan = plan_tuning(setup.example, variant, int(samples), out, run=setup.run_at(step), step=step, **search)
     plan = ready_study([plan], args)[0]  # sizes at the chosen step; --allow-large
+    plan.refinement = refinement  # applied after the search (collect_tuning)
     claim_output(args, out / variant, figures=False, subfolders=("chunks",),  # one run a variant folder
                  settings=study_settings("tune", plan.tasks, plan.run))
 
@@ -167,6 +185,28 @@ def run(args: argparse.Namespace) -> int:
     return finish_tuning(plan, outcome, started, command=getattr(args, "command_line", None))[0]
 
 
+
+
+def study_refinement(args: argparse.Namespace):
+    """The :class:`~torch_adaptive.studies._tuning.Refinement` of ``--refine`` and its flags (None without it),
+    checked before any work.
+
+    Raises:
+        ValueError: naming the flag: an unknown method, steps or starts < 1, a rate <= 0, a --refine-* flag
+            without --refine.
+    """
+    from ..studies._tuning import Refinement
+
+    flags = {"steps": ("--refine-steps", getattr(args, "refine_steps", None)),
+             "starts": ("--refine-starts", getattr(args, "refine_starts", None)),
+             "lr": ("--refine-lr", getattr(args, "refine_lr", None))}
+    method = getattr(args, "refine", None)
+    if method is None:
+        given_flags = [flag for flag, value in flags.values() if value is not None]
+        if given_flags:
+            raise ValueError(f"{', '.join(given_flags)}: only with --refine adam")
+        return None
+    return Refinement(method=str(method), **{key: value for key, (_, value) in flags.items() if value is not None})
 
 
 def study_objective(args: argparse.Namespace, config: dict, cfg: str, seed: int):

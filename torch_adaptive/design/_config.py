@@ -67,7 +67,8 @@ TABLE_KEYS = {
     "tune": ("samples", "seed", "method", "parameters", "transient", "candidate", "score_rms_z1",
              # the objective, constraints and the winner's record (studies._tuning: best_config, TuningPlan.record)
              "objective", "plants", "population_seed", "max_frac_sat", "max_tv", "score", "status", "warning",
-             "error", "error_rel", "error_dt", "score_half_dt"),
+             "error", "error_rel", "error_dt", "score_half_dt",
+             "refine", "budget", "refined", "refined_from"),  # tune --refine: the settings, the plant-step account
     "ablation": ("variants", "seed", "plants", "transient", "path", "population", "tuned"),
     "margins": ("variants", "tau_scales", "u_limits", "plants", "seed"),  # commands/margins.py
     "search": ("candidate", "score_rms_z1"),  # the best.toml record of earlier versions (now in [tune])

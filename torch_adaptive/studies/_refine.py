@@ -32,6 +32,7 @@ import torch
 from ..design._examples import build_example, get_example
 from ..design._parameters import info_of
 from ..design._population import sample_population
+from ..sim._metrics import METRIC_KEYS
 from ..sim._simulate import simulate
 
 # plain forward passes a gradient costs: forward with a tape 1.31 + backward 1.76 (Example 1, B = 64, 400 steps,
@@ -83,7 +84,8 @@ def refine(example, design: str = "proposed", starts: Iterable[Mapping] | None =
            names: Iterable[str] = ("C_1", "K", "sigma"), steps: int = 10, lr: float = 0.05, population: int = 8,
            seed: int = 0, t_end: float = 2.0, dt: float = 0.01, transient: float = 0.0,
            objective: str = "smooth_max", temperature: float = 0.1, penalty: float = 10.0,
-           checkpoint: int | None = None, budget: int | None = None) -> RefineResult:
+           checkpoint: int | None = None, budget: int | None = None, metric: str = "rms_z1",
+           hold: Iterable[str] = (), base: Mapping | None = None, plants=None) -> RefineResult:
     """Refine designs by Adam on a smooth population objective of rms_z1 (see the module docstring).
 
     Args:
@@ -99,6 +101,12 @@ def refine(example, design: str = "proposed", starts: Iterable[Mapping] | None =
         penalty: the value of a diverged plant (or a non-finite rms_z1) in the objective.
         checkpoint: passed to :func:`~torch_adaptive.sim._simulate.simulate` (long runs).
         budget: stop before an iteration that would exceed this many plant-steps (None: no limit).
+        metric: the per-plant value r_b (a metric of the run, e.g. ``"rms_z1_late"``, tune's population value).
+        hold: parameters taken from each start and held fixed (per start; names missing from a start: the
+            defaults): the searched parameters that are not refined.
+        base: nominal overrides (spec name -> number) applied to every plant (tune's ``--set``).
+        plants: the population (a ``sample_population`` frame: ``plant`` and the sampled columns) instead of
+            drawing ``population`` plants with ``seed`` (tune passes its own, so both score the same plants).
 
     Returns:
         A :class:`RefineResult`.
@@ -120,7 +128,13 @@ def refine(example, design: str = "proposed", starts: Iterable[Mapping] | None =
             raise ValueError(f"{label}: expected an integer >= {low}, got {value!r}")
     if budget is not None and (isinstance(budget, bool) or not isinstance(budget, (int, float)) or budget <= 0):
         raise ValueError(f"budget: expected None or a number of plant-steps > 0, got {budget!r}")
-    defaults = spec.defaults()
+    if metric not in METRIC_KEYS:
+        raise ValueError(f"metric: expected one of {METRIC_KEYS}, got {metric!r}")
+    defaults = {**spec.defaults(), **dict(base or {})}
+    hold = tuple(name for name in hold if name not in names)
+    unknown = [name for name in hold if name not in defaults]
+    if unknown:
+        raise ValueError(f"hold: {unknown} are not parameters of {spec.name}")
     start_rows = [dict(row) for row in (starts if starts is not None else [{}])]
     if not start_rows:
         raise ValueError("starts: expected at least one starting design")
@@ -130,10 +144,17 @@ def refine(example, design: str = "proposed", starts: Iterable[Mapping] | None =
         raise ValueError(f"starts: expected values > 0 for {list(names)} (refined in log space), got "
                          f"{initial.tolist()}")
     n_starts = len(start_rows)
-    plants = sample_population(spec.name, population, seed, defaults, dt)  # N rows, plant 0 nominal
+    if plants is None:
+        plants = sample_population(spec.name, population, seed, defaults, dt)  # N rows, plant 0 nominal
+    population = len(plants)
     batch = n_starts * population
-    fixed = {column: torch.tensor(plants[column].to_numpy(), dtype=torch.float64).repeat(n_starts)
-             for column in plants.columns if column != "plant"}  # (S N,) each: the population, every start
+    fixed = {name: float(value) for name, value in dict(base or {}).items()
+             if name not in names and name not in hold and name not in plants.columns}  # every plant
+    fixed.update({name: torch.tensor([float(row.get(name, defaults[name])) for row in start_rows],
+                                     dtype=torch.float64).repeat_interleave(population)
+                  for name in hold})  # (S N,) each: start s's own values on its plants
+    fixed.update({column: torch.tensor(plants[column].to_numpy(), dtype=torch.float64).repeat(n_starts)
+                  for column in plants.columns if column != "plant"})  # (S N,) each: the population, every start
     steps_per_run = round(t_end / dt)
     forward = batch * steps_per_run  # a plain forward pass, plant-steps
     cost = forward * (GRADIENT_COST + (CHECKPOINT_COST if checkpoint else 0.0))  # a gradient
@@ -150,7 +171,7 @@ def refine(example, design: str = "proposed", starts: Iterable[Mapping] | None =
         loop = build_example(spec, design, batch, overrides=overrides)
         result = simulate(loop, t_end, dt, transient=transient, grad=not last, record_every=None, progress=False,
                           checkpoint=None if last else checkpoint)
-        r = result.metrics["rms_z1"]  # (S N,)
+        r = result.metrics[metric]  # (S N,)
         ok = result.bounded & torch.isfinite(r)
         scored = torch.where(ok, torch.where(ok, r, torch.zeros_like(r)), torch.full_like(r, penalty))
         per_start = torch.stack([_objective(scored[s * population:(s + 1) * population], objective, temperature)

@@ -486,6 +486,8 @@ class TuningPlan:
     population: object = None
     config_hash: str = ""
     runs: object = None
+    refinement: object = None  # a Refinement (tune --refine): applied by collect_tuning
+    budget: object = None  # after a refinement: the plant-step account (refine_candidates)
 
     @property
     def parameters(self) -> tuple[str, ...]:
@@ -505,6 +507,10 @@ class TuningPlan:
             out.update(objective=self.objective.name, plants=self.objective.plants,
                        population_seed=self.objective.seed)
         out.update(self.constraints.record())
+        if self.refinement is not None:
+            out["refine"] = self.refinement.record()
+        if self.budget is not None:
+            out["budget"] = dict(self.budget)
         return out
 
 
@@ -692,7 +698,10 @@ def collect_tuning(plan: TuningPlan, outcome):
     frame = outcome.frame_of(plan.tasks)
     if plan.plants > 1:
         plan.runs = run_table(plan, frame)  # population.csv
-    return rank_candidates(score_runs(plan, frame), plan.constraints, plan.objective)
+    ranked = rank_candidates(score_runs(plan, frame), plan.constraints, plan.objective)
+    if plan.refinement is not None and len(ranked):
+        ranked = refine_candidates(plan, ranked, plan.refinement)  # tune --refine: sets plan.budget
+    return ranked
 
 
 def score_candidates(plan: TuningPlan, parameters: Sequence[Mapping], *, run: StudyRun | None = None,
@@ -732,6 +741,139 @@ def score_candidates(plan: TuningPlan, parameters: Sequence[Mapping], *, run: St
     frame = pd.concat([simulate_chunk(task)[0] for task in tasks], ignore_index=True)
     numbers = list(range(len(table))) if numbers is None else [int(n) for n in numbers]
     return score_runs(plan, frame, candidates=numbers)
+
+
+# -------------------------------------------------------------------------------------------- refinement
+REFINE_METHODS = ("adam",)
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """``tune --refine``: gradient refinement of the best feasible candidates (:func:`refine_candidates`).
+
+    Attributes:
+        method: ``"adam"`` (:func:`~torch_adaptive.studies._refine.refine`). steps: Adam steps a start (>= 1).
+        starts: K, the best feasible candidates refined (>= 1). lr: Adam's rate in log space (> 0).
+        temperature: of the smooth maximum (quantile, CVaR objectives), relative to the mean score of the starts.
+    """
+
+    method: str = "adam"
+    steps: int = 10
+    starts: int = 4
+    lr: float = 0.05
+    temperature: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.method not in REFINE_METHODS:
+            raise ValueError(f"--refine {self.method!r}: expected one of {list(REFINE_METHODS)}")
+        for flag, value in (("--refine-steps", self.steps), ("--refine-starts", self.starts)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{flag} {value!r}: expected an integer >= 1")
+        for flag, value in (("--refine-lr", self.lr), ("refine temperature", self.temperature)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                    value > 0 and math.isfinite(value)):
+                raise ValueError(f"{flag} {value!r}: expected a finite number > 0")
+
+    def record(self) -> dict:
+        return {"method": self.method, "steps": self.steps, "starts": self.starts, "lr": float(self.lr),
+                "temperature": float(self.temperature)}
+
+
+def refinable_parameters(plan: TuningPlan) -> tuple[str, ...]:
+    """The searched parameters a gradient refines: per-plant and positive (log space); the others are held."""
+    from ..design._examples import get_example
+    from ..design._parameters import info_of
+
+    order = get_example(plan.example).order
+    out = []
+    for name in plan.parameters:
+        info = info_of(name, order)
+        if info is not None and not info.shared and info.rule in ("positive", "nonnegative"):
+            out.append(name)
+    return tuple(out)
+
+
+def run_steps(run: StudyRun) -> int:
+    """K = T / dt, the steps of one run."""
+    return round(run.t_end / run.dt)
+
+
+def refine_candidates(plan: TuningPlan, ranked, refinement: Refinement):
+    """Refine the K best feasible candidates and add them, re-scored, to the ranked table.
+
+    The surrogate (:func:`~torch_adaptive.studies._refine.refine`) is that of the search's objective on the same
+    plants (``plan.population``; the nominal plant for ``nominal``) and the same per-plant value (rms_z1_late for a
+    population, rms_z1 after T_tr for ``nominal``): ``mean`` for nominal and mean, a smooth maximum (temperature
+    ``refinement.temperature`` x the starts' mean score) for qP and cvarP; a diverged plant enters as 10 x the
+    starts' largest score. Each start's best iterate is re-scored by :func:`score_candidates`, the code that scored
+    the search (same objective, plants and step), numbered after the search's candidates, and ranked with them by
+    :func:`rank_candidates` (constraints included: a refined set that violates one is infeasible there, so it is
+    rejected from the feasible tier). Columns added: ``refined`` (bool), ``refined_from`` (the start's candidate,
+    -1 for a search row), ``refine_iteration``.
+
+    The account (``plan.budget``, plant-steps = plants x steps of plain forward passes): ``search`` (N M K),
+    ``refine`` (the descent: a gradient counted as :data:`~torch_adaptive.studies._refine.GRADIENT_COST` forward
+    passes, plus its final plain evaluation), ``rescore`` (K_starts M K), ``total``.
+
+    Returns:
+        The new ranked table (the search's rows and the refined ones).
+    """
+    import pandas as pd
+
+    from ._refine import GRADIENT_COST, refine
+
+    objective = plan.objective
+    steps = run_steps(plan.run)
+    budget = {"search": len(plan.candidates) * plan.plants * steps, "refine": 0, "rescore": 0,
+              "gradient_cost": GRADIENT_COST, "starts": 0}
+    feasible = ranked[ranked["feasible"].astype(bool)] if "feasible" in ranked.columns else ranked
+    starts = feasible.head(refinement.starts)
+    base = ranked.assign(refined=False, refined_from=-1, refine_iteration=0)
+    if not len(starts):  # nothing feasible to refine
+        budget["total"] = budget["search"]
+        plan.budget = budget
+        return base
+    names = refinable_parameters(plan)
+    hold = tuple(name for name in plan.parameters if name not in names)
+    scores = starts["score"].to_numpy(dtype=float)  # finite: feasible
+    smooth = objective.kind in ("quantile", "cvar")
+    result = refine(plan.example, plan.variant,
+                    starts=[{name: float(row[name]) for name in plan.parameters} for _, row in starts.iterrows()],
+                    names=names, hold=hold, base=plan.base, plants=plan.population, population=1,
+                    steps=refinement.steps, lr=refinement.lr, t_end=plan.run.t_end, dt=plan.run.dt,
+                    transient=plan.run.transient, metric=objective.metric,
+                    objective="smooth_max" if smooth else "mean",
+                    temperature=refinement.temperature * max(float(scores.mean()), 1e-12),
+                    penalty=10.0 * max(float(scores.max()), 1e-12))
+    best = result.best.sort_values("start")
+    first = int(ranked["candidate"].max()) + 1
+    params = []
+    for _, row in best.iterrows():
+        start = starts.iloc[int(row["start"])]
+        params.append({name: float(row[name]) if name in names else float(start[name]) for name in plan.parameters})
+    numbers = list(range(first, first + len(params)))
+    scored = score_candidates(plan, params, numbers=numbers)  # the search's own scoring
+    scored = scored.assign(refined=True, refined_from=[int(starts.iloc[int(s)]["candidate"]) for s in best["start"]],
+                           refine_iteration=[int(i) for i in best["iteration"]])
+    old = base.drop(columns=["rank", "feasible", "status"])
+    if not objective.population:
+        old = old.drop(columns=["score"])  # the nominal score is rank_candidates' own
+    frame = pd.concat([old, scored], ignore_index=True)
+    budget.update(refine=int(result.plant_steps), rescore=len(params) * plan.plants * steps, starts=len(params))
+    budget["total"] = budget["search"] + budget["refine"] + budget["rescore"]
+    plan.budget = budget
+    return rank_candidates(frame, plan.constraints, objective)
+
+
+def budget_caption(plan: TuningPlan) -> str:
+    """The caption sentence of a refined search's plant-step account ('' without a refinement)."""
+    if plan.budget is None or plan.refinement is None:
+        return ""
+    b, r = plan.budget, plan.refinement
+    return (f" Refinement ({r.method}, {r.steps} steps, lr {r.lr:g}) of the {b['starts']} best feasible candidates "
+            f"(rows refined = True, re-scored as the search's): plant-steps (plants x RK4 steps of plain forward "
+            f"passes) search {b['search']}, refinement {b['refine']} (a gradient counted as {b['gradient_cost']:g} "
+            f"forward passes), re-scoring {b['rescore']}, total {b['total']}.")
 
 
 @dataclass(frozen=True)
@@ -822,6 +964,10 @@ def best_config(plan: TuningPlan, ranked, *, error: WinnerError | None = None, w
     record.update(plan.constraints.record())
     if "status" in best.index:
         record["status"] = str(best["status"])
+    if "refined" in best.index:  # tune --refine: the winner is a refined set (of candidate refined_from)
+        record["refined"] = bool(best["refined"])
+        if bool(best["refined"]):
+            record["refined_from"] = int(best["refined_from"])
     if warnings:
         record["warning"] = " | ".join(warnings)
     if error is not None:
@@ -840,6 +986,8 @@ def shown_columns(plan: TuningPlan, ranked) -> list[str]:
     bounded = "bounded_share" if objective.population else "bounded"
     columns = ["rank", "candidate", *plan.parameters, objective.column, *constraint_columns(objective), bounded]
     columns = [c for c in dict.fromkeys(columns) if c in ranked.columns]
+    if "refined" in ranked.columns:
+        columns.insert(2, "refined")
     if "status" in ranked.columns and (ranked["status"] != STATUS_OK).any():
         columns.append("status")
     out = []
@@ -904,6 +1052,7 @@ def write_tuning(plan: TuningPlan, ranked, *, top: int = 20, error: WinnerError 
                "chosen": "chosen by the accuracy probe on candidate 0",
                "fallback": "no probed step met REL on candidate 0: a fallback"}.get(plan.step.source, plan.step.source)
         caption += f" Step dt = {plan.step.dt:g} ({how}, the example's set; REL {plan.step.rel:g}; manifest.json)."
+    caption += budget_caption(plan)
     caption += f" {error.caption()}" if error is not None else " The winner's numerical error was not measured."
     for warning in warnings:
         caption += f" WARNING: {warning}."
