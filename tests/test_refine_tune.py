@@ -29,9 +29,10 @@ from torch_adaptive.studies._tuning import (
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _search(tmp_path, refinement, constraints=None, samples=4, plants=2):
+def _search(tmp_path, refinement, constraints=None, samples=4, plants=2, objective="q90"):
+    objective = parse_objective(objective, None if objective == "nominal" else plants)
     plan = plan_tuning("example2", "proposed", samples, tmp_path, run=default_run("example2", t_end=0.8, dt=0.04),
-                       objective=parse_objective("q90", plants), constraints=constraints or Constraints())
+                       objective=objective, constraints=constraints or Constraints())
     plan.refinement = refinement
     with open_executor("serial", 1) as executor:
         outcome = run_sweep(plan.tasks, executor, progress=False)
@@ -128,6 +129,21 @@ def test_constraints_rank_a_violating_refined_set_out_of_the_feasible_tier(tmp_p
     assert (np.diff(tiers) >= 0).all()  # feasible rows first
     row = ranked[ranked["refined"]].iloc[0]
     assert row["feasible"] == (row["tv_u_max"] <= limit)
+
+
+def test_nominal_objective_refines_on_the_nominal_plant(tmp_path, monkeypatch):
+    seen = []
+    real = _refine.refine
+    monkeypatch.setattr(_refine, "refine", lambda *a, **k: seen.append(k) or real(*a, **k))
+    plan, outcome = _search(tmp_path, Refinement(steps=1, starts=1), objective="nominal")
+    ranked = collect_tuning(plan, outcome)
+    (kwargs,) = seen
+    assert kwargs["objective"] == "mean" and kwargs["metric"] == "rms_z1" and kwargs["plants"] is None
+    row = ranked[ranked["refined"]].iloc[0]
+    again = score_candidates(plan, [{n: float(row[n]) for n in plan.parameters}], numbers=[4])
+    assert float(again["rms_z1"].iloc[0]) == float(row["rms_z1"]) == float(row["score"])
+    # K = 20, M = 1: search 4 x 20; descent 20 x (3.1 + 1) = 82; re-scoring 20
+    assert plan.budget["search"] == 80 and plan.budget["refine"] == 82 and plan.budget["total"] == 182
 
 
 def test_no_feasible_start_refines_nothing(tmp_path):
