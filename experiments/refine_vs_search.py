@@ -150,8 +150,13 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="folder of refinement.csv and refinement.md")
     parser.add_argument("--examples", default="example2,example1", help="comma-separated examples")
     parser.add_argument("--quick", action="store_true", help="the CI-sized protocol")
+    parser.add_argument("--lr", type=float, default=None, help="Adam's rate (default: the protocol's, 0.1)")
     args = parser.parse_args(argv)
     protocols = QUICK if args.quick else FULL
+    if args.lr is not None:
+        if not (args.lr > 0 and math.isfinite(args.lr)):
+            parser.error(f"--lr {args.lr}: expected a finite number > 0")
+        protocols = {name: {**protocol, "lr": args.lr} for name, protocol in protocols.items()}
     examples = [e.strip() for e in args.examples.split(",") if e.strip()]
     unknown = [e for e in examples if e not in protocols]
     if unknown:
