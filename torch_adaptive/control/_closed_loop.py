@@ -180,7 +180,7 @@ class ClosedLoop(nn.Module):
         return self.plant.discontinuities()
 
     def evaluate(self, t: Tensor, state: Tensor, u_delayed: Tensor, feature_major: bool = False,
-                 monitor_signals: bool = True, t_hold: Tensor | None = None, lowrank: dict | None = None):
+                 monitor_signals: bool = True, t_hold: Tensor | None = None) -> tuple[Tensor, dict[str, Tensor]]:
         """(d state / dt, signals) at one stage; pure (writes no buffer).
 
         ``state`` and the derivative are (B, N), or (N, B) with ``feature_major``. ``t_hold``: the start
@@ -188,17 +188,28 @@ class ClosedLoop(nn.Module):
         (spec §7, known discontinuities); None evaluates them at the stage time.
         ``monitor_signals=False`` (Runge-Kutta stages 2-4, whose signals nobody reads) skips the
         recording-only signals: the true transformed state X, y_ref and the observer error.
-        ``lowrank`` (the fast step, :mod:`torch_adaptive.control._lowrank`): name -> LowRankStage for states of
-        :meth:`lowrank_states`; ``state`` then holds only the other rows, and the return value is
-        ``(dstate, signals, rates)`` with rates: name -> LowRankRate.
         """
-        skip = {} if lowrank is None else lowrank
-        s = self.unpack(state, feature_major, skip)
-        s.update(skip)
+        dstate, signals, _ = self._evaluate(t, state, u_delayed, feature_major, monitor_signals, t_hold, {})
+        return dstate, signals
+
+    def evaluate_lowrank(self, t: Tensor, state: Tensor, u_delayed: Tensor, lowrank: dict,
+                         feature_major: bool = False, monitor_signals: bool = True,
+                         t_hold: Tensor | None = None) -> tuple[Tensor, dict[str, Tensor], dict]:
+        """:meth:`evaluate` for the fast step (:mod:`torch_adaptive.control._lowrank`): (d state / dt, signals, rates).
+
+        ``lowrank``: name -> LowRankStage for states of :meth:`lowrank_states`; ``state`` holds only the other
+        rows (and so does the derivative); ``rates``: name -> LowRankRate, the low-rank form of those states' rates.
+        """
+        return self._evaluate(t, state, u_delayed, feature_major, monitor_signals, t_hold, lowrank)
+
+    def _evaluate(self, t: Tensor, state: Tensor, u_delayed: Tensor, feature_major: bool, monitor_signals: bool,
+                  t_hold: Tensor | None, lowrank: dict) -> tuple[Tensor, dict[str, Tensor], dict]:
+        s = self.unpack(state, feature_major, lowrank)
+        s.update(lowrank)
         m = self._measurements(t, s, u_delayed)
         derivs, signals = self.controller.evaluate(m, s)
         derivs["x"] = self.plant.rhs(t, s["x"], u_delayed, t_hold)  # (1)
-        names = [name for name in self._names if name not in skip]
+        names = [name for name in self._names if name not in lowrank]
         try:
             if feature_major:
                 dstate = torch.cat([derivs[name].t() for name in names], dim=0)
@@ -206,14 +217,10 @@ class ClosedLoop(nn.Module):
                 dstate = torch.cat([derivs[name] for name in names], dim=1)
         except KeyError as err:
             raise RuntimeError(f"no derivative for state {err.args[0]!r}") from None
-        if lowrank is not None:
-            rates = {name: derivs[name] for name in lowrank}
-            if not monitor_signals:
-                return dstate, signals, rates
-            return dstate, self._monitor(t, s, m, signals), rates
-        if not monitor_signals:
-            return dstate, signals
-        return dstate, self._monitor(t, s, m, signals)
+        rates = {name: derivs[name] for name in lowrank}
+        if monitor_signals:
+            signals = self._monitor(t, s, m, signals)
+        return dstate, signals, rates
 
     def _monitor(self, t: Tensor, s: State, m: Measurements, signals: dict[str, Tensor]) -> dict[str, Tensor]:
         """The recording-only signals (X, y_ref, the observer error) added to ``signals``."""

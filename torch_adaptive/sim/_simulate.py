@@ -345,8 +345,8 @@ def _make_lowrank_step(system, queue: DelayLine, cfg: StepConfig, lowrank: list[
                                      [(coefficients[i][1 + j], factors[i][j]) for j in range(index)])
                 for i, b in enumerate(lowrank)}
             kwargs = dict(_hold_kwargs(system, cfg.discontinuity, t0), **(stage_kwargs if stage else {}))
-            d, signals, rates = system.evaluate(t, y[:dense_rows], u_delayed, feature_major=True, lowrank=stages,
-                                                **kwargs)
+            d, signals, rates = system.evaluate_lowrank(t, y[:dense_rows], u_delayed, stages, feature_major=True,
+                                                        **kwargs)
             parts = [d]
             for i, b in enumerate(lowrank):
                 rate = rates[b.name]
