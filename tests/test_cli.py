@@ -229,7 +229,7 @@ def test_reproduction_report_quick(tmp_path, monkeypatch):
 
         monkeypatch.setattr(reproduction, name, shortened)
     path = reproduction.write_reproduction_report(tmp_path, quick=True, progress=False)
-    assert runs == {"run_example2_study": 4.0, "run_example1": 2.0}
+    assert runs == {"run_example2_study": 4.0, "run_example1": 0.5}  # the quick studies' horizons
     text = path.read_text()
     for needle in ("Quick mode", "What the paper claims", "tracked quite well", "K = 5", "R19", "R27",
                    "Honest assessment", "bounded but tracks poorly", "not reproduced", "16.1"):

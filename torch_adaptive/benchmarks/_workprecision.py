@@ -74,6 +74,7 @@ class SweepSetup:
         per_curve_process: run each curve's points in one process (quick mode) instead of one each.
         scipy_solver, numpy_solver: ``"module:function"`` or ``"path.py:function"`` (a relative path is
             taken from the checkout); tests point them at stubs.
+        note: a sentence the report prints after the horizon (why this horizon).
     """
 
     example: str
@@ -90,6 +91,7 @@ class SweepSetup:
     per_curve_process: bool = False
     scipy_solver: str = SCIPY_SOLVER
     numpy_solver: str = NUMPY_SOLVER
+    note: str = ""
 
     @property
     def dt_ref(self) -> float:
@@ -131,12 +133,19 @@ def _divides(dt: float, value: float) -> bool:
     return is_multiple(value, dt)
 
 
+EXAMPLE1_HORIZON_NOTE = (
+    "Example 1 runs a finite horizon: after a few seconds its closed loop amplifies perturbations at the level of the "
+    "step's truncation error, so its metrics over the paper's T = 20 s stop converging in dt (an error floor of "
+    "5-9 %; the studies report that as a spread). Up to T = 2 s they converge, and the scheme's order shows.")
+
+
 def full_setups() -> dict[str, SweepSetup]:
     """The sweeps of the full benchmark (see the report for the sizes)."""
     return {
-        # T = 20 s, T_tr = 5: every dt divides 5 and 15; record every 0.1 (a multiple of each)
-        "example1": SweepSetup("example1", 20.0, 5.0, (2e-3, 1e-2, 2e-2, 5e-2, 0.1), 0.1,
-                               rtols=(1e-3, 1e-5), budget_s=40.0),  # chaotic: finer rtols only cost time
+        # T = 2 s, T_tr = 1.5 (issue 16: Example 1's finite horizon, before the loop turns chaotic): every dt
+        # divides 1.5 and 2; record every 0.1 (a multiple of each)
+        "example1": SweepSetup("example1", 2.0, 1.5, (2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 0.1), 0.1,
+                               rtols=(1e-3, 1e-5, 1e-7), budget_s=40.0, note=EXAMPLE1_HORIZON_NOTE),
         # T = 40 min, T_tr = 10, load step at 20: every dt divides 10, 20, 30, 40; record every 0.08
         "example2": SweepSetup("example2", 40.0, 10.0, (2e-3, 4e-3, 1e-2, 2e-2, 4e-2, 8e-2), 0.08,
                                rtols=(1e-3, 1e-4, 1e-5, 1e-7, 1e-9), budget_s=40.0),

@@ -11,7 +11,7 @@ dt/2 (:func:`~torch_adaptive.studies._accuracy.choose_step`; ``torch-adaptive re
 and its studies' choices where the horizons agree). Every table's caption says the step and its
 numerical error. Costs: the eager simulator takes ~3 ms a step at small B; at the spec's steps full
 mode runs 20,000 steps per example, i.e. a few minutes; ``quick=True`` shortens the horizons to
-T = 4 min and T = 2 s and says so.
+T = 4 min and T = 0.5 s (the quick studies' horizons) and says so.
 """
 
 from __future__ import annotations
@@ -191,14 +191,21 @@ def _example2_mechanism(frame, params: dict, T: float) -> dict:
 
 
 def report_horizons(quick: bool = False) -> dict[str, tuple[float, float]]:
-    """example -> (T, T_tr) of the report's runs (quick: Example 2 T = 4 min, Example 1 T = 2 s)."""
+    """example -> (T, T_tr) of the report's runs: the examples' own; quick: those of the quick studies
+    (``torch_adaptive.studies._reproduce.QUICK``: Example 2 T = 4 min, Example 1 T = 0.5 s, T_tr by
+    :func:`~torch_adaptive.studies._sweep.study_transient`), so that one step probe serves both."""
     from ..design._examples import get_example
+    from ._reproduce import QUICK
+    from ._sweep import study_transient
 
     out = {}
-    for name, quick_t in (("example2", 4.0), ("example1", 2.0)):
+    for name in ("example2", "example1"):
         spec = get_example(name)
-        t_end = quick_t if quick else spec.t_end
-        out[name] = (t_end, min(spec.transient, t_end / 2))
+        if quick:
+            t_end = QUICK.horizons[name]
+            out[name] = (t_end, study_transient(spec.transient, t_end))
+        else:
+            out[name] = (spec.t_end, min(spec.transient, spec.t_end / 2))
     return out
 
 
@@ -237,7 +244,7 @@ def write_reproduction_report(out_dir: Path, *, quick: bool = False, progress: b
 
     Args:
         out_dir: output folder (created).
-        quick: short horizons (Example 2 T = 4 min, Example 1 T = 2 s), stated in the report.
+        quick: short horizons (Example 2 T = 4 min, Example 1 T = 0.5 s), stated in the report.
         progress: progress bars for the simulations.
         accuracy: REL: run each example at the largest step whose metrics change by at most REL
             (:func:`report_steps`); None: the examples' own steps, error not estimated.
