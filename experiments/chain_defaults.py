@@ -24,7 +24,26 @@ What produced reports/chains/ (issue 15 item 2; load average 7-10 on 2 cores, ab
     python experiments/chain_defaults.py --orders 3 2
 
 (SEARCH, LOCAL1: reports/chains/chain3_search.csv, chain3_search_local1.csv; chain3_merged.csv: the local1 and
-local2 tables sorted by score; BY_SHARE: chain3_population.csv sorted by its bounded share.) Run with
+local2 tables sorted by score; BY_SHARE: chain3_population.csv sorted by its bounded share.) Orders 4 and 5
+(load average 4-8 on 2 cores, 3 to 10 minutes a run; ``C``: reports/chains/)::
+
+    torch-adaptive check chain4 > C/chain4_check.txt      # and chain5: (76) infeasible
+    python experiments/chain_defaults.py --orders 4 5     # keeps chains.csv's rows of orders 2 and 3
+    python experiments/chain_defaults.py --search 4 --candidates 128 --seed 0
+    python experiments/chain_defaults.py --search 4 --candidates 96 --seed 1 --around C/chain4_search.csv \
+        --tag _local1
+    python experiments/chain_defaults.py --search 4 --candidates 64 --seed 2 --around C/chain4_search_local1.csv \
+        --tag _local2
+    python experiments/chain_defaults.py --population-of C/chain4_search_local1.csv --top 4
+    python experiments/chain_defaults.py --step-check 4 --sets-from C/chain4_population.csv --top 2
+    python experiments/chain_defaults.py --search 5 --candidates 96 --seed 0
+    python experiments/chain_defaults.py --search 5 --candidates 64 --seed 1 --around C/chain5_search.csv \
+        --tag _local1
+    python experiments/chain_defaults.py --population-of C/chain5_search_local1.csv --top 2
+    STEP5
+
+``--step-check N``: chainN's defaults (and ``CHAIN_BEST_FOUND``'s and the ``--top`` first rows of
+``--sets-from``) on the nominal plant at ``--dt`` and ``--dt``/2 (``chainN_step_check.csv``). Run with
 ``OMP_NUM_THREADS=1`` from the repository root.
 """
 
@@ -241,6 +260,24 @@ def best_found(order: int) -> dict:
     return found
 
 
+def step_check(order: int, dt: float, sets: dict) -> pd.DataFrame:
+    """The numerical error: each named set of ``sets`` (label -> overrides) on the nominal plant at ``dt`` and
+    ``dt``/2 (RK4), with the change of rms_z1 between the two."""
+    spec = ta.get_example(f"chain{order}")
+    rows = []
+    for label, over in sets.items():
+        for step in (dt, dt / 2):
+            r = ta.simulate(ta.build_example(spec, overrides=over), spec.t_end, step, transient=spec.transient,
+                            record_every=None)
+            m = r.metrics_frame().iloc[0]
+            rows.append(dict(example=spec.name, set=label, dt=step, bounded=bool(m["bounded"]),
+                             t_div=float(m["t_div"]), rms_z1=float(m["rms_z1"]), max_z1=float(m["max_z1"]),
+                             frac_sat=float(m["frac_sat"])))
+    out = pd.DataFrame(rows)
+    out["rms_z1_change"] = out.groupby("set")["rms_z1"].transform(lambda v: abs(v.iloc[-1] - v.iloc[0]))
+    return out
+
+
 def report(orders, n_plants: int, seed: int, dt: float) -> pd.DataFrame:
     """For each order: the nominal rms_z1 and the population table of its defaults, and of the best set
     found where there is one."""
@@ -287,9 +324,13 @@ def write_table(frame: pd.DataFrame, path: Path) -> None:
             "`best found`: `CHAIN_BEST_FOUND[3]`, the most robust set of the searches in "
             "`chain3_search*.csv` (nominal plant; `_screen1`: 8 plants a set) and `chain3_population.csv` (the 8 "
             "best on 64 plants); no set met rms_z1 <= 0.1 on the nominal plant together with >= 90 % bounded, so "
-            "the defaults are unchanged (see `chain_example`'s docstring). Orders not listed were not run. "
-            "Per-plant metrics: `chain3_defaults_per_plant.csv`, `chain3_best_found_per_plant.csv`.", "",
-            "![chain3 tracking](chain3_tracking.png)", ""]
+            "the defaults are unchanged (see `chain_example`'s docstring). Orders 4 and 5: "
+            "`chain4_search.csv`, `chain5_search.csv` (random sets on the nominal plant), `chain4_population.csv`, "
+            "`chain5_population.csv` (the best of them on the 64 plants), `chain4_step_check.csv`, "
+            "`chain5_step_check.csv` (nominal plant at dt and dt/2), `chain4_check.txt`, `chain5_check.txt` "
+            "(`torch-adaptive check`: (76) infeasible). Rows of orders not rerun are kept from the previous "
+            "`chains.csv`. Per-plant metrics: `chainN_defaults_per_plant.csv`, `chain3_best_found_per_plant.csv`.",
+            "", "![chain3 tracking](chain3_tracking.png)", ""]
     path.with_suffix(".md").write_text("\n".join(text))
 
 
@@ -308,6 +349,10 @@ def main(argv=None) -> None:
     parser.add_argument("--screen", type=int, default=1, metavar="P", help="score each candidate on P plants")
     parser.add_argument("--orders", type=int, nargs="+", default=[2, 3, 4, 5])
     parser.add_argument("--plants", type=int, default=64)
+    parser.add_argument("--step-check", dest="step_check", type=int, default=None, metavar="N",
+                        help="chainN's defaults and the given sets on the nominal plant at dt and dt/2")
+    parser.add_argument("--sets-from", dest="sets_from", default=None, metavar="CSV",
+                        help="with --step-check: the --top first rows of a table as further sets")
     args = parser.parse_args(argv)
     OUT.mkdir(parents=True, exist_ok=True)
     if args.population_of is not None:
@@ -317,6 +362,22 @@ def main(argv=None) -> None:
         with pd.option_context("display.width", 250, "display.max_columns", 40):
             print(out.to_string(float_format=lambda v: f"{v:.4g}"))
         return
+    if args.step_check is not None:
+        order = args.step_check
+        sets = {"defaults": {}}
+        if best_found(order):
+            sets["best found"] = best_found(order)
+        if args.sets_from:
+            table = pd.read_csv(args.sets_from)
+            names = [c for c in table if c in ta.get_example(f"chain{order}").defaults() or c == "pole"]
+            for i, row in table.head(args.top).iterrows():
+                over = {name: float(row[name]) for name in names if name != "pole"}
+                over.update(observer_gains(order, float(row["pole"])))
+                sets[f"row {i}"] = over
+        out = step_check(order, args.dt, sets)
+        out.to_csv(OUT / f"chain{order}_step_check{args.tag}.csv", index=False)
+        print(out.to_string(float_format=lambda v: f"{v:.4g}"))
+        return
     if args.search is not None:
         out = search(args.search, args.candidates, args.seed, args.T, args.dt, args.around, args.screen)
         path = OUT / f"chain{args.search}_search{args.tag}.csv"
@@ -325,6 +386,12 @@ def main(argv=None) -> None:
             print(out.head(15).to_string(float_format=lambda v: f"{v:.4g}"))
         return
     frame = report(args.orders, args.plants, args.seed, args.dt)
+    previous = OUT / "chains.csv"
+    if previous.exists():  # keep the rows of the orders not rerun, in their order, then the new ones
+        kept = pd.read_csv(previous)
+        kept = kept[~kept["example"].isin(frame["example"])]
+        frame = pd.concat([kept, frame], ignore_index=True)
+    frame = frame.sort_values("example", kind="stable", ignore_index=True)  # chain2 .. chain5, defaults first
     write_table(frame, OUT / "chains")
     print(frame.to_string(float_format=lambda v: f"{v:.4g}"))
 

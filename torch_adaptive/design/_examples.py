@@ -191,7 +191,22 @@ def chain_example(order: int) -> ExampleSpec:
     * 48 sets around the 4 most robust, each on 8 plants: 4 bounded on all 8, their worst rms_z1 >= 2.38.
 
     n = 2, defaults (not searched): nominal bounded, rms_z1 0.306 (> 0.1); 46/64 plants bounded (71.9 %,
-    [59.9, 81.4] %). n = 4, 5: neither searched nor run on the population (the time ran out).
+    [59.9, 81.4] %).
+
+    n = 4 and n = 5 do not track either (same searches, T = 10, dt = 5e-3; (76) infeasible as above,
+    reports/chains/chain4_check.txt, chain5_check.txt):
+
+    * n = 4, defaults: nominal diverges at t = 4.15 (rms_z1 1.57, 55 % saturated); 0/64 plants bounded
+      (Wilson 95 % [0, 5.7] %). Search: 128 random sets, 1 bounded (rms_z1 0.132); two local rounds (96, 64):
+      best nominal rms_z1 0.120 (goal 0.1 not met). The 4 best on 64 plants: 42-47/64 bounded; the best, also the
+      best on the nominal plant, 47/64 = 73.4 % ([61.5, 82.7] %), median rms_z1 0.43 among the bounded plants.
+      Numerical error of that set (nominal, RK4 at dt/2 = 2.5e-3): rms_z1 0.126, a change of 0.006 (5 %), away
+      from the goal; the defaults change by 4e-4.
+    * n = 5, defaults: nominal diverges at t = 2.71 (rms_z1 1.74, 98 % saturated); 0/64 bounded ([0, 5.7] %).
+      Search: 96 random sets, 1 bounded; a local round of 64: 4 bounded, best nominal rms_z1 1.51 (bounded, but
+      no tracking: 15 times the goal); 34 of the 50 sets with an observer pole >= 23 diverge by t = 0.05
+      (likely the observer's peaking: k_5 = p^5 > 6e6).
+      The 2 best on 64 plants: 38/64 = 59.4 % ([47.1, 70.5] %), median rms_z1 0.99, and 22/64.
     """
     if order not in (2, 3, 4, 5):
         raise ValueError(f"order: the benchmark family has n = 2..5, got {order!r}")
