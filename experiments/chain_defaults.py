@@ -28,7 +28,8 @@ local2 tables sorted by score; BY_SHARE: chain3_population.csv sorted by its bou
 (load average 4-8 on 2 cores, 3 to 10 minutes a run; ``C``: reports/chains/)::
 
     torch-adaptive check chain4 > C/chain4_check.txt      # and chain5: (76) infeasible
-    python experiments/chain_defaults.py --orders 4 5     # keeps chains.csv's rows of orders 2 and 3
+    python experiments/chain_defaults.py --orders 4 5     # keeps chains.csv's rows of orders 2 and 3 (rerun
+                                                          # as --orders 3 2 elsewhere: identical)
     python experiments/chain_defaults.py --search 4 --candidates 128 --seed 0
     python experiments/chain_defaults.py --search 4 --candidates 96 --seed 1 --around C/chain4_search.csv \
         --tag _local1
@@ -40,7 +41,7 @@ local2 tables sorted by score; BY_SHARE: chain3_population.csv sorted by its bou
     python experiments/chain_defaults.py --search 5 --candidates 64 --seed 1 --around C/chain5_search.csv \
         --tag _local1
     python experiments/chain_defaults.py --population-of C/chain5_search_local1.csv --top 2
-    STEP5
+    python experiments/chain_defaults.py --step-check 5 --sets-from C/chain5_population.csv --top 1
 
 ``--step-check N``: chainN's defaults (and ``CHAIN_BEST_FOUND``'s and the ``--top`` first rows of
 ``--sets-from``) on the nominal plant at ``--dt`` and ``--dt``/2 (``chainN_step_check.csv``). Run with
@@ -306,6 +307,23 @@ def report(orders, n_plants: int, seed: int, dt: float) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def searched_lines() -> list[str]:
+    """One line per order 4, 5 with a ``chainN_population.csv``: its most robust set's bounded share and nominal
+    rms_z1 (the search's best, not the defaults)."""
+    lines = []
+    for order in (4, 5):
+        path = OUT / f"chain{order}_population.csv"
+        if path.exists():
+            best = pd.read_csv(path).sort_values("bounded", ascending=False, kind="stable").iloc[0]
+            met = "met" if best["nominal_rms_z1"] <= 0.1 and best["share"] >= 0.9 else "not met"
+            lines.append(f"* chain{order}, the most robust set of `{path.name}`: {int(best['bounded'])}/"
+                         f"{int(best['plants'])} bounded ({100 * best['share']:.1f} %, [{100 * best['wilson_lo']:.1f}, "
+                         f"{100 * best['wilson_hi']:.1f}] %), nominal rms_z1 {best['nominal_rms_z1']:.4g}, median "
+                         f"{best['rms_z1_median']:.4g} among the bounded plants (goal rms_z1 <= 0.1 and >= 90 % "
+                         f"bounded: {met}).")
+    return lines
+
+
 def write_table(frame: pd.DataFrame, path: Path) -> None:
     """``path``.csv and ``path``.md (the table with its caption and the figure)."""
     frame.to_csv(path.with_suffix(".csv"), index=False)
@@ -330,7 +348,7 @@ def write_table(frame: pd.DataFrame, path: Path) -> None:
             "`chain5_step_check.csv` (nominal plant at dt and dt/2), `chain4_check.txt`, `chain5_check.txt` "
             "(`torch-adaptive check`: (76) infeasible). Rows of orders not rerun are kept from the previous "
             "`chains.csv`. Per-plant metrics: `chainN_defaults_per_plant.csv`, `chain3_best_found_per_plant.csv`.",
-            "", "![chain3 tracking](chain3_tracking.png)", ""]
+            ""] + searched_lines() + ["", "![chain3 tracking](chain3_tracking.png)", ""]
     path.with_suffix(".md").write_text("\n".join(text))
 
 

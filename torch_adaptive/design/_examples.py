@@ -206,7 +206,8 @@ def chain_example(order: int) -> ExampleSpec:
       Search: 96 random sets, 1 bounded; a local round of 64: 4 bounded, best nominal rms_z1 1.51 (bounded, but
       no tracking: 15 times the goal); 34 of the 50 sets with an observer pole >= 23 diverge by t = 0.05
       (likely the observer's peaking: k_5 = p^5 > 6e6).
-      The 2 best on 64 plants: 38/64 = 59.4 % ([47.1, 70.5] %), median rms_z1 0.99, and 22/64.
+      The 2 best on 64 plants: 38/64 = 59.4 % ([47.1, 70.5] %), median rms_z1 0.99, and 22/64. The best at
+      dt/2: rms_z1 1.67 (a change of 0.16); the defaults change by 2e-3.
     """
     if order not in (2, 3, 4, 5):
         raise ValueError(f"order: the benchmark family has n = 2..5, got {order!r}")
