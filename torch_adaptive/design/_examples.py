@@ -201,7 +201,8 @@ def chain_example(order: int) -> ExampleSpec:
       best nominal rms_z1 0.120 (goal 0.1 not met). The 4 best on 64 plants: 42-47/64 bounded; the best, also the
       best on the nominal plant, 47/64 = 73.4 % ([61.5, 82.7] %), median rms_z1 0.43 among the bounded plants.
       Numerical error of that set (nominal, RK4 at dt/2 = 2.5e-3): rms_z1 0.126, a change of 0.006 (5 %), away
-      from the goal; the defaults change by 4e-4.
+      from the goal; the defaults change by 4e-4. 48 sets around the 4 most robust, each on 8 plants: none
+      bounded on all 8 (best 7/8; the 8-plant share of the 47/64 set: 6/8); the failures come late (t = 7.5-9).
     * n = 5, defaults: nominal diverges at t = 2.71 (rms_z1 1.74, 98 % saturated); 0/64 bounded ([0, 5.7] %).
       Search: 96 random sets, 1 bounded; a local round of 64: 4 bounded, best nominal rms_z1 1.51 (bounded, but
       no tracking: 15 times the goal); 34 of the 50 sets with an observer pole >= 23 diverge by t = 0.05
