@@ -37,6 +37,8 @@ local2 tables sorted by score; BY_SHARE: chain3_population.csv sorted by its bou
         --tag _local2
     python experiments/chain_defaults.py --population-of C/chain4_search_local1.csv --top 4
     python experiments/chain_defaults.py --step-check 4 --sets-from C/chain4_population.csv --top 2
+    python experiments/chain_defaults.py --search 4 --candidates 48 --seed 3 --around C/chain4_population.csv \
+        --screen 8 --tag _screen1
     python experiments/chain_defaults.py --search 5 --candidates 96 --seed 0
     python experiments/chain_defaults.py --search 5 --candidates 64 --seed 1 --around C/chain5_search.csv \
         --tag _local1
@@ -343,7 +345,8 @@ def write_table(frame: pd.DataFrame, path: Path) -> None:
             "`chain3_search*.csv` (nominal plant; `_screen1`: 8 plants a set) and `chain3_population.csv` (the 8 "
             "best on 64 plants); no set met rms_z1 <= 0.1 on the nominal plant together with >= 90 % bounded, so "
             "the defaults are unchanged (see `chain_example`'s docstring). Orders 4 and 5: "
-            "`chain4_search.csv`, `chain5_search.csv` (random sets on the nominal plant), `chain4_population.csv`, "
+            "`chain4_search*.csv`, `chain5_search*.csv` (random and local sets on the nominal plant; "
+            "`chain4_search_screen1.csv`: 8 plants a set, none bounded on all 8), `chain4_population.csv`, "
             "`chain5_population.csv` (the best of them on the 64 plants), `chain4_step_check.csv`, "
             "`chain5_step_check.csv` (nominal plant at dt and dt/2), `chain4_check.txt`, `chain5_check.txt` "
             "(`torch-adaptive check`: (76) infeasible). Rows of orders not rerun are kept from the previous "
