@@ -31,16 +31,16 @@ local2 tables sorted by score; BY_SHARE: chain3_population.csv sorted by its bou
     python experiments/chain_defaults.py --orders 4 5     # keeps chains.csv's rows of orders 2 and 3 (rerun
                                                           # as --orders 3 2 elsewhere: identical)
     python experiments/chain_defaults.py --search 4 --candidates 128 --seed 0
-    python experiments/chain_defaults.py --search 4 --candidates 96 --seed 1 --around C/chain4_search.csv \
+    python experiments/chain_defaults.py --search 4 --candidates 96 --seed 1 --around C/chain4_search.csv \\
         --tag _local1
-    python experiments/chain_defaults.py --search 4 --candidates 64 --seed 2 --around C/chain4_search_local1.csv \
+    python experiments/chain_defaults.py --search 4 --candidates 64 --seed 2 --around C/chain4_search_local1.csv \\
         --tag _local2
     python experiments/chain_defaults.py --population-of C/chain4_search_local1.csv --top 4
     python experiments/chain_defaults.py --step-check 4 --sets-from C/chain4_population.csv --top 2
-    python experiments/chain_defaults.py --search 4 --candidates 48 --seed 3 --around C/chain4_population.csv \
+    python experiments/chain_defaults.py --search 4 --candidates 48 --seed 3 --around C/chain4_population.csv \\
         --screen 8 --tag _screen1
     python experiments/chain_defaults.py --search 5 --candidates 96 --seed 0
-    python experiments/chain_defaults.py --search 5 --candidates 64 --seed 1 --around C/chain5_search.csv \
+    python experiments/chain_defaults.py --search 5 --candidates 64 --seed 1 --around C/chain5_search.csv \\
         --tag _local1
     python experiments/chain_defaults.py --population-of C/chain5_search_local1.csv --top 2
     python experiments/chain_defaults.py --step-check 5 --sets-from C/chain5_population.csv --top 1
