@@ -44,6 +44,7 @@ local2 tables sorted by score; BY_SHARE: chain3_population.csv sorted by its bou
         --tag _local1
     python experiments/chain_defaults.py --population-of C/chain5_search_local1.csv --top 2
     python experiments/chain_defaults.py --step-check 5 --sets-from C/chain5_population.csv --top 1
+    python experiments/chain_defaults.py --polarity 4     # and 5: chainN_best_searched_per_plant.csv
 
 ``--step-check N``: chainN's defaults (and ``CHAIN_BEST_FOUND``'s and the ``--top`` first rows of
 ``--sets-from``) on the nominal plant at ``--dt`` and ``--dt``/2 (``chainN_step_check.csv``). Run with
@@ -281,6 +282,30 @@ def step_check(order: int, dt: float, sets: dict) -> pd.DataFrame:
     return out
 
 
+def polarity_split(order: int, n_plants: int, seed: int, dt: float) -> pd.DataFrame:
+    """The first row of ``chainN_population.csv`` (the searched set, most robust first) on the ``n_plants``
+    plants, per plant (``chainN_best_searched_per_plant.csv``); returns bounded count and median rms_z1 by
+    the sign of b."""
+    spec = ta.get_example(f"chain{order}")
+    row = pd.read_csv(OUT / f"chain{order}_population.csv").sort_values("bounded", ascending=False,
+                                                                          kind="stable").iloc[0]
+    over = population_overrides(order, n_plants, seed)
+    for name in (c for c in row.index if c in spec.defaults()):
+        over[name] = torch.full((n_plants,), float(row[name]), dtype=torch.float64)  # (N,)
+    over.update(observer_gains(order, torch.full((n_plants,), float(row["pole"]), dtype=torch.float64)))
+    r = ta.simulate(ta.build_example(spec, batch=n_plants, overrides=over), spec.t_end, dt,
+                    transient=spec.transient, record_every=None)
+    metrics = r.metrics_frame().assign(b=over["b"].numpy(), example=spec.name, set="best searched")
+    metrics.to_csv(OUT / f"chain{order}_best_searched_per_plant.csv", index=False)
+    rows = []
+    for positive, group in metrics.groupby(metrics["b"] > 0):
+        bounded = group["bounded"].astype(bool)
+        rows.append(dict(example=spec.name, sign_b="+" if positive else "-", plants=len(group),
+                         bounded=int(bounded.sum()), rms_z1_median=float(group.loc[bounded, "rms_z1"].median()),
+                         t_div_min=float(group.loc[~bounded, "t_div"].min())))
+    return pd.DataFrame(rows)
+
+
 def report(orders, n_plants: int, seed: int, dt: float) -> pd.DataFrame:
     """For each order: the nominal rms_z1 and the population table of its defaults, and of the best set
     found where there is one."""
@@ -350,7 +375,8 @@ def write_table(frame: pd.DataFrame, path: Path) -> None:
             "`chain5_population.csv` (the best of them on the 64 plants), `chain4_step_check.csv`, "
             "`chain5_step_check.csv` (nominal plant at dt and dt/2), `chain4_check.txt`, `chain5_check.txt` "
             "(`torch-adaptive check`: (76) infeasible). Rows of orders not rerun are kept from the previous "
-            "`chains.csv`. Per-plant metrics: `chainN_defaults_per_plant.csv`, `chain3_best_found_per_plant.csv`.",
+            "`chains.csv`. Per-plant metrics: `chainN_defaults_per_plant.csv`, `chain3_best_found_per_plant.csv`, "
+            "`chain4_best_searched_per_plant.csv`, `chain5_best_searched_per_plant.csv` (the sets below).",
             ""] + searched_lines() + ["", "![chain3 tracking](chain3_tracking.png)", ""]
     path.with_suffix(".md").write_text("\n".join(text))
 
@@ -372,6 +398,8 @@ def main(argv=None) -> None:
     parser.add_argument("--plants", type=int, default=64)
     parser.add_argument("--step-check", dest="step_check", type=int, default=None, metavar="N",
                         help="chainN's defaults and the given sets on the nominal plant at dt and dt/2")
+    parser.add_argument("--polarity", type=int, default=None, metavar="N",
+                        help="chainN_population.csv's most robust set per plant, split by sign(b)")
     parser.add_argument("--sets-from", dest="sets_from", default=None, metavar="CSV",
                         help="with --step-check: the --top first rows of a table as further sets")
     args = parser.parse_args(argv)
@@ -382,6 +410,10 @@ def main(argv=None) -> None:
         out.to_csv(OUT / f"chain{order}_population{args.tag}.csv", index=False)
         with pd.option_context("display.width", 250, "display.max_columns", 40):
             print(out.to_string(float_format=lambda v: f"{v:.4g}"))
+        return
+    if args.polarity is not None:
+        split = polarity_split(args.polarity, args.plants, args.seed, args.dt)
+        print(split.to_string(float_format=lambda v: f"{v:.4g}"))
         return
     if args.step_check is not None:
         order = args.step_check

@@ -203,12 +203,15 @@ def chain_example(order: int) -> ExampleSpec:
       Numerical error of that set (nominal, RK4 at dt/2 = 2.5e-3): rms_z1 0.126, a change of 0.006 (5 %), away
       from the goal; the defaults change by 4e-4. 48 sets around the 4 most robust, each on 8 plants: none
       bounded on all 8 (best 7/8; the 8-plant share of the 47/64 set: 6/8); the failures come late (t = 7.5-9).
+      As for n = 3, the other polarity fails: sign(b) > 0: 27/27 bounded, median rms_z1 0.224; sign(b) < 0:
+      20/37, median 1.04, diverging at t = 7.9-9.7.
     * n = 5, defaults: nominal diverges at t = 2.71 (rms_z1 1.74, 98 % saturated); 0/64 bounded ([0, 5.7] %).
       Search: 96 random sets, 1 bounded; a local round of 64: 4 bounded, best nominal rms_z1 1.51 (bounded, but
       no tracking: 15 times the goal); 34 of the 50 sets with an observer pole >= 23 diverge by t = 0.05
       (likely the observer's peaking: k_5 = p^5 > 6e6).
       The 2 best on 64 plants: 38/64 = 59.4 % ([47.1, 70.5] %), median rms_z1 0.99, and 22/64. The best at
-      dt/2: rms_z1 1.67 (a change of 0.16); the defaults change by 2e-3.
+      dt/2: rms_z1 1.67 (a change of 0.16); the defaults change by 2e-3. Both polarities fail: sign(b) > 0:
+      13/27 bounded, median rms_z1 1.51; sign(b) < 0: 25/37, median 0.66.
     """
     if order not in (2, 3, 4, 5):
         raise ValueError(f"order: the benchmark family has n = 2..5, got {order!r}")
