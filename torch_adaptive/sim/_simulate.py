@@ -73,6 +73,7 @@ from ._order4 import (
     run_order4_torchdiffeq,
 )
 from ._parallel import default_workers, simulate_in_processes
+from ._precompiled import Precompiled, precompiled
 from ._results import SimResult
 from ._tableau import TABLEAUX
 
@@ -443,7 +444,11 @@ def _compiled_chunk(system, step, cfg: StepConfig, rows: int, metric_keys: tuple
         return (state_fm, samples, count, active, t_div, _pack_record(signals, cfg.record),
                 *(metrics[key] for key in metric_keys))
 
-    compiled = torch.compile(one, fullgraph=True, dynamic=False, options=COMPILE_OPTIONS)
+    def ordinary():
+        return torch.compile(one, fullgraph=True, dynamic=False, options=COMPILE_OPTIONS)
+
+    # a new process loads the step saved by an earlier one (no Dynamo tracing); None where that cache is off
+    compiled = precompiled(one, ordinary, system, key, COMPILE_OPTIONS) or ordinary()
     calls = [0]
 
     def run(n, k0, stride, dt, t_start, transient, late_start, state_fm, samples, count, active, t_div, rec,
@@ -451,6 +456,8 @@ def _compiled_chunk(system, step, cfg: StepConfig, rows: int, metric_keys: tuple
         first, every, total = int(k0), int(stride), int(n)
         out_rec = torch.empty_like(rec)
         carried = [state_fm, samples, count, active, t_div, *metric_values]
+        if isinstance(compiled, Precompiled):
+            compiled.begin()  # its saved guards are checked on this run's first call
 
         def advance(i: int) -> None:
             out = compiled(torch.tensor(first + i), dt, t_start, transient, late_start, *carried)
