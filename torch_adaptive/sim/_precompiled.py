@@ -78,6 +78,16 @@ def _closure_data(fn) -> dict[str, object]:
     return {name: cell.cell_contents for name, cell in zip(fn.__code__.co_freevars, fn.__closure__ or ())}
 
 
+def _code_digest(code: types.CodeType) -> str:
+    """SHA-256 of a code object's bytecode, names and constants (nested code objects by their own digest: their
+    ``repr`` holds an address), the same in every process."""
+    consts = [_code_digest(c) if isinstance(c, types.CodeType)
+              else repr(sorted(map(repr, c))) if isinstance(c, frozenset)  # its repr's order follows the hash seed
+              else repr(c) for c in code.co_consts]
+    text = repr((code.co_name, code.co_names, code.co_varnames, code.co_freevars, consts))
+    return hashlib.sha256(code.co_code + text.encode()).hexdigest()
+
+
 def _identity(value) -> str | None:
     """What an identity guard checked, comparable across processes; None where the object has no such name.
 
@@ -86,9 +96,7 @@ def _identity(value) -> str | None:
     that shows an address.
     """
     if isinstance(value, types.FunctionType):
-        code = value.__code__
-        body = hashlib.sha256(code.co_code + repr(code.co_consts).encode() + repr(code.co_names).encode())
-        return f"function {value.__module__}.{value.__qualname__} {body.hexdigest()[:16]}"
+        return f"function {value.__module__}.{value.__qualname__} {_code_digest(value.__code__)[:16]}"
     if isinstance(value, type):
         return f"class {value.__module__}.{value.__qualname__}"
     if isinstance(value, types.ModuleType):
