@@ -174,3 +174,23 @@ def test_small_step_other_buffer_values_other_function_broken_file_and_off(tmp_p
     monkeypatch.delenv("TORCH_ADAPTIVE_PRECOMPILED")
     monkeypatch.setenv("TORCH_ADAPTIVE_CACHE", "off")
     assert P.precompiled(_step_of(_Gain(k, _sin)), None, None, (), {}) is None
+
+
+def test_key_follows_a_users_class_source_and_refuses_a_class_without_one(tmp_path, monkeypatch):
+    plant = tmp_path / "my_plant_for_precompiled.py"
+    plant.write_text("import torch\nclass Plant(torch.nn.Module):\n    gain = 1.0\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import importlib
+
+    module = importlib.import_module("my_plant_for_precompiled")
+    args = (torch.zeros(3),)
+    before = P.artifact_key(module.Plant(), ("k",), args)
+    assert P.artifact_key(module.Plant(), ("k",), args) == before  # deterministic
+    assert P.artifact_key(module.Plant(), ("other",), args) != before
+    assert P.artifact_key(module.Plant(), ("k",), (torch.zeros(4),)) != before  # the arguments' shapes
+    plant.write_text("import torch\nclass Plant(torch.nn.Module):\n    gain = 2.0\n")  # the user edits the plant
+    module = importlib.reload(module)
+    assert P.artifact_key(module.Plant(), ("k",), args) != before
+    nowhere = type("Nowhere", (torch.nn.Module,), {"__module__": "no_such_module_anywhere"})
+    with pytest.raises(ValueError, match="no source file for no_such_module_anywhere.Nowhere"):
+        P.artifact_key(nowhere(), ("k",), args)

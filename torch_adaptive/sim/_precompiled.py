@@ -13,7 +13,9 @@ strides, Python constants read from the closure) are checked on the first call o
 any failure to save or load, falls back to the ordinary ``torch.compile`` (logged, never raised).
 
 The file's key covers what the traced graph depends on beyond the guards: the package's source digest, the torch
-and Python versions, the caller's key (the :class:`StepConfig`, the shapes) and the system's class and structure.
+and Python versions, the caller's key (the :class:`StepConfig`, the shapes), the system's class and structure, and
+the source files of the system's own classes outside the package (a user's plant). Not covered: a module-level
+constant or function of a user's module that the step reads through a global (edit it, and clear the cache).
 ``$TORCH_ADAPTIVE_PRECOMPILED=off`` (or ``$TORCH_ADAPTIVE_CACHE=off``) turns this off.
 """
 
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import builtins
 import hashlib
+import inspect
 import io
 import logging
 import os
@@ -33,10 +36,11 @@ from pathlib import Path
 import torch
 from torch._dynamo.exc import TensorifyScalarRestartAnalysis
 
-from ..base._provenance import package_source_digest
+from ..base._provenance import PACKAGE_ROOT, package_source_digest
 from ..base._user_cache import OFF, cache_dir
 
 log = logging.getLogger(__name__)
+_COVERED = (PACKAGE_ROOT, Path(torch.__file__).resolve().parent)  # by the source digest, the torch version
 
 PRECOMPILED_ENV = "TORCH_ADAPTIVE_PRECOMPILED"
 FORMAT = 1  # bump when what is saved changes
@@ -58,6 +62,25 @@ def _describe(value) -> str:
     return f"{type(value).__qualname__}"
 
 
+def _outside_code(system) -> list[str]:
+    """Digests of the source files, outside the package and torch, of the classes the system is built of (its
+    modules' classes and their bases: a user's plant or design, which the package's source digest misses)."""
+    objects = list(system.modules()) if isinstance(system, torch.nn.Module) else [system]
+    files = set()
+    for cls in {c for obj in objects for c in type(obj).__mro__}:
+        if cls.__module__ == "builtins":
+            continue
+        try:
+            path = Path(inspect.getsourcefile(cls) or "")
+        except (TypeError, OSError):
+            path = Path("")
+        if not path.is_file():  # e.g. a class defined in __main__ of ``python -c``: its code cannot be keyed
+            raise ValueError(f"no source file for {cls.__module__}.{cls.__qualname__}")
+        if not any(path.resolve().is_relative_to(root) for root in _COVERED):
+            files.add(path.resolve())
+    return [f"{path} {hashlib.sha256(path.read_bytes()).hexdigest()}" for path in sorted(files)]
+
+
 def artifact_key(system, key: tuple, args: tuple) -> str:
     """SHA-256 naming the file of a step: code, versions, the caller's key, the system's structure, the args."""
     parts = [
@@ -67,6 +90,7 @@ def artifact_key(system, key: tuple, args: tuple) -> str:
         f"grad {torch.is_grad_enabled()} dtype {torch.get_default_dtype()}",
         f"system {type(system).__module__}.{type(system).__qualname__}",
         f"structure {[getattr(system, name, None) for name in ('n', 'nodes', 'batch')]}",
+        f"outside code {_outside_code(system)}",
         f"key {key!r}",
         f"args {[_describe(a) for a in args]}",
     ]
