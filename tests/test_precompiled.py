@@ -70,15 +70,15 @@ def _same(a: dict, b: dict) -> bool:
 
 def test_saved_step_loads_in_a_new_process_bit_identical_for_other_parameters(tmp_path):
     # process 1: save A's step, then the ordinary path's A, B and C (the references)
-    ref, src1, _ = _run(tmp_path, "first", [["A", 1, "proposed", False], ["refA", 1, "proposed", True],
+    ref, src1, log = _run(tmp_path, "first", [["A", 1, "proposed", False], ["refA", 1, "proposed", True],
                                             ["refB", 2, "proposed", True], ["refC", 1, "N_expcos", True]])
-    assert src1 == {"A": "saved", "refA": None, "refB": None, "refC": None}
+    assert src1 == {"A": "saved", "refA": None, "refB": None, "refC": None}, log[-3000:]
     assert len(list((tmp_path / "cache" / "precompiled").glob("*.pt2"))) == 1
     # process 2: A and B load A's file (B: other parameter values, same shapes); C's Nussbaum function differs
     # (a guard aot_compile cannot save, checked by its recorded identity): not loaded, compiled and saved again
     new, src2, log = _run(tmp_path, "second", [["A", 1, "proposed", False], ["B", 2, "proposed", False],
                                                ["C", 1, "N_expcos", False]])
-    assert src2 == {"A": "loaded", "B": "loaded", "C": "saved"}
+    assert src2 == {"A": "loaded", "B": "loaded", "C": "saved"}, log[-3000:]
     assert "_nussbaum._expcos" in log  # the warning names the differing function
     assert _same(ref["A"], ref["refA"])  # saving process: the aot_compile'd step is the ordinary one
     assert _same(new["A"], ref["refA"])
