@@ -188,6 +188,10 @@ def test_key_follows_a_users_class_source_and_refuses_a_class_without_one(tmp_pa
     assert P.artifact_key(module.Plant(), ("k",), args) == before  # deterministic
     assert P.artifact_key(module.Plant(), ("other",), args) != before
     assert P.artifact_key(module.Plant(), ("k",), (torch.zeros(4),)) != before  # the arguments' shapes
+    import torch._inductor.config as inductor_config
+
+    with inductor_config.patch({"cpp.cxx": ("/nonexistent/c++",)}):  # another compiler: another file
+        assert P.artifact_key(module.Plant(), ("k",), args) != before
     plant.write_text("import torch\nclass Plant(torch.nn.Module):\n    gain = 2.0\n")  # the user edits the plant
     module = importlib.reload(module)
     assert P.artifact_key(module.Plant(), ("k",), args) != before

@@ -13,9 +13,10 @@ strides, Python constants read from the closure) are checked on the first call o
 any failure to save or load, falls back to the ordinary ``torch.compile`` (logged, never raised).
 
 The file's key covers what the traced graph depends on beyond the guards: the package's source digest, the torch
-and Python versions, the caller's key (the :class:`StepConfig`, the shapes), the system's class and structure, and
-the source files of the system's own classes outside the package (a user's plant). Not covered: a module-level
-constant or function of a user's module that the step reads through a global (edit it, and clear the cache).
+and Python versions, inductor's configuration, the caller's key (the :class:`StepConfig`, the shapes), the system's
+class and structure, and the source files of the system's own classes outside the package (a user's plant). Not
+covered: a module-level constant or function of a user's module that the step reads through a global (edit it, and
+clear the cache).
 ``$TORCH_ADAPTIVE_PRECOMPILED=off`` (or ``$TORCH_ADAPTIVE_CACHE=off``) turns this off.
 """
 
@@ -34,6 +35,7 @@ import types
 from pathlib import Path
 
 import torch
+import torch._inductor.config as inductor_config
 from torch._dynamo.exc import TensorifyScalarRestartAnalysis
 
 from ..base._provenance import PACKAGE_ROOT, package_source_digest
@@ -88,6 +90,8 @@ def artifact_key(system, key: tuple, args: tuple) -> str:
         f"source {package_source_digest()}",
         f"torch {torch.__version__} python {sys.version_info[:3]} {torch.get_num_threads()}",
         f"grad {torch.is_grad_enabled()} dtype {torch.get_default_dtype()}",
+        # the compiler's settings (the C++ compiler, its flags, ...), as inductor's own FX graph cache keys them
+        f"inductor {sorted(inductor_config.save_config_portable().items())!r}",
         f"system {type(system).__module__}.{type(system).__qualname__}",
         f"structure {[getattr(system, name, None) for name in ('n', 'nodes', 'batch')]}",
         f"outside code {_outside_code(system)}",
