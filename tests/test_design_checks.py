@@ -203,3 +203,20 @@ def test_run_design_checks_collects_everything(params):
     assert run_design_checks("example1", params["example1"]).lmi.g_bar == pytest.approx(0.3)
     bad = run_design_checks("example2", dict(params["example2"], k_1=-1.0))
     assert not bad.observer.hurwitz and not bad.lmi.feasible
+
+
+@pytest.mark.parametrize("example", ["example2", "chain4", "chain5"])
+def test_network_table_grid_matches_node_counts(example):
+    """Each network's node count r is (points per axis)^(inputs): the grid column names the per-axis count the
+    network uses (W_S its own, nodes_S), so the two columns agree (chain4 has nodes 4, nodes_S 3)."""
+    import re
+
+    from torch_adaptive.design._design_checks import network_table
+    from torch_adaptive.design._examples import get_example
+
+    spec = get_example(example)
+    table = network_table(spec.order, spec.defaults())
+    for row in table.itertuples():
+        per_axis = int(re.match(r"linspace\([^,]+, [^,]+, (\d+)\)", row.grid).group(1))
+        inputs = len(row.input.strip("[]").split(", "))
+        assert per_axis**inputs == row._4, (row.network, row.grid, row.input, row._4)

@@ -519,11 +519,14 @@ def network_table(order: int, params):
         inputs[f"W_{i}"] = "[y, " + ", ".join(f"Xhat_{j}" for j in range(2, max(i, 2) + 1)) + "]"
     estimates = {"W_s1": "F_1(X_1)  (31)", "W_1": "Fbar_1 = (g'-1) X_2 + F_1  (11)", "W_H": "H  (11)",
                  "W_S": "the delay term (66)"}
+    def per_axis(name: str) -> int:  # W_S has its own count per axis (nodes_S), the others nodes
+        return int(net.nodes_input) if name == "W_S" else int(net.nodes)
+
     rows = []
     for name, r in nodes.items():
         rows.append({"network": name, "estimates": estimates.get(name, f"F_{name[2:]}  (11)"),
                      "input": inputs[name], "nodes r": r,
-                     "grid": f"linspace({net.lo}, {net.hi}, {int(net.nodes)})^d, width {net.width}"})
+                     "grid": f"linspace({net.lo}, {net.hi}, {per_axis(name)})^d, width {net.width}"})
     return pd.DataFrame(rows)
 
 
