@@ -358,7 +358,8 @@ def test_reproduce_plans_its_studies_at_the_chosen_steps(tmp_path):
     delays1 = full[("study", "example1")]["delays"]  # per-plant draws: the maps' 16 plants are the first 16
     assert min(delays1) == 0.125 * min(delays1[:FULL.margin_plants])  # the shortest: the 1/8 scale's
     quick = step_requests(QUICK, seed=0, accuracy=1e-3, quick=True)
-    assert ("report", "example1") in quick and quick[("report", "example1")]["t_end"] == 2.0
+    assert set(quick) == {("study", "example1"), ("study", "example2")}  # quick: the report runs the studies' T
+    assert quick[("study", "example1")]["t_end"] == 0.5 and quick[("study", "example2")]["t_end"] == 4.0
     steps = {("study", ex): StepChoice(dt=dt, rel=1e-3, error=5e-4, per_metric={}, meets=True, probed=((dt, 5e-4),),
                                        source="chosen", error_dt=dt, probe_wall_s=1.0, probe_steps=10,
                                        probe_plants=4, example=ex, variant="proposed")

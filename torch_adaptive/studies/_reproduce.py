@@ -15,6 +15,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ._reproduction import QUICK_HORIZONS
+
 EXAMPLES = ("example1", "example2")
 
 
@@ -46,7 +48,7 @@ class ReproduceSettings:
 FULL = ReproduceSettings(plants=64, samples=256, horizons={"example1": None, "example2": None})
 
 
-QUICK = ReproduceSettings(plants=4, samples=8, horizons={"example1": 0.5, "example2": 4.0}, margin_plants=2,
+QUICK = ReproduceSettings(plants=4, samples=8, horizons=dict(QUICK_HORIZONS), margin_plants=2,
                           margin_grids={"example1": ("0.125:1:2", "10:100:2"), "example2": ("0.5:2:2", "10:40:2")},
                           search_repeats=1)
 

@@ -190,19 +190,21 @@ def _example2_mechanism(frame, params: dict, T: float) -> dict:
     return out
 
 
+QUICK_HORIZONS = {"example1": 0.5, "example2": 4.0}  # T of the quick studies and of the quick report (s / min)
+
+
 def report_horizons(quick: bool = False) -> dict[str, tuple[float, float]]:
     """example -> (T, T_tr) of the report's runs: the examples' own; quick: those of the quick studies
-    (``torch_adaptive.studies._reproduce.QUICK``: Example 2 T = 4 min, Example 1 T = 0.5 s, T_tr by
+    (:data:`QUICK_HORIZONS`: Example 2 T = 4 min, Example 1 T = 0.5 s, T_tr by
     :func:`~torch_adaptive.studies._sweep.study_transient`), so that one step probe serves both."""
     from ..design._examples import get_example
-    from ._reproduce import QUICK
     from ._sweep import study_transient
 
     out = {}
     for name in ("example2", "example1"):
         spec = get_example(name)
         if quick:
-            t_end = QUICK.horizons[name]
+            t_end = QUICK_HORIZONS[name]
             out[name] = (t_end, study_transient(spec.transient, t_end))
         else:
             out[name] = (spec.t_end, min(spec.transient, spec.t_end / 2))
