@@ -664,7 +664,8 @@ def _wp_section(study: wp.WorkPrecision, figure: str) -> list[str]:
     e_common = wp.common_error(curves)
     lines = [f"## Work-precision: {s.example}", "",
              f"Horizon T = {s.t_end:g}, T_tr = {s.transient:g}, recording every {s.record_every:g} (the y error's "
-             f"grid).{' ' + s.note if s.note else ''} Reference: the library's RK4 (3/8 rule) at dt_ref = {s.dt_ref:g} = (finest dt)/10, on "
+             f"grid).{' ' + s.note if s.note else ''} Reference: the library's RK4 (3/8 rule) at "
+             f"dt_ref = {s.dt_ref:g} = (finest dt)/10, on "
              f"{s.n_ref} plants: plant 0 nominal, plants 1..{s.n_ref - 1} from "
              f"`sample_population('{s.example}', N, seed={s.seed}, dt={s.population_dt:g})` (per-plant draws, so "
              f"they are the first {s.n_ref} plants of every batch below); {ref['steps']} steps, "
