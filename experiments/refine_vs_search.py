@@ -15,13 +15,17 @@ descent (S gradients + its final evaluation) and re-scoring together stay within
 N M K; S is the largest number of steps that fits. The goal (issue 15): the second arm's statistic at least 2 x
 better (lower) than the first's.
 
+The rows of examples not named in ``--examples`` are kept from an existing refinement.csv.
+
 Example 2 runs over T = 20 min at dt = 0.04 (the 256-candidate search of reports/tuning/example2 used T = 40; the
 horizon is halved to fit the loaded development machine); Example 1 over T = 3 s at dt = 0.01, where its gradients
-are still informative (docs/gradients.md: |grad| grows until about 5 s, its signs flip after).
+are still informative (docs/gradients.md: |grad| grows until about 5 s, its signs flip after); the tutorial's
+plant (docs/your_own_plant.md) over T = 4 s at dt = 0.01.
 
 Run::
 
     python experiments/refine_vs_search.py --out reports/tuning [--examples example2,example1] [--quick]
+    python experiments/refine_vs_search.py --out reports/tuning --examples experiments.your_own_plant:PLANT
 
 Output in --out: refinement.csv (one row an example and arm) and refinement.md (the table and its caption).
 ``--quick``: a CI-sized protocol (T short, M = 3, N = 48 against n = 4 + 1 step; under a minute), written to
@@ -40,14 +44,17 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 FRACTION = 0.25  # the second arm's share of the first arm's plant-steps
+TUTORIAL = "experiments.your_own_plant:PLANT"  # the tutorial's plant (docs/your_own_plant.md), as the CLI names it
 OBJECTIVE = "q90"
 FULL = {  # example -> protocol
     "example2": dict(T=20.0, dt=0.04, plants=16, big=256, small=16, starts=1, lr=0.1),
     "example1": dict(T=3.0, dt=0.01, plants=16, big=256, small=16, starts=1, lr=0.1),
+    TUTORIAL: dict(T=4.0, dt=0.01, plants=16, big=256, small=16, starts=1, lr=0.1),
 }
 QUICK = {
     "example2": dict(T=1.6, dt=0.04, plants=3, big=48, small=4, starts=1, lr=0.1),
     "example1": dict(T=0.4, dt=0.01, plants=3, big=48, small=4, starts=1, lr=0.1),
+    TUTORIAL: dict(T=0.4, dt=0.01, plants=3, big=48, small=4, starts=1, lr=0.1),
 }
 
 
@@ -109,7 +116,8 @@ def compare(example: str, protocol: dict, root: Path) -> list[dict]:
                          plant_steps=total, budget_share=total / reference,
                          best_candidate=int(best["candidate"]),
                          best_refined=bool(best.get("refined", False)), status=str(best["status"]),
-                         q90_rms_z1_late=float(best["score"]), refined_start_q90=start_score, wall_s=wall))
+                         q90_rms_z1_late=float(best["score"]), refined_start_q90=start_score, wall_s=wall,
+                         load_avg=os.getloadavg()[0]))
     rows[1]["ratio_to_search"] = rows[0]["q90_rms_z1_late"] / rows[1]["q90_rms_z1_late"]
     rows[0]["ratio_to_search"] = 1.0
     return rows
@@ -136,7 +144,8 @@ def write(rows: list[dict], out: Path, quick: bool) -> None:
                "+inf; lower is better. plant_steps: plants x RK4 steps of plain forward passes, a gradient counted "
                "as 3.1 (forward with tape + backward, measured on Example 1, docs/gradients.md); budget_share: of "
                "the search arm's. ratio_to_search: the search arm's q90 / this arm's (> 1: better). Wall times on "
-               "a loaded 2-core machine (5 jobs), one thread, not comparable across arms (batch sizes differ). "
+               "a loaded 2-core machine (5 jobs for Examples 1 and 2; load_avg: the 1-min load average after the "
+               "arm, where recorded), one thread, not comparable across arms (batch sizes differ). "
                "Each value measured at the step dt of its row (Example 2's step error at dt = 0.04, T = 40: "
                "5.7e-4 relative, reports/tuning/example2).")
     table = frame.to_markdown(index=False, floatfmt=".4g")
@@ -162,6 +171,12 @@ def main(argv=None) -> int:
     if unknown:
         parser.error(f"--examples: {unknown} unknown; expected some of {list(protocols)}")
     rows = []
+    earlier = args.out / "refinement.csv"
+    if earlier.exists():  # the rows of examples not rerun are kept
+        import pandas as pd
+
+        kept = pd.read_csv(earlier)
+        rows = [row for row in kept.to_dict("records") if row["example"] not in examples]
     with tempfile.TemporaryDirectory() as tmp:  # the chunk files
         for example in examples:
             rows += compare(example, protocols[example], Path(tmp))
