@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -17,7 +18,6 @@ import pytest
 
 from torch_adaptive.cli import main
 from torch_adaptive.design._config import load_config
-from torch_adaptive.studies import _sweep
 from torch_adaptive.studies._sweep import SweepOutcome, default_run, read_csv_exact
 from torch_adaptive.studies._tuning import (
     BANG_BANG_FRAC_SAT,
@@ -215,27 +215,42 @@ def test_an_all_nan_column_is_left_out_of_ranked_md(nominal_plan):
     assert "tv_u" not in columns and "status" not in columns and "frac_sat" in columns
 
 
-def test_winner_error_reruns_the_winner_alone(nominal_plan, monkeypatch):
+def test_winner_error_reruns_the_winner_alone_at_half_the_step(nominal_plan):
+    from torch_adaptive.studies._tuning import WINNER_CHUNKS, winner_tasks
+
     plan = nominal_plan
     params = {p: list(plan.candidates[p].iloc[[2, 0, 1]]) for p in plan.parameters}
     ranked = rank_candidates(pd.DataFrame(dict(candidate=[2, 0, 1], bounded=True, rms_z1=[0.1, 0.2, 0.3],
                                                frac_sat=0.1, tv_u=1.0, **params)))
-    seen = []
-
-    def fake(task):
-        seen.append(task)
-        value = 0.1 if task.run.dt == 0.01 else 0.1004  # the sweep's score at dt, another at dt/2
-        return pd.DataFrame(dict(variant="proposed", candidate=[0], bounded=[True], rms_z1=[value], frac_sat=[0.1],
-                                 tv_u=[1.0], **{p: [task.sampled[p][0]] for p in plan.parameters})), None
-
-    monkeypatch.setattr(_sweep, "simulate_chunk", fake)
-    error = winner_error(plan, ranked)
-    assert [t.run.dt for t in seen] == [0.01, 0.005] and all(t.size == 1 for t in seen)
-    for task in seen:  # the winner's (candidate 2's) parameters, not candidate 0's
+    tasks = winner_tasks(plan, ranked)
+    assert [t.run.dt for t in tasks] == [0.005] and all(t.size == 1 for t in tasks)  # dt/2 only: dt is the sweep's
+    assert all(Path(t.chunk_dir) == plan.out_dir / "chunks" / WINNER_CHUNKS for t in tasks)
+    for task in tasks:  # the winner's (candidate 2's) parameters, not candidate 0's
         assert {p: task.sampled[p][0] for p in plan.parameters} == {p: params[p][0] for p in plan.parameters}
-    assert error.candidate == 2 and error.reproduced
+    outcome = SweepOutcome()  # the re-run, as a sweep over several winners would hand it over
+    outcome.frames[tasks[0].key] = pd.DataFrame(dict(variant="proposed", candidate=[0], bounded=[True],
+                                                     rms_z1=[0.1004], frac_sat=[0.1], tv_u=[1.0],
+                                                     **{p: [tasks[0].sampled[p][0]] for p in plan.parameters}))
+    error = winner_error(plan, ranked, outcome)
+    assert error.candidate == 2 and error.values["rms_z1"] == (0.1, 0.1004)  # the sweep's value at dt, the re-run's
     assert error.error == pytest.approx(4e-4, rel=1e-9) and error.relative == pytest.approx(4e-4 / 0.1004, rel=1e-9)
     assert "candidate 2 alone" in error.caption()
+
+
+def test_winner_error_runs_the_re_run_itself_and_matches_a_direct_simulation(tmp_path):
+    """Without a sweep outcome, winner_error simulates the dt/2 chunk (stored under chunks/winner/), and its value
+    equals an independent route: score_candidates at dt/2 (no chunk files)."""
+    from torch_adaptive.studies._sweep import run_with_step
+    from torch_adaptive.studies._tuning import score_candidates
+
+    plan = plan_tuning("example2", "proposed", 2, tmp_path, run=default_run("example2", t_end=0.4, dt=0.04))
+    best = {p: float(plan.candidates[p].iloc[1]) for p in plan.parameters}
+    ranked = rank_candidates(pd.DataFrame(dict(candidate=[1], bounded=True, rms_z1=[0.5], frac_sat=0.0, tv_u=1.0,
+                                               **{p: [v] for p, v in best.items()})))
+    error = winner_error(plan, ranked)
+    direct = score_candidates(plan, [best], run=run_with_step(plan.run, 0.02))
+    assert error.values["rms_z1"] == (0.5, float(direct["rms_z1"].iloc[0]))
+    assert list((plan.out_dir / "chunks" / "winner").glob("*.csv"))
 
 
 def test_expand_ranges_and_missing_declarations(tmp_path):
@@ -344,7 +359,7 @@ def test_tune_reports_the_winners_error_against_an_independent_run(tmp_path, cap
     assert best["tune"]["score_half_dt"] == pytest.approx(half, rel=1e-12)
     assert best["tune"]["error"] == pytest.approx(abs(ranked["score"].iloc[0] - half), rel=1e-9, abs=1e-15)
     md = (out / "proposed" / "ranked.md").read_text()
-    assert f"candidate {best['tune']['candidate']} alone, re-run at dt = 0.01 and dt/2" in md
+    assert f"candidate {best['tune']['candidate']} alone, its run at dt = 0.01 against a re-run at dt/2" in md
     assert "numerical error <=" not in md  # not the probe's candidate-0 figure
     assert "The winner's numerical error" in captured.out
 

@@ -185,7 +185,8 @@ def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     with open_executor(args.executor, workers) as executor:
         outcome = run_sweep(plan.tasks, executor, desc=f"tune {setup.example}/{variant}")
-    return finish_tuning(plan, outcome, started, command=getattr(args, "command_line", None))[0]
+        return finish_tuning(plan, outcome, started, command=getattr(args, "command_line", None),
+                             executor=executor)[0]  # the winner's dt/2 re-run on the pool too
 
 
 

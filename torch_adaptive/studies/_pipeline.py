@@ -122,8 +122,15 @@ def resolve_transient(config: dict, t_end: float, spec_transient: float, given: 
     return transient, f"T_tr = {transient:g}{how}"
 
 
-def finish_tuning(plan, outcome, started: float, *, command=None, quiet: bool = False) -> tuple[int, list]:
+def finish_tuning(plan, outcome, started: float, *, command=None, quiet: bool = False, ranked=None,
+                  winners=None, executor=None) -> tuple[int, list]:
     """Rank, write the outputs and the manifest of a finished search.
+
+    Args:
+        plan, outcome: the search and its sweep. started: its start (perf_counter).
+        ranked: the ranked frame when the caller has it (:func:`collect_tuning`, run once: it refines).
+        winners: a sweep outcome holding the winner's dt/2 re-run (:func:`winner_tasks`), e.g. the winners of
+            several searches run side by side; None: it runs here, on ``executor`` (None: this process).
 
     Returns:
         (0, or 1 if a chunk failed; [(path, description)] of the files written).
@@ -136,11 +143,11 @@ def finish_tuning(plan, outcome, started: float, *, command=None, quiet: bool = 
     if not outcome.frames:
         print(f"tune {plan.example}/{plan.variant}: every chunk failed, see {failures}", file=sys.stderr)
         return 1, []
-    ranked = collect_tuning(plan, outcome)
+    ranked = collect_tuning(plan, outcome) if ranked is None else ranked
     if not len(ranked):  # a population objective's candidates all lost a chunk
         print(f"tune {plan.example}/{plan.variant}: no candidate has all its runs, see {failures}", file=sys.stderr)
         return 1, []
-    error = winner_error(plan, ranked)  # the winner alone, at dt and dt/2: its own numerical error
+    error = winner_error(plan, ranked, winners, executor=executor)  # the winner at dt and re-run at dt/2: its own error
     warnings = winner_warnings(ranked, plan.objective)
     for warning in warnings:  # also in ranked.md's caption and best.toml
         print(f"tune {plan.example}/{plan.variant}: WARNING: {warning}", file=sys.stderr)

@@ -246,18 +246,42 @@ def margin_variants(example: str) -> list[str]:
     return ["proposed", *robust_designs(example)]
 
 
+def winner_sweep(searches: list, outcome, executor) -> tuple[dict, object]:
+    """The winners of all searches re-run at dt/2 side by side, in one sweep on ``executor``.
+
+    Returns:
+        (id(plan) -> its ranked frame, for the searches whose chunks all finished; the winners' sweep outcome,
+        whose failed chunks are re-run, and reported, by :func:`winner_error`).
+    """
+    from ._sweep import run_sweep
+    from ._tuning import collect_tuning, winner_tasks
+
+    ranked_of, tasks = {}, []
+    for plan in searches:
+        if any(task.key not in outcome.frames for task in plan.tasks):
+            continue  # a failed chunk: finish_tuning reports it
+        ranked = collect_tuning(plan, outcome)
+        if len(ranked):
+            ranked_of[id(plan)] = ranked
+            tasks += winner_tasks(plan, ranked)
+    winners = run_sweep(tasks, executor, desc="reproduce: each search's winner at dt/2")
+    return ranked_of, winners
+
+
 def studies_step(plans: StudyPlans, executor_kind: str, workers: int, *, command=None) -> list[Step]:
     """Step 2: run every chunk in one sweep, then write each study's outputs and the comparisons."""
     from ._pipeline import finish_ablation, finish_margins, finish_tuning
     from ._sweep import open_executor, read_csv_exact, run_sweep
 
     started = time.perf_counter()
+    searches = [plan for group in (*plans.tunings.values(), *plans.repeats.values()) for plan in group.values()]
     with open_executor(executor_kind, workers) as executor:
         outcome = run_sweep(plans.tasks, executor, desc="reproduce: ablations and design searches")
+        for task, message, _ in outcome.failures:
+            print(f"reproduce: chunk {task.study} {task.example}/{task.variant} rows {task.start}..{task.stop - 1} "
+                  f"failed: {message}", file=sys.stderr)
+        ranked_of, winners = winner_sweep(searches, outcome, executor)  # the winners at dt/2, side by side
     sweep_wall = time.perf_counter() - started
-    for task, message, _ in outcome.failures:
-        print(f"reproduce: chunk {task.study} {task.example}/{task.variant} rows {task.start}..{task.stop - 1} "
-              f"failed: {message}", file=sys.stderr)
     steps = []
     for example, plan in plans.ablations.items():
         code, written = finish_ablation(plan, outcome, started, command=command, quiet=True)
@@ -266,7 +290,8 @@ def studies_step(plans: StudyPlans, executor_kind: str, workers: int, *, command
         step = Step(f"design search, {example}")
         ranked = {}
         for design, plan in designs.items():
-            code, written = finish_tuning(plan, outcome, started, command=command, quiet=True)
+            code, written = finish_tuning(plan, outcome, started, command=command, quiet=True,
+                                          ranked=ranked_of.get(id(plan)), winners=winners)
             if code != 0:
                 step.status = "failed"
             step.entries += [(path, text) for path, text in written if path.suffix in (".md", ".toml")]
@@ -279,7 +304,8 @@ def studies_step(plans: StudyPlans, executor_kind: str, workers: int, *, command
         step = next(s for s in steps if s.name == f"design search, {example}")
         ranked = {}
         for design, plan in designs.items():
-            code, written = finish_tuning(plan, outcome, started, command=command, quiet=True)
+            code, written = finish_tuning(plan, outcome, started, command=command, quiet=True,
+                                          ranked=ranked_of.get(id(plan)), winners=winners)
             if code != 0:
                 step.status = "failed"
             if written:
@@ -292,7 +318,8 @@ def studies_step(plans: StudyPlans, executor_kind: str, workers: int, *, command
         code, written = finish_margins(plan, outcome, started, command=command, quiet=True)
         steps.append(Step(f"margin map, {example}", "ok" if code == 0 else "failed", entries=written))
     note = (f"one sweep of {len(plans.tasks)} chunks on {workers} {executor_kind} worker(s): {outcome.computed} "
-            f"computed, {outcome.skipped} reused from an earlier run, {len(outcome.failures)} failed")
+            f"computed, {outcome.skipped} reused from an earlier run, {len(outcome.failures)} failed; then "
+            f"{winners.computed + winners.skipped} winner re-run(s) at dt/2 ({winners.skipped} reused)")
     steps[0].wall_s, steps[0].note = sweep_wall, note
     for step in steps[1:]:
         step.wall_s, step.note = None, "in the same sweep"

@@ -38,9 +38,9 @@ feasible.
 The winner (rank 1) is flagged *bang-bang* when its frac_sat (population: over its worst bounded
 plant) exceeds :data:`BANG_BANG_FRAC_SAT` = 0.5, i.e. it saturates the actuator more than half of the time
 (:func:`winner_warnings`): a warning in the ranked table's caption, on stderr and in best.toml. Its own
-numerical error (:func:`winner_error`): the winner alone is re-run at dt and dt/2 and the change of the
-objective and the constraint metrics is reported (caption, best.toml), not the accuracy probe's figure
-of candidate 0.
+numerical error (:func:`winner_error`): the winner alone is re-run at dt/2 and the change of the
+objective and the constraint metrics from its run at dt is reported (caption, best.toml), not the accuracy
+probe's figure of candidate 0.
 
 Outputs of :func:`write_tuning` in ``OUT/<variant>/``: ``ranked.csv`` (every candidate, every column, full
 precision), ``ranked.md`` (the best 20, the columns that tell candidates apart: the searched parameters,
@@ -704,6 +704,21 @@ def collect_tuning(plan: TuningPlan, outcome):
     return ranked
 
 
+def _parameter_table(plan: TuningPlan, parameters: Sequence[Mapping]):
+    """``candidate`` 0..len - 1 and the searched parameters of each set (a name a set lacks: candidate 0's value)."""
+    import pandas as pd
+
+    names = plan.parameters
+    first = plan.candidates.iloc[0]
+    rows = []
+    for i, params in enumerate(parameters):
+        unknown = [k for k in params if k not in names]
+        if unknown:
+            raise ValueError(f"parameters[{i}]: {unknown} not searched; expected some of {list(names)}")
+        rows.append({"candidate": i, **{name: float(params.get(name, first[name])) for name in names}})
+    return pd.DataFrame(rows)
+
+
 def score_candidates(plan: TuningPlan, parameters: Sequence[Mapping], *, run: StudyRun | None = None,
                      numbers: Sequence[int] | None = None):
     """Score parameter sets outside the sweep, in this process (nothing is written): the hook of a refinement step
@@ -727,15 +742,7 @@ def score_candidates(plan: TuningPlan, parameters: Sequence[Mapping], *, run: St
 
     if not len(parameters):
         raise ValueError("parameters: expected at least one parameter set")
-    names = plan.parameters
-    first = plan.candidates.iloc[0]
-    rows = []
-    for i, params in enumerate(parameters):
-        unknown = [k for k in params if k not in names]
-        if unknown:
-            raise ValueError(f"parameters[{i}]: {unknown} not searched; expected some of {list(names)}")
-        rows.append({"candidate": i, **{name: float(params.get(name, first[name])) for name in names}})
-    table = pd.DataFrame(rows)
+    table = _parameter_table(plan, parameters)
     run = run or plan.run
     tasks = candidate_tasks(plan, table, run, chunk_size=max(1, len(table) * plan.plants), chunk_dir=".")
     frame = pd.concat([simulate_chunk(task)[0] for task in tasks], ignore_index=True)
@@ -878,19 +885,18 @@ def budget_caption(plan: TuningPlan) -> str:
 
 @dataclass(frozen=True)
 class WinnerError:
-    """The winner re-run at dt and dt/2: the change of its objective and constraint metrics.
+    """The winner at dt (the sweep's own run) and re-run at dt/2: the change of its objective and constraint metrics.
 
     Attributes:
         candidate: the winner's number. dt: the search's step (the re-run's dt/2 is half of it).
-        values: column -> (value at dt, value at dt/2) for the objective and the constraint metrics.
-        reproduced: the re-run at dt gives the sweep's objective bit for bit.
+        column: the objective's column. values: column -> (value at dt, value at dt/2) for the objective and
+        the constraint metrics; the value at dt is the sweep's (its ranked row), computed once.
     """
 
     candidate: int
     dt: float
     column: str
     values: dict
-    reproduced: bool
 
     @property
     def error(self) -> float:
@@ -909,10 +915,9 @@ class WinnerError:
         parts = []
         for column, (a, b) in self.values.items():
             parts.append(f"{column} {a:.4g} at dt, {b:.4g} at dt/2")
-        return (f"The winner's numerical error (candidate {self.candidate} alone, re-run at dt = {self.dt:g} and "
-                f"dt/2): |change of {self.column}| = {self.error:.2g} (relative {self.relative:.2g}); "
-                + "; ".join(parts)
-                + ("." if self.reproduced else "; the re-run at dt does not reproduce the sweep's value exactly."))
+        return (f"The winner's numerical error (candidate {self.candidate} alone, its run at dt = {self.dt:g} "
+                f"against a re-run at dt/2): |change of {self.column}| = {self.error:.2g} (relative "
+                f"{self.relative:.2g}); " + "; ".join(parts) + ".")
 
     def record(self) -> dict:
         """The best.toml / manifest record."""
@@ -920,26 +925,51 @@ class WinnerError:
                 "score_half_dt": self.values[self.column][1]}
 
 
-def winner_error(plan: TuningPlan, ranked) -> WinnerError:
-    """Re-run the winner (rank 1, and only it) at dt and dt/2 (:func:`score_candidates`) and compare."""
+WINNER_CHUNKS = "winner"  # the winner's dt/2 re-run: OUT/<variant>/chunks/winner/ (resumable like the sweep's)
+
+
+def winner_tasks(plan: TuningPlan, ranked) -> list[ChunkTask]:
+    """The chunk (one, all of the winner's plants) that re-runs the winner (rank 1) at dt/2.
+
+    Stored in ``chunks/winner/`` of the search's folder, so that an interrupted study does not repeat it and
+    :func:`run_sweep` can run the winners of several searches side by side on one executor.
+    """
     from ._sweep import run_with_step
 
     best = ranked.iloc[0]
-    params = {name: float(best[name]) for name in plan.parameters}
-    number = int(best["candidate"])
+    table = _parameter_table(plan, [{name: float(best[name]) for name in plan.parameters}])
     half = run_with_step(plan.run, 0.5 * plan.run.dt)
-    coarse = score_candidates(plan, [params], numbers=[number])
-    fine = score_candidates(plan, [params], run=half, numbers=[number])
+    return candidate_tasks(plan, table, half, chunk_size=max(1, plan.plants),
+                           chunk_dir=plan.out_dir / "chunks" / WINNER_CHUNKS)
+
+
+def winner_error(plan: TuningPlan, ranked, outcome=None, *, executor=None) -> WinnerError:
+    """The winner (rank 1, and only it) at dt, from the sweep (``ranked``), against a re-run at dt/2.
+
+    Args:
+        plan, ranked: the search and its ranked frame (:func:`collect_tuning`).
+        outcome: a :class:`~torch_adaptive.studies._sweep.SweepOutcome` holding :func:`winner_tasks`'s chunk
+            (a sweep over several searches' winners); None: run it here, on ``executor`` (None: this process).
+    """
+    from ._sweep import run_sweep
+
+    best = ranked.iloc[0]
+    number = int(best["candidate"])
+    tasks = winner_tasks(plan, ranked)
+    if outcome is None or any(t.key not in outcome.frames for t in tasks):
+        outcome = run_sweep(tasks, executor, progress=False, desc=f"tune {plan.example}/{plan.variant}: winner")
+        if not outcome.ok:
+            raise RuntimeError(f"the winner's re-run at dt/2 failed: {outcome.failures[0][1]}")
+    fine = score_runs(plan, outcome.frame_of(tasks), candidates=[number])
     objective = plan.objective
-    if "score" not in coarse.columns:  # nominal: the score of rank_candidates
-        coarse, fine = (rank_candidates(f, None, objective) for f in (coarse, fine))
+    if "score" not in fine.columns:  # nominal: the score of rank_candidates
+        fine = rank_candidates(fine, None, objective)
     column = objective.column if objective.population else "rms_z1"
     values = {}
     for name in (column, *constraint_columns(objective)):
         key = "score" if name == column else name
-        values[name] = (float(coarse[key].iloc[0]), float(fine[key].iloc[0]))
-    reproduced = values[column][0] == float(best["score"])
-    return WinnerError(number, plan.run.dt, column, values, reproduced)
+        values[name] = (float(best[key]), float(fine[key].iloc[0]))
+    return WinnerError(number, plan.run.dt, column, values)
 
 
 def best_config(plan: TuningPlan, ranked, *, error: WinnerError | None = None, warnings: Sequence[str] = ()) -> dict:
