@@ -26,7 +26,8 @@ example's population, a diverged plant counted as +inf. Constraints: --max-frac-
 that violates one is infeasible and ranks after the feasible ones (marked in the status column);
 candidates with a diverged plant rank last. A winner that saturates more than half of the time
 (frac_sat > 0.5) is flagged bang-bang: a warning on stderr, in the caption and in best.toml. The winner
-alone is re-run at dt and dt/2: its own numerical error is in the caption and best.toml.
+alone is re-run at dt/2 (on the same workers, stored in chunks/winner/) and compared with its run at dt: its own
+numerical error is in the caption and best.toml.
 
 Refinement (--refine adam): after the search, the K = --refine-starts (default 4) best feasible candidates are
 refined by N = --refine-steps Adam steps (rate --refine-lr in log space, default 0.05) on a smooth surrogate of
