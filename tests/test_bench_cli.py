@@ -38,3 +38,26 @@ def test_the_quick_commands_are_the_full_ones_made_small():
     for _label, full, short in bench.CLI_COMMANDS:
         assert full[:2] == short[:2] and full[-2:] == short[-2:] == ("--out", "{out}")
     assert bench.CLI_COMMANDS[0][2][2:-2] == bench.quick_settings().cli_args  # the one-plant target's arguments
+
+
+def test_the_whole_process_targets_read_the_cached_runs_and_the_probe_share():
+    import pandas as pd
+
+    def row(label, run, seconds, code=0):
+        return dict(section="whole process CLI", command=label, run=run, args=f"simulate {label}",
+                    process_s=seconds, path=f"exit {code}")
+
+    frame = pd.DataFrame([row("simulate example2 --accuracy 1e-3, one plant", "first", 9.0),
+                          row("simulate example2 --accuracy 1e-3, one plant", "again", 2.5),
+                          row("simulate example2 --plants 1024 --accuracy 1e-3", "first", 30.0),
+                          row("simulate example2 --plants 1024 --accuracy 1e-3", "again", 6.0),
+                          row("ablate example2, 2 variants, 32 plants", "first", 40.0),
+                          row("ablate example2, 2 variants, 32 plants", "again", 30.0)])
+    one, many, share = bench._cli_targets(frame)
+    assert one["value"] == 2.5 and one["goal"] == "<= 3 s" and one["verdict"].startswith("met")
+    assert "first run, probe simulated: 9.0 s" in one["measured"]
+    assert many["value"] == 6.0 and many["verdict"] == "missed by 1.2x"  # 6 s against 5 s
+    assert share["value"] == 0.25 and share["verdict"] == "missed by 2.5x"  # 1 - 30/40 against 10 %
+    failed = bench._cli_targets(frame.assign(path="exit 1"))
+    assert failed[0]["verdict"] == "failed" and failed[1]["verdict"] == "failed"
+    assert bench._cli_targets(frame.iloc[:0]) == []

@@ -19,7 +19,8 @@ import torch
 from torch_adaptive.design._examples import build_example
 from torch_adaptive.sim._events import cubic_roots, merge_events, newton_coefficients
 from torch_adaptive.sim._history import read_history_v
-from torch_adaptive.sim._simulate import _rk_step, simulate
+from torch_adaptive.sim._simulate import simulate
+from torch_adaptive.sim._step import rk_step
 from torch_adaptive.sim._tableau import CLASSICAL_RK4, RK38, TABLEAUX
 from torch_adaptive.systems._dde import LinearDDE
 from torch_adaptive.systems._delays import ConstantDelay
@@ -88,7 +89,7 @@ def test_the_3_8_tableau_is_torchdiffeqs_rk4_up_to_rounding():
 
     t0, t1 = torch.tensor(0.2, dtype=torch.float64), torch.tensor(0.45, dtype=torch.float64)
     k1 = f(t0, y0)
-    expected = _rk_step(f, "rk4", t0, t1, y0, k1)
+    expected = rk_step(f, "rk4", t0, t1, y0, k1)
     slopes = [k1]
     for index in range(1, 4):
         t = t1 if RK38.c[index] == 1.0 else t0 + (t1 - t0) * RK38.c[index]

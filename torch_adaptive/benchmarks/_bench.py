@@ -166,6 +166,9 @@ def _timed_process(cmd: list[str], threads: int, cwd: Path | None = None,
 CLI_COMMANDS = (
     ("simulate example2, one plant", ("simulate", "example2", "--no-progress", "--out", "{out}"),
      ("simulate", "example2", "--T", "0.2", "--no-figures", "--no-progress", "--out", "{out}")),
+    ("simulate example2 --accuracy 1e-3, one plant",
+     ("simulate", "example2", "--accuracy", "1e-3", "--no-figures", "--no-progress", "--out", "{out}"),
+     ("simulate", "example2", "--T", "0.4", "--accuracy", "0.5", "--no-figures", "--no-progress", "--out", "{out}")),
     ("simulate example2 --plants 1024 --accuracy 1e-3",
      ("simulate", "example2", "--plants", "1024", "--accuracy", "1e-3", "--no-figures", "--no-progress", "--out",
       "{out}"),
@@ -476,6 +479,10 @@ def _q(qualifier: str) -> str:
     return {"=": "", "<=": "<= ", ">=": ">= ", ">": "> "}.get(qualifier, "")
 
 
+REPRODUCE_MIN = 12.0  # issue 16: the full reproduce, benchmarks included
+STUDIES_MIN = 4.0  # issue 16: its studies (here: everything but the benchmarks)
+
+
 def _targets(studies: dict, throughput, info: dict, settings: BenchSettings) -> list[dict]:
     """One row per target of the Speed issue: measured, target, verdict."""
     out = []
@@ -534,12 +541,14 @@ def _targets(studies: dict, throughput, info: dict, settings: BenchSettings) -> 
                 add("W2: library vs the numpy implementation at equal measured error", "numpy curve not run",
                     ">= 10x", "not measured")
     cli = info.get("cli")
-    if cli:
+    if cli:  # issue 16: the spec's step (the example's dt = 2e-3, 20,000 steps) <= 8 s
         add("`torch-adaptive simulate example2`, one plant, "
-            + (f"quick arguments `{cli['args']}`" if cli["args"] else "defaults") + ", whole process",
+            + (f"quick arguments `{cli['args']}`" if cli["args"] else "defaults (the example's dt = 2e-3, 20,000 "
+               "steps)") + ", whole process",
             f"{cli['wall_s']:.1f} s (exit {cli['code']}; integration {_fmt(cli['integration_s'], '.1f')} s, the "
-            "rest start-up, compile and files)", "<= 10 s",
-            _judge(cli["wall_s"], "=", 10.0, "max") if cli["code"] == 0 else "failed", cli["wall_s"])
+            "rest start-up, compile and files)", "<= 8 s",
+            _judge(cli["wall_s"], "=", 8.0, "max") if cli["code"] == 0 else "failed", cli["wall_s"])
+    out += _cli_targets(throughput)
     if ex2 is not None:
         curves = ex2.curves()
         scipy = [c for c in curves if c.startswith("scipy")]
@@ -585,15 +594,59 @@ def _targets(studies: dict, throughput, info: dict, settings: BenchSettings) -> 
             f"T = {mem['T']:g})", "<= 2 GB", _judge(mem["projected_mb"] / GB, "=", 2.0, "max"),
             mem["projected_mb"] / GB)
     rep = info.get("reproduce")
-    if rep and not rep["quick"]:
+    if rep and not rep["quick"]:  # issue 16: <= 12 min with the benchmarks, the rest (probes, studies) <= 4 min
         minutes = rep["wall_s"] / 60
         origin = (f"this run, the benchmarks' {rep['bench_s'] / 60:.1f} min included" if rep["source"] == "this run"
                   else f"previous run, from {rep['source']}")
         add("full `torch-adaptive reproduce`", f"{minutes:.1f} min ({origin})",
-            "<= 15 min", _judge(minutes, "=", 15.0, "max"), minutes)
+            f"<= {REPRODUCE_MIN:g} min", _judge(minutes, "=", REPRODUCE_MIN, "max"), minutes)
+        if rep["source"] == "this run":
+            rest = (rep["wall_s"] - rep["bench_s"]) / 60
+            add("full `torch-adaptive reproduce` without its benchmarks (step choice, examples, studies)",
+                f"{rest:.1f} min (this run)", f"<= {STUDIES_MIN:g} min", _judge(rest, "=", STUDIES_MIN, "max"), rest)
     else:
         add("full `torch-adaptive reproduce`", "not measured in this run" + (
-            f" (the last timing, from {rep['source']}, is a quick run)" if rep else ""), "<= 15 min", "not measured")
+            f" (the last timing, from {rep['source']}, is a quick run)" if rep else ""), f"<= {REPRODUCE_MIN:g} min",
+            "not measured")
+    return out
+
+
+def _cli_targets(throughput) -> list[dict]:
+    """The whole-process targets of issue 16 read from the ``whole process CLI`` rows (:func:`cli_rows`).
+
+    * one plant at accuracy 1e-3 (``again``: the probe read from its cache): <= 3 s, the answer the issue allows
+      as the default;
+    * 1024 plants at accuracy 1e-3 (``again``): <= 5 s, probe included;
+    * the accuracy probe's share of a study's wall time (the two-variant ``ablate``): 1 - again / first, the
+      share of the ``first`` run that its cached repetition saves, <= 10 %.
+    """
+    out = []
+    rows = throughput[throughput.section == "whole process CLI"] if len(throughput) else throughput
+
+    def run(label: str, which: str):
+        match = rows[(rows.command == label) & (rows.run == which)] if len(rows) else rows
+        return match.iloc[0] if len(match) else None
+
+    for label, goal, what in (("simulate example2 --accuracy 1e-3, one plant", 3.0, "one plant"),
+                              ("simulate example2 --plants 1024 --accuracy 1e-3", 5.0, "1024 plants")):
+        again, first = run(label, "again"), run(label, "first")
+        if again is None:
+            continue
+        ok = again["path"] == "exit 0"
+        out.append(dict(target=f"`torch-adaptive {again['args']}` ({what}), whole process, probe cached",
+                        measured=f"{again['process_s']:.1f} s ({again['path']}; first run, probe simulated: "
+                                 f"{first['process_s']:.1f} s)", goal=f"<= {goal:g} s",
+                        verdict=_judge(again["process_s"], "=", goal, "max") if ok else "failed",
+                        value=again["process_s"], note=""))
+    again, first = run("ablate example2, 2 variants, 32 plants", "again"), run("ablate example2, 2 variants, 32 "
+                                                                             "plants", "first")
+    if again is not None and first is not None and first["process_s"] > 0:
+        share = max(0.0, 1.0 - again["process_s"] / first["process_s"])
+        out.append(dict(target="accuracy probe's share of a study's wall time (`ablate example2`, 2 variants, 32 "
+                               "plants): 1 - (probe cached) / (probe simulated)",
+                        measured=f"{100 * share:.0f} % ({first['process_s']:.1f} s simulated, {again['process_s']:.1f}"
+                                 f" s cached)", goal="<= 10 %", verdict=_judge(share, "=", 0.10, "max"),
+                        value=share, note=""))
     return out
 
 

@@ -28,7 +28,7 @@ options are not in spec §7; the numpy reference (tests/reference/spec_reference
 and shows the literal reading is not order 4.
 
 The quadrature states ride in the metric accumulator (keys :data:`QUADRATURE_KEYS`), so the fused step keeps
-the interface of ``_simulate._make_step``.
+the interface of ``_step.make_step``.
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ from dataclasses import dataclass, replace
 import torch
 from torch import Tensor
 
+from ._carry import StepCarry
 from ._events import EVENT_TOLERANCE, _stationary_points, cubic, cubic_roots, merge_tagged, newton_coefficients
 from ._history import DelayLine, history_stencil, read_history_v, stencil_bounds, step_side
 from ._metrics import OnlineMetrics
@@ -392,10 +393,10 @@ class HistoryV:
 
 def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: QuadratureWindows, evaluate,
                      skip_monitor: bool, metric_update, diverged, events: bool = False):
-    """The fused step of the order-4 scheme, same interface as ``_simulate._make_step``'s.
+    """The fused step of the order-4 scheme, same interface as ``_step.make_step``'s.
 
-    ``step(k, t_start, windows, state_fm, samples, count, active, t_div, metrics) -> (state_fm, samples, count,
-    active, t_div, metrics, signals)``; ``metrics`` also carries the order-4 accumulators (:func:`order4_state`;
+    ``step(k, t_start, windows, carry) -> (carry, signals)`` (:class:`~._carry.StepCarry`); ``carry.metrics`` also
+    carries the order-4 accumulators (:func:`order4_state`;
     with ``events``, ``events_n``: a plant's event count, ``lockstep_rhs``: the batch's extra evaluations).
     ``evaluate(t, state_fm, u_delayed, t_hold, stage)`` is the simulator's stage evaluation (feature-major state;
     ``stage=True`` skips the recording-only signals, allowed where ``skip_monitor``: no quadrature state needs
@@ -429,8 +430,8 @@ def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: Quad
     k_break = load_break(quad, history.dtype, history.device)  # (B,) or None
     sharp = quad.sharp_crossings and limits is not None
 
-    def step(k: Tensor, t_start: Tensor, windows, state_fm: Tensor, samples: Tensor, count: Tensor,
-             active: Tensor, t_div: Tensor, metrics: dict[str, Tensor]):
+    def step(k: Tensor, t_start: Tensor, windows, carry: StepCarry):
+        state_fm, samples, count, active, t_div, metrics = carry
         dt = windows.dt
         steps_done = k.to(state_fm.dtype)
         t0 = t_start + steps_done * dt  # t_k = t_0 + k dt
@@ -565,7 +566,7 @@ def make_order4_step(system, queue: DelayLine, cfg, tableau: Tableau, quad: Quad
         kept = active & ~newly
         for key, increment in zip(quad.keys, increments):
             grid_metrics[key] = metrics[key] + torch.where(kept, increment, torch.zeros_like(increment))
-        return new_state, samples, count + 1, kept, t_div, grid_metrics, signals
+        return StepCarry(new_state, samples, count + 1, kept, t_div, grid_metrics), signals
 
     return step
 

@@ -40,15 +40,13 @@ import math
 import sys
 import time
 import warnings
-from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
 from ..base._checks import check_transient
 from ..base._grid import whole_steps
-from ..base._protocols import DelaySystem, HasDiscontinuities, LowRankCapable, WarmStartable
-from ..control._lowrank import LowRankStage, coefficient_rate, materialise
+from ..base._protocols import DelaySystem, HasDiscontinuities, WarmStartable
 from ._budget import (
     METRIC_SLOTS,
     check_fits,
@@ -58,7 +56,8 @@ from ._budget import (
     step_count,
     tape_bytes_per_step,
 )
-from ._history import DelayLine, check_delay_on_grid, read_queue
+from ._carry import CARRIED, StepCarry
+from ._history import DelayLine, check_delay_on_grid
 from ._metrics import METRIC_SIGNALS, MetricWindows, OnlineMetrics, metric_result, metric_state, metric_update
 from ._order4 import (
     DEFAULT_BREAK_AT_LOAD_STEP,
@@ -66,7 +65,6 @@ from ._order4 import (
     HISTORY_SCHEMES,
     HistoryV,
     final_read,
-    make_order4_step,
     order4_result,
     order4_state,
     order4_windows,
@@ -75,7 +73,7 @@ from ._order4 import (
 from ._parallel import default_workers, simulate_in_processes
 from ._precompiled import Precompiled, precompiled
 from ._results import SimResult
-from ._tableau import TABLEAUX
+from ._step import STAGES, StepConfig, diverged, hold_kwargs, lowrank_rows, make_step, stage_kwargs
 
 SOLVERS = ("rk4", "euler", "midpoint")
 PATHS = ("torchdiffeq", "fused", "compiled", "auto")
@@ -94,7 +92,6 @@ PROGRESS_MIN_STEPS = 2000  # progress=None shows a bar on runs at least this lon
 # the fused/compiled step carries the states a system declares in ``lowrank_states()`` (sigma-modified networks
 # on separable bases, e.g. W_S (74)) in low rank (torch_adaptive.control._lowrank); False: every state dense
 LOWRANK_NETWORKS = True
-STAGES = {"euler": 1, "midpoint": 2, "rk4": 4}
 
 
 def _grid(t_end: float, dt: float, dtype: torch.dtype, device, t_start: float = 0.0) -> tuple[int, Tensor]:
@@ -141,37 +138,6 @@ def check_discontinuities(system, dt: float, t_start: float, t_end: float) -> No
                 f"(t_s/dt = {position:.6g}); choose a dt that divides t_s (spec §7), or discontinuity='stage'")
 
 
-def _diverged(state: Tensor, bound: float) -> Tensor:
-    """(B,) True where a state entry is non-finite or |entry| > bound (NaN compares False), (B, N) state."""
-    return ~(state.abs() <= bound).all(dim=1)
-
-
-def _rk_step(f, method: str, t0: Tensor, t1: Tensor, y0: Tensor, k1: Tensor) -> Tensor:
-    """One step of the tableau torchdiffeq uses for ``method`` (rk4: the 3/8 rule), given k1 = f(t0, y0)."""
-    dt = t1 - t0
-    if method == "euler":
-        return y0 + dt * k1
-    if method == "midpoint":
-        half = 0.5 * dt
-        return y0 + dt * f(t0 + half, y0 + k1 * half)
-    k2 = f(t0 + dt * (1 / 3), y0 + dt * k1 * (1 / 3))
-    k3 = f(t0 + dt * (2 / 3), y0 + dt * (k2 - k1 * (1 / 3)))
-    k4 = f(t1, y0 + dt * (k1 - k2 + k3))
-    return y0 + (k1 + 3 * (k2 + k3) + k4) * dt * 0.125
-
-
-def _stage_kwargs(system) -> dict:
-    """Keyword arguments for stage-only evaluations (signals unused): skip the monitoring signals."""
-    return {"monitor_signals": False} if getattr(system, "supports_monitor_signals", False) else {}
-
-
-def _hold_kwargs(system, discontinuity: str, t_hold: Tensor) -> dict:
-    """``t_hold`` (the step's start) for systems with known discontinuities (spec §7)."""
-    if discontinuity == "step_start" and getattr(system, "supports_step_start", False):
-        return {"t_hold": t_hold}
-    return {}
-
-
 @contextlib.contextmanager
 def intra_op_threads(threads: int | None):
     """Run a block with ``threads`` intra-op threads (None: leave torch's setting), restoring it after."""
@@ -186,219 +152,6 @@ def intra_op_threads(threads: int | None):
         yield
     finally:
         torch.set_num_threads(previous)
-
-
-# ---------------------------------------------------------------------------------------- the step
-@dataclass(frozen=True)
-class StepConfig:
-    """The static constants of a run's step (with the system and the shapes: the compiled step's cache key).
-
-    The step dt, the clock t_0 and the metric windows are tensors passed at run time, and the queue's
-    length is rounded up (:func:`queue_slots`), so runs of other steps, horizons, transients or warm
-    starts reuse one compiled step.
-    """
-
-    method: str
-    bound: float
-    discontinuity: str
-    present: tuple[str, ...]  # metric signals the system produces
-    record: tuple[str, ...]  # signals recorded (in the order of the packed record rows)
-    capacity: int  # queue slots L
-    lowrank: bool = False  # carry the system's lowrank_states() in low rank (LOWRANK_NETWORKS)
-    quadrature: object = None  # history="cubic_v": its QuadratureWindows (the order-4 scheme, spec §7); None: linear_u
-    events: bool = False  # history="cubic_v": split steps at events, per plant (spec §7 item 2)
-    # grad=True: a plant that diverges in a step has the step redone with its rates masked (finite tape, no NaN
-    # gradients); eager only (a host sync on the rare step with a divergence)
-    guard: bool = False
-
-
-@dataclass(frozen=True)
-class _LowRankRows:
-    """One low-rank state of the fused step: its rows [start, start + size) of the (N, B) state."""
-
-    name: str
-    start: int
-    size: int
-    leak: Tensor  # sigma, (B,)
-    weights_ref: float  # W^0
-
-
-def _lowrank_rows(system, cfg: StepConfig) -> list[_LowRankRows]:
-    """The low-rank states of the system (in state order), [] when off or not supported (feature-major only)."""
-    if not (cfg.lowrank and isinstance(system, LowRankCapable) and system.supports_feature_major):
-        return []
-    declared = system.lowrank_states()
-    out, start = [], 0
-    for name, size in system.state_layout():
-        if name in declared:
-            _, leak, weights_ref = declared[name]
-            out.append(_LowRankRows(name, start, size, leak, float(weights_ref)))
-        start += size
-    return out
-
-
-def _make_step(system, queue: DelayLine, cfg: StepConfig):
-    """One whole Runge-Kutta step as a pure function of tensors (also the body of the compiled loop).
-
-    ``step(k, t_start, windows, state_fm, samples, count, active, t_div, metrics) -> (state_fm, samples, count,
-    active, t_div, metrics, signals)``: stage 1 at t_k (its u(t_k) is the ``pending`` sample of the later stages' queue
-    reads), the metrics at t_k, the stages, the queue push of u(t_k), and the divergence check of the new
-    state (a plant that diverges is frozen at its state at t_k and flagged at t_{k+1}). The state is
-    feature-major, (N, B): every per-plant signal is a contiguous row, so compiled loops vectorise along
-    the plants.
-    """
-    history, rows = queue.history, queue._rows
-    capacity = cfg.capacity
-    stage_kwargs = _stage_kwargs(system)
-    feature_major = getattr(system, "supports_feature_major", False)
-
-    def evaluate(t: Tensor, state_fm: Tensor, u_delayed: Tensor, t_hold: Tensor, stage: bool):
-        kwargs = dict(_hold_kwargs(system, cfg.discontinuity, t_hold), **(stage_kwargs if stage else {}))
-        if feature_major:
-            return system.evaluate(t, state_fm, u_delayed, feature_major=True, **kwargs)
-        d, signals = system.evaluate(t, state_fm.t(), u_delayed, **kwargs)  # a plain system: (B, N) views
-        return d.t(), signals
-
-    if cfg.quadrature is not None:  # history="cubic_v": the order-4 scheme (spec §7), dense rows
-        return make_order4_step(system, queue, cfg, TABLEAUX[cfg.method], cfg.quadrature, evaluate,
-                                "quad_obs_tr" not in cfg.quadrature.keys, metric_update, _diverged, events=cfg.events)
-    lowrank = _lowrank_rows(system, cfg)
-    if lowrank:
-        return _make_lowrank_step(system, queue, cfg, lowrank)
-
-    def step(k: Tensor, t_start: Tensor, windows: MetricWindows, state_fm: Tensor, samples: Tensor, count: Tensor,
-             active: Tensor, t_div: Tensor, metrics: dict[str, Tensor]):
-        dt = windows.dt  # the step, a float or a 0-d tensor
-        steps_done = k.to(state_fm.dtype)
-        t0 = t_start + steps_done * dt  # t_k = t_0 + k dt, 0-d (the grid's formula)
-        t1 = t_start + (steps_done + 1) * dt
-
-        def read(t: Tensor, pending: Tensor | None) -> Tensor:
-            return read_queue(samples, count, history, rows, dt, t - system.delay(t), pending)  # u(t - tau)
-
-        d0, signals = evaluate(t0, state_fm, read(t0, None), t0, stage=False)
-        pending = system.pushed_signal(signals)  # u(t_k), pushed after the step
-        metrics = metric_update(metrics, {n: signals[n] for n in cfg.present}, steps_done * dt, active,
-                                windows)  # at t_k - t_0
-
-        def stages(mask: Tensor) -> Tensor:  # the tableau with the rates of plants outside ``mask`` set to 0
-            def f(t: Tensor, y: Tensor) -> Tensor:
-                d, _ = evaluate(t, y, read(t, pending), t0, stage=True)
-                return torch.where(mask[None, :], d, torch.zeros_like(d))
-
-            k1 = torch.where(mask[None, :], d0, torch.zeros_like(d0))
-            return _rk_step(f, cfg.method, t0, t1, state_fm, k1)
-
-        new_state = stages(active)
-        slot = torch.remainder(count, capacity).reshape(1)
-        samples = samples.index_copy(1, slot, pending[:, None])  # push u(t_k) (spec §7)
-        newly = _diverged(new_state.t(), cfg.bound) & active  # freeze at the state at t_k, flag at t_{k+1}
-        if cfg.guard and bool(newly.any()):
-            new_state = stages(active & ~newly)  # StepConfig.guard: the frozen plants' tape stays finite
-        new_state = torch.where(newly[None, :], state_fm, new_state)
-        t_div = torch.where(newly, t1.expand_as(t_div), t_div)
-        return new_state, samples, count + 1, active & ~newly, t_div, metrics, signals
-
-    return step
-
-
-def _make_lowrank_step(system, queue: DelayLine, cfg: StepConfig, lowrank: list[_LowRankRows]):
-    """:func:`_make_step` with the ``lowrank`` states out of the dense Runge-Kutta combination (lowrank.py).
-
-    The tableau runs on the other rows plus, per low-rank state, the J + 1 coefficient rows (c, beta_1..beta_J)
-    of W_stage = W_k + c (W_k - W^0) + sum_j beta_j S_j (J: the method's stages), which start at 0 each step;
-    stage j's regressor factors are kept, and W_{k+1} is materialised once from the end coefficients. Same
-    interface, queue scheme, metrics, divergence check and freezing as the dense step (a frozen plant's
-    coefficients stay exactly 0, so its weights stay bit for bit).
-    """
-    history, rows = queue.history, queue._rows
-    capacity = cfg.capacity
-    stage_kwargs = _stage_kwargs(system)
-    slots = STAGES[cfg.method]
-    total = sum(size for _, size in system.state_layout())
-    dense_slices, start = [], 0  # (start, stop) of the rows carried dense, in state order
-    for block in lowrank:
-        if block.start > start:
-            dense_slices.append((start, block.start))
-        start = block.start + block.size
-    if total > start:
-        dense_slices.append((start, total))
-    dense_rows = sum(stop - begin for begin, stop in dense_slices)
-
-    def step(k: Tensor, t_start: Tensor, windows: MetricWindows, state_fm: Tensor, samples: Tensor, count: Tensor,
-             active: Tensor, t_div: Tensor, metrics: dict[str, Tensor]):
-        dt = windows.dt  # the step, a float or a 0-d tensor
-        steps_done = k.to(state_fm.dtype)
-        t0 = t_start + steps_done * dt  # t_k = t_0 + k dt, 0-d (the grid's formula)
-        t1 = t_start + (steps_done + 1) * dt
-        bases = [state_fm[b.start:b.start + b.size] for b in lowrank]  # W_k, (r, B) each
-        factors: list[list[list[Tensor]]] = [[] for _ in lowrank]  # per state, per stage: the basis factors
-
-        def read(t: Tensor, pending: Tensor | None) -> Tensor:
-            return read_queue(samples, count, history, rows, dt, t - system.delay(t), pending)  # u(t - tau)
-
-        def evaluate(t: Tensor, y: Tensor, u_delayed: Tensor, stage: bool):
-            index = len(factors[0])  # 0-based stage of this evaluation
-            coefficients = [y[dense_rows + i * (slots + 1):dense_rows + (i + 1) * (slots + 1)]
-                            for i in range(len(lowrank))]  # (1 + J, B) each
-            stages = {
-                b.name: LowRankStage(bases[i], b.weights_ref, None if index == 0 else coefficients[i][0],
-                                     [(coefficients[i][1 + j], factors[i][j]) for j in range(index)])
-                for i, b in enumerate(lowrank)}
-            kwargs = dict(_hold_kwargs(system, cfg.discontinuity, t0), **(stage_kwargs if stage else {}))
-            d, signals, rates = system.evaluate_lowrank(t, y[:dense_rows], u_delayed, stages, feature_major=True,
-                                                        **kwargs)
-            parts = [d]
-            for i, b in enumerate(lowrank):
-                rate = rates[b.name]
-                factors[i].append(rate.factors)
-                parts.append(coefficient_rate(rate, coefficients[i], b.leak, index))  # (74) on (c, beta)
-            return torch.cat(parts, dim=0), signals
-
-        y0 = torch.cat([state_fm[begin:stop] for begin, stop in dense_slices]
-                       + [state_fm.new_zeros(slots + 1, state_fm.shape[1]) for _ in lowrank], dim=0)
-        d0, signals = evaluate(t0, y0, read(t0, None), stage=False)
-        pending = system.pushed_signal(signals)  # u(t_k), pushed after the step
-        metrics = metric_update(metrics, {n: signals[n] for n in cfg.present}, steps_done * dt, active,
-                                windows)  # at t_k - t_0
-
-        def stages(mask: Tensor) -> Tensor:  # the tableau with the rates of plants outside ``mask`` set to 0
-            def f(t: Tensor, y: Tensor) -> Tensor:
-                d, _ = evaluate(t, y, read(t, pending), stage=True)
-                return torch.where(mask[None, :], d, torch.zeros_like(d))
-
-            k1 = torch.where(mask[None, :], d0, torch.zeros_like(d0))
-            return assemble(_rk_step(f, cfg.method, t0, t1, y0, k1))
-
-        def assemble(y1: Tensor) -> Tensor:
-            parts, offset, position = [], 0, 0
-            for i, b in enumerate(lowrank):  # reassemble the (N, B) state in state order
-                while offset < len(dense_slices) and dense_slices[offset][0] < b.start:
-                    begin, stop = dense_slices[offset]
-                    parts.append(y1[position:position + stop - begin])
-                    position += stop - begin
-                    offset += 1
-                end = y1[dense_rows + i * (slots + 1):dense_rows + (i + 1) * (slots + 1)]  # (c, beta_1..beta_J)
-                parts.append(materialise(bases[i], b.weights_ref, end, factors[i]))  # W_{k+1}
-            for begin, stop in dense_slices[offset:]:
-                parts.append(y1[position:position + stop - begin])
-                position += stop - begin
-            return torch.cat(parts, dim=0)
-
-        new_state = stages(active)
-        slot = torch.remainder(count, capacity).reshape(1)
-        samples = samples.index_copy(1, slot, pending[:, None])  # push u(t_k) (spec §7)
-        # as _diverged (NaN propagates through amax and fails the comparison), one reduction cheaper when compiled
-        newly = ~(new_state.abs().amax(dim=0) <= cfg.bound) & active  # freeze at the state at t_k, flag at t_{k+1}
-        if cfg.guard and bool(newly.any()):
-            for stage_factors in factors:  # keep stage 1's factors (d0 is reused), drop the rest
-                del stage_factors[1:]
-            new_state = stages(active & ~newly)  # StepConfig.guard: the frozen plants' tape stays finite
-        new_state = torch.where(newly[None, :], state_fm, new_state)
-        t_div = torch.where(newly, t1.expand_as(t_div), t_div)
-        return new_state, samples, count + 1, active & ~newly, t_div, metrics, signals
-
-    return step
 
 
 def _pack_record(signals: dict[str, Tensor], names: tuple[str, ...]) -> Tensor:
@@ -436,13 +189,11 @@ def _compiled_chunk(system, step, cfg: StepConfig, rows: int, metric_keys: tuple
     if key in cache:
         return cache[key]
 
-    def one(k, dt, t_start, transient, late_start, state_fm, samples, count, active, t_div, *metric_values):
+    def one(k, dt, t_start, transient, late_start, *flat):  # flat: StepCarry.flat(metric_keys)
         windows = MetricWindows(dt, transient, late_start, cfg.present)
-        metrics = dict(zip(metric_keys, metric_values))
-        state_fm, samples, count, active, t_div, metrics, signals = step(
-            k, t_start, windows, state_fm, samples, count, active, t_div, metrics)
-        return (state_fm, samples, count, active, t_div, _pack_record(signals, cfg.record),
-                *(metrics[key] for key in metric_keys))
+        carry, signals = step(k, t_start, windows, StepCarry.of_flat(flat, metric_keys))
+        out = carry.flat(metric_keys)
+        return (*out[:CARRIED], _pack_record(signals, cfg.record), *out[CARRIED:])
 
     def ordinary():
         return torch.compile(one, fullgraph=True, dynamic=False, options=COMPILE_OPTIONS)
@@ -461,7 +212,7 @@ def _compiled_chunk(system, step, cfg: StepConfig, rows: int, metric_keys: tuple
 
         def advance(i: int) -> None:
             out = compiled(torch.tensor(first + i), dt, t_start, transient, late_start, *carried)
-            carried[:5], row, carried[5:] = out[:5], out[5], out[6:]
+            carried[:CARRIED], row, carried[CARRIED:] = out[:CARRIED], out[CARRIED], out[CARRIED + 1:]
             calls[0] += 1
             if (first + i) % every == 0:
                 out_rec[i // every] = row
@@ -474,7 +225,7 @@ def _compiled_chunk(system, step, cfg: StepConfig, rows: int, metric_keys: tuple
         with torch.compiler.set_stance(skip_guard_eval_unsafe=True):
             for j in range(i, total):
                 advance(j)
-        return (n, n, *carried[:5], out_rec, *carried[5:])
+        return (n, n, *carried[:CARRIED], out_rec, *carried[CARRIED:])
 
     cache[key] = run
     return run
@@ -809,12 +560,12 @@ def _check_order4_options(method: str, path: str, t_start: float, events) -> Non
 def _run_order4_torchdiffeq(system, queue, grid, steps, stride, record, transient, t_end, dt, method, bound,
                             discontinuity, state0, bar, break_at_load_step=False) -> dict:
     """The reference path under history="cubic_v" (torch_adaptive.sim._order4)."""
-    probe = system.evaluate(grid[0], state0, queue.history.clone(), **_hold_kwargs(system, discontinuity, grid[0]))
-    stage_kwargs = {} if "obs_err" in probe[1] else _stage_kwargs(system)  # obs_err: a quadrature integrand
+    probe = system.evaluate(grid[0], state0, queue.history.clone(), **hold_kwargs(system, discontinuity, grid[0]))
+    only_stages = {} if "obs_err" in probe[1] else stage_kwargs(system)  # obs_err: a quadrature integrand
     return run_order4_torchdiffeq(
         system, queue, grid, steps, stride, record, transient, t_end, dt, method, bound, state0, bar,
-        hold_kwargs=lambda t_hold: _hold_kwargs(system, discontinuity, t_hold), stage_kwargs=stage_kwargs,
-        record_names=_record_names, record_times=_record_times, diverged=_diverged,
+        hold_kwargs=lambda t_hold: hold_kwargs(system, discontinuity, t_hold), stage_kwargs=only_stages,
+        record_names=_record_names, record_times=_record_times, diverged=diverged,
         break_at_load_step=break_at_load_step, discontinuity=discontinuity)
 
 
@@ -826,7 +577,7 @@ def _record_times(steps: int, stride: int) -> list[int]:
 
 def _final_point(system, queue: DelayLine, t_last: Tensor, state: Tensor, discontinuity: str):
     """Stage-1 signals at the last grid point t_K (no step follows, no push)."""
-    kwargs = _hold_kwargs(system, discontinuity, t_last)
+    kwargs = hold_kwargs(system, discontinuity, t_last)
     _, signals = system.evaluate(t_last, state, queue.read(t_last - system.delay(t_last)), **kwargs)
     return signals
 
@@ -855,11 +606,11 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
                   if history == "cubic_v" else None)
     cfg = StepConfig(method, float(bound), discontinuity, present, names, queue.capacity,
                      lowrank=bool(LOWRANK_NETWORKS), quadrature=quadrature, events=events, guard=grad)
-    step = _make_step(system, queue, cfg)
+    step = make_step(system, queue, cfg)
     t_start = grid[0]
     # feature-major (N, B), row-major strides even for B = 1 (.contiguous() would keep the (1, N) strides)
     state_fm = torch.empty(state0.shape[::-1], dtype=dtype, device=device).copy_(state0.t())
-    active = ~_diverged(state0, bound)
+    active = ~diverged(state0, bound)
     t_div = torch.where(active, torch.full((batch,), math.nan, dtype=dtype, device=device), t_start.expand(batch))
     metrics = metric_state(batch, windows, dtype, device)
     if quadrature is not None:  # quadrature states, tv_u's and the maxima's extremum refinement (spec §7 item 3)
@@ -908,39 +659,38 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
         keys = tuple(metrics)
         width = sum(1 if len(shape) == 1 else shape[1] for shape in shapes.values())
         sources = list(_grad_sources(system).values())  # what the chunks' tape ends at (the outer graph goes on)
-        sources += [b.leak for b in _lowrank_rows(system, cfg) if b.leak.requires_grad
+        sources += [b.leak for b in lowrank_rows(system, cfg) if b.leak.requires_grad
                     and all(b.leak is not v for v in sources)]
 
         def chunk_of(first: int, last: int):
-            def run_chunk(state_fm, samples, count, active, t_div, *metric_values):  # steps first..last - 1
-                metrics, rows = dict(zip(keys, metric_values)), []
+            def run_chunk(*flat):  # steps first..last - 1; flat: StepCarry.flat(keys)
+                carry, rows = StepCarry.of_flat(flat, keys), []
                 for j in range(first, last):
-                    state_fm, samples, count, active, t_div, metrics, signals = step(
-                        torch.tensor(j), t_start, windows, state_fm, samples, count, active, t_div, metrics)
+                    carry, signals = step(torch.tensor(j), t_start, windows, carry)
                     if j % stride == 0:
                         rows.append(_pack_record(signals, names))
-                block = torch.stack(rows) if rows else state_fm.new_zeros(0, width, batch)  # (rows, W, B)
-                return (state_fm, samples, count, active, t_div, *(metrics[key] for key in keys), block)
+                block = torch.stack(rows) if rows else carry.state.new_zeros(0, width, batch)  # (rows, W, B)
+                return (*carry.flat(keys), block)
             return run_chunk
 
         for first in range(k, steps, checkpoint):
             last = min(first + checkpoint, steps)
-            out = _Checkpoint.apply(chunk_of(first, last), 5 + len(keys), state_fm, samples, count, active, t_div,
-                                    *(metrics[key] for key in keys), *sources)
-            state_fm, samples, count, active, t_div = out[:5]
-            metrics = dict(zip(keys, out[5:-1]))
+            carry = StepCarry(state_fm, samples, count, active, t_div, metrics)
+            out = _Checkpoint.apply(chunk_of(first, last), CARRIED + len(keys), *carry.flat(keys), *sources)
+            state_fm, samples, count, active, t_div, metrics = StepCarry.of_flat(out[:-1], keys)
             if out[-1].shape[0]:
                 blocks.append(out[-1])
             bar.advance(last - first)
     elif runner is None:
         rows = []
+        carry = StepCarry(state_fm, samples, count, active, t_div, metrics)
         for j in range(k, steps):
-            state_fm, samples, count, active, t_div, metrics, signals = step(
-                torch.tensor(j), t_start, windows, state_fm, samples, count, active, t_div, metrics)
+            carry, signals = step(torch.tensor(j), t_start, windows, carry)
             if j % stride == 0:
                 rows.append(_pack_record(signals, names))
             if j % 200 == 0:
                 bar.advance(min(200, steps - j))
+        state_fm, samples, count, active, t_div, metrics = carry
         if rows:
             blocks.append(torch.stack(rows))
     queue.samples.copy_(samples)
@@ -951,7 +701,7 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
         signals = _final_point(system, queue, grid[-1], state, discontinuity)
     else:
         _, signals = system.evaluate(grid[-1], state, final_read(system, queue, grid[-1], quadrature),
-                                     **_hold_kwargs(system, discontinuity, grid[-1]))
+                                     **hold_kwargs(system, discontinuity, grid[-1]))
     metrics = metric_update(metrics, {n: signals[n] for n in present}, torch.tensor(steps * dt, dtype=dtype),
                             active, windows)
     ks = _record_times(steps, stride)  # every stride-th grid point from the loop, and t_K
@@ -1016,13 +766,13 @@ class _TorchdiffeqFunc(torch.nn.Module):
     def __init__(self, system, queue: DelayLine, discontinuity: str, active: Tensor) -> None:
         super().__init__()
         self.system, self.queue, self.discontinuity, self.active = system, queue, discontinuity, active
-        self.stage_kwargs = _stage_kwargs(system)
+        self.stage_kwargs = stage_kwargs(system)
         self.t_hold: Tensor | None = None  # the current step's start (set by callback_step)
         self.on_step = None
 
     def forward(self, t: Tensor, state: Tensor) -> Tensor:
         u_delayed = self.queue.read(t - self.system.delay(t))  # u(t - tau(t)), spec §7
-        kwargs = dict(self.stage_kwargs, **_hold_kwargs(self.system, self.discontinuity, self.t_hold))
+        kwargs = dict(self.stage_kwargs, **hold_kwargs(self.system, self.discontinuity, self.t_hold))
         dstate, _ = self.system.evaluate(t, state, u_delayed, **kwargs)
         return torch.where(self.active[:, None], dstate, torch.zeros_like(dstate))
 
@@ -1036,7 +786,7 @@ def _run_torchdiffeq(system, queue, grid, steps, stride, record, transient, t_en
     """The reference path: torchdiffeq's fixed-grid solver, the queue pushed from ``callback_step``."""
     batch, dtype = state0.shape[0], state0.dtype
     metrics = OnlineMetrics(batch, dt, t_end, transient, dtype, state0.device)
-    active = ~_diverged(state0, bound)
+    active = ~diverged(state0, bound)
     t_div = torch.where(active, torch.full((batch,), math.nan, dtype=dtype), grid[0].expand(batch))
     func = _TorchdiffeqFunc(system, queue, discontinuity, active)
     series: dict[str, list[Tensor]] = {}
@@ -1053,14 +803,14 @@ def _run_torchdiffeq(system, queue, grid, steps, stride, record, transient, t_en
 
     def on_step(t0: Tensor, y0: Tensor) -> None:
         k = progress["k"]
-        newly = _diverged(y0, bound) & func.active
+        newly = diverged(y0, bound) & func.active
         if bool(newly.any()):  # freeze at the last finite state (in place: torchdiffeq continues from y0)
             y0[newly] = progress["last_good"][newly]
             t_div[newly] = grid[k]
             func.active = func.active & ~newly
         progress["last_good"] = y0.clone()
         _, signals = system.evaluate(t0, y0, queue.read(t0 - system.delay(t0)),
-                                     **_hold_kwargs(system, discontinuity, t0))
+                                     **hold_kwargs(system, discontinuity, t0))
         observe(k, signals)
         queue.push(system.pushed_signal(signals))
         progress["k"] = k + 1
@@ -1073,7 +823,7 @@ def _run_torchdiffeq(system, queue, grid, steps, stride, record, transient, t_en
     solution = torchdiffeq.odeint(func, state0, grid[[0, -1]], method=method,
                                   options={"grid_constructor": lambda f, y0, t: grid})
     state = solution[-1].clone()
-    newly = _diverged(state, bound) & func.active
+    newly = diverged(state, bound) & func.active
     if bool(newly.any()):
         state[newly] = progress["last_good"][newly]
         t_div[newly] = grid[-1]

@@ -4,7 +4,7 @@ The fixed-grid step is ``y_{k+1} = y_k + dt sum_i b_i k_i`` with ``k_i = f(t_k +
 k_j)``, the layout of torchdiffeq's ``_ButcherTableau`` and of diffrax's solver classes. The order-4 scheme
 (``history="cubic_v"``) runs every method through :meth:`Tableau.stage_state` and :meth:`Tableau.combine`, for
 the state and for the quadrature states of the metrics alike. The earlier scheme (``history="linear_u"``)
-keeps torchdiffeq's own arithmetic (``_simulate._rk_step``) bit for bit; the two agree to rounding (~1e-16).
+keeps torchdiffeq's own arithmetic (``_step.rk_step``) bit for bit; the two agree to rounding (~1e-16).
 """
 
 from __future__ import annotations
