@@ -389,6 +389,7 @@ def test_reproduce_comparison_caption_names_each_winners_error(tmp_path):
                                                      'error_rel = 5e-05\n')
     plans = {"proposed": SimpleNamespace(out_dir=tmp_path / "proposed"),
              "multi_nussbaum": SimpleNamespace(out_dir=tmp_path / "multi_nussbaum")}  # no best.toml: left out
-    assert winner_errors(plans) == ("; each winner's own numerical error (|change of rms_z1| re-run at dt and dt/2): "
+    assert winner_errors(plans) == ("; each winner's own numerical error (|change of rms_z1| from its run at dt to "
+                                    "a re-run at dt/2): "
                                     "proposed 1.5e-05 (relative 5e-05)")
     assert winner_errors({"proposed": SimpleNamespace()}) == ""

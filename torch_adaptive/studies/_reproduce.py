@@ -332,8 +332,8 @@ def plans_root(designs: dict) -> Path:
 
 
 def winner_errors(plans: dict) -> str:
-    """``"; each winner's own numerical error (re-run at dt and dt/2, best.toml): proposed 1.5e-05 (relative
-    5e-05), ..."`` from the designs' best.toml (``""`` where none has one)."""
+    """``"; each winner's own numerical error (...): proposed 1.5e-05 (relative 5e-05), ..."`` from the designs'
+    best.toml (its run at dt against a re-run at dt/2; ``""`` where none has one)."""
     from ..design._config import load_config
     from ._tuning import BEST_FILE
 
@@ -346,7 +346,8 @@ def winner_errors(plans: dict) -> str:
             parts.append(f"{design} {record['error']:.2g} (relative {record.get('error_rel', math.nan):.2g})")
     if not parts:
         return ""
-    return "; each winner's own numerical error (|change of rms_z1| re-run at dt and dt/2): " + ", ".join(parts)
+    return ("; each winner's own numerical error (|change of rms_z1| from its run at dt to a re-run at dt/2): "
+            + ", ".join(parts))
 
 
 def write_comparison(example: str, ranked: dict, plans: dict, out_dir: Path) -> list:
