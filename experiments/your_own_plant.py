@@ -180,8 +180,11 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     quiet = args.quick
     start = time.perf_counter()
-    if args.quick:  # sizes: a short horizon at a fixed step, a handful of candidates and plants
-        run, samples, plants, variants = ["--T", "1", "--dt", "5e-3", "--transient", "0.5"], "4", "4", ["proposed"]
+    if args.quick:  # sizes: a short horizon at a fixed step, a handful of candidates and plants, in this process
+        # (--executor serial: starting a pool of worker processes cost ~2/3 of a quick run; a user's MODULE:ATTR in
+        # a worker process is tests/test_plugins.py's check)
+        run, samples, plants, variants = (["--T", "1", "--dt", "5e-3", "--transient", "0.5", "--executor", "serial"],
+                                          "4", "4", ["proposed"])
     else:
         run, samples, plants, variants = ["--dt", "5e-3"], "64", "64", ["proposed", "no_lambda", "no_delay_comp"]
     report = _cli("check", TEXT, "--out", str(out / "check"), quiet=quiet)

@@ -163,12 +163,20 @@ def test_rank_candidates_failures_last():
 
 
 # -------------------------------------------------------------------------------------------- commands
+# The step of the command chain below: the one --accuracy's default (1e-3) chooses for Example 2 proposed at T = 1
+# (probed 0.05, 0.025, 0.01, 0.005). The first tune searches it (the command's own step search, end to end, checked
+# below to give this step); the later commands are given it, so their runs are those of the default without three
+# more searches (about half of this test's time; ablate's search is tested by test_accuracy.py).
+CHAIN_DT = 0.005
+
+
 def test_tune_then_simulate_and_ablate_with_the_best_set(tmp_path, capsys):
     tuned = tmp_path / "tuned"
-    for variant in ("proposed", "multi_nussbaum"):
-        code = main(["tune", "example2", "--samples", "3", "--variant", variant, "--T", "1", "--executor", "serial",
-                     "--out", str(tuned)])
+    for variant, step in (("proposed", []), ("multi_nussbaum", ["--dt", str(CHAIN_DT)])):
+        code = main(["tune", "example2", "--samples", "3", "--variant", variant, "--T", "1", *step,
+                     "--executor", "serial", "--out", str(tuned)])
         assert code == 0
+    assert load_config(tuned / "proposed" / "best.toml")["run"]["dt"] == CHAIN_DT  # chosen by the search
     ranked = read_csv_exact(tuned / "proposed" / "ranked.csv")
     assert sorted(ranked["candidate"]) == [0, 1, 2] and ranked["rank"].tolist() == [1, 2, 3]
     best = load_config(tuned / "proposed" / "best.toml")
@@ -183,7 +191,7 @@ def test_tune_then_simulate_and_ablate_with_the_best_set(tmp_path, capsys):
     assert params["multi_nussbaum"]["K_2"] == load_config(tuned / "multi_nussbaum" / "best.toml")["parameters"]["K_2"]
     out = tmp_path / "ablate"
     code = main(["ablate", "example2", "--variants", "proposed", "no_sigma", "--plants", "2", "--T", "1",
-                 "--tuned", str(tuned), "--executor", "serial", "--out", str(out)])
+                 "--dt", str(CHAIN_DT), "--tuned", str(tuned), "--executor", "serial", "--out", str(out)])
     assert code == 0
     for name in ("per_plant.csv", "summary.md", "summary.csv", "summary.tex", "manifest.json", "config.toml",
                  "figures/box_rms_z1.png", "figures/nominal_trajectories.png"):
