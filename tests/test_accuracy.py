@@ -109,12 +109,19 @@ def test_relative_changes_by_hand():
 
 
 # ------------------------------------------------------------------------------------------------ search
+# The search against a finer run at T = 2 min, T_tr = 0.5 (half of T2, TR2: the test's cost halves, 18 -> 7 s):
+# the probe's largest change is peak_lam's, reached in the first minute, so the probed errors are those at
+# T = 4 to the digit (0.0122, 0.0058, 0.0012 at 0.05, 0.025, 0.01): the same rungs fail and the same rung is chosen.
+T_FINER, TR_FINER = 2.0, 0.5
+
+
 def test_chosen_step_meets_rel_against_a_finer_run():
     """Independent check: the chosen dt against dt/4 on the probe plants, by a plain metrics comparison."""
     rel = 5e-3
-    choice = choose_step("example2", "proposed", {}, T2, TR2, rel, candidates=LADDER2)
+    choice = choose_step("example2", "proposed", {}, T_FINER, TR_FINER, rel, candidates=LADDER2)
     assert choice.source == "chosen" and choice.meets and choice.error <= rel
     assert choice.dt in LADDER2 and choice.probed[-1] == (choice.dt, choice.error)
+    assert choice.dt == 0.01 and len(choice.probed) == 3  # two rungs fail, the third is chosen (measured above)
     assert all(error > rel for _, error in choice.probed[:-1])  # every larger step was probed and failed
     assert choice.probe_plants == accuracy.PROBE_PLANTS + 1 and choice.probe_steps > 0 and choice.probe_wall_s > 0
     assert set(choice.per_metric) == set(PROBED_METRICS)
@@ -123,7 +130,7 @@ def test_chosen_step_meets_rel_against_a_finer_run():
     frames = []
     for dt in (choice.dt, choice.dt / 4):
         loop = build_example("example2", "proposed", batch=len(population), overrides=overrides)
-        frames.append(simulate(loop, T2, dt, transient=TR2, record_every=None).metrics_frame())
+        frames.append(simulate(loop, T_FINER, dt, transient=TR_FINER, record_every=None).metrics_frame())
     coarse, fine = frames
     assert coarse["bounded"].all() and fine["bounded"].all()
     for metric in PROBED_METRICS:
