@@ -66,15 +66,22 @@ def test_initial_state_equals_library_pack():
                                    loop.pack()[0].numpy(), rtol=0, atol=1e-15)
 
 
+# The fine run's horizon: 3 min (was 4; this run is the file's cost). It holds both switches of the saturation
+# (u = v from t = 0.367 to 2.543, saturated before and after), so both branches of sat (2) and the switching
+# between them are integrated; the largest differences over 4 min (I 3.9e-7 at t = 1.6, u 1.6e-7 at 2.5, x 8e-8
+# at 1.15, against 1e-6) are reached before t = 3 (lambda's, 1.5e-7, grows to t = 4).
+T_FINE = 3.0
+
+
 @pytest.fixture(scope="module")
 def library_example2_fine():
     torch.set_num_threads(1)
-    return simulate(build_example("example2"), t_end=4.0, dt=1e-3, record_every=0.05, path="fused", commit=False)
+    return simulate(build_example("example2"), t_end=T_FINE, dt=1e-3, record_every=0.05, path="fused", commit=False)
 
 
 def test_example2_tight_tolerance_matches_library_before_load_step(library_example2_fine):
     lib = library_example2_fine
-    out = solve_plant("example2", rtol=1e-10, t_end=4.0, eval_dt=0.05)
+    out = solve_plant("example2", rtol=1e-10, t_end=T_FINE, eval_dt=0.05)
     assert out["status"] == "finished" and out["future_reads"] <= 1
     np.testing.assert_allclose(out["t"], lib.t.numpy(), rtol=0, atol=1e-12)
     model, y = Model("example2"), out["y"]
