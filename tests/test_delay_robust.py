@@ -129,14 +129,17 @@ def test_freeze_never_acts_unsaturated():
 def test_small_delay_limit_is_first_order_in_tau():
     """Unsaturated, c_0 = 5 and kappa out of reach: the new step 1 differs from (39) only by the preview
     and the lead, both rho tau long, so the gap to ``proposed`` vanishes at least like tau (ratio <= ~1/2 per
-    halving; measured 0.0139, 0.0038, 0.0014 for tau = 0.04, 0.02, 0.01: between first and second order)."""
+    halving; measured 0.0139, 0.0038, 0.0014 for tau = 0.04, 0.02, 0.01: between first and second order).
+
+    dt = 2e-3 (tau = 0.01 is 5 steps): the gaps are those at dt = 1e-3 within 1 % (ratios 0.272, 0.361 against
+    0.273, 0.362), so the step's own error does not enter the ratios; half the steps of dt = 1e-3 (13 -> 6 s)."""
     wide = dict(u_min=-1000.0, u_max=1000.0)
     lead_only = dict(rho=1.0, rho_r=1.0, c_0=5.0, kappa=1e300)
     gaps = []
     for tau in (0.04, 0.02, 0.01):
         over = dict(wide, tau=tau)
-        a = run("example1", "proposed", 0.5, over, dt=1e-3)
-        b = run("example1", DELAY_ROBUST, 0.5, dict(over, **lead_only), dt=1e-3)
+        a = run("example1", "proposed", 0.5, over, dt=2e-3)
+        b = run("example1", DELAY_ROBUST, 0.5, dict(over, **lead_only), dt=2e-3)
         gaps.append((a.series["y"] - b.series["y"]).abs().max().item())
     assert gaps[0] > gaps[1] > gaps[2] > 0
     for big, small in zip(gaps, gaps[1:]):
