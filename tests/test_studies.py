@@ -92,8 +92,10 @@ def _assert_close(study_value, direct_value, name):
         assert study_value == pytest.approx(direct_value, rel=PLANT0_RTOL, abs=1e-300), name
 
 
+# Example 2 over half a minute (50 steps, ~3 delays; was RUN2's 1 min): no_dsc's forward-mode step (~10x the cost)
+# made this the file's slowest case; plant 0 of the study against a direct run is an identity at any horizon.
 @pytest.mark.parametrize(("example", "variants", "run", "sets"), [
-    ("example2", ("proposed", "multi_nussbaum", "no_dsc"), RUN2, {}),
+    ("example2", ("proposed", "multi_nussbaum", "no_dsc"), default_run("example2", t_end=0.5), {}),
     ("example1", ("proposed",), RUN1, {"K": 5.0}),
 ])
 def test_plant0_equals_simulate(tmp_path, example, variants, run, sets):
