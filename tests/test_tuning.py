@@ -393,3 +393,27 @@ def test_reproduce_comparison_caption_names_each_winners_error(tmp_path):
                                     "a re-run at dt/2): "
                                     "proposed 1.5e-05 (relative 5e-05)")
     assert winner_errors({"proposed": SimpleNamespace()}) == ""
+
+
+def test_a_failed_winner_re_run_loses_none_of_the_search(tmp_path, monkeypatch, capsys):
+    """The search's outputs are written when the winner's dt/2 re-run fails; the caption and best.toml say the
+    error was not measured, and stderr says why."""
+    import time
+
+    from torch_adaptive.studies import _tuning
+    from torch_adaptive.studies._pipeline import finish_tuning
+    from torch_adaptive.studies._sweep import run_sweep
+
+    plan = plan_tuning("example2", "proposed", 2, tmp_path, run=default_run("example2", t_end=0.4, dt=0.04))
+    outcome = run_sweep(plan.tasks, progress=False)
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("the worker died")
+
+    monkeypatch.setattr(_tuning, "winner_error", broken)
+    code, written = finish_tuning(plan, outcome, time.perf_counter(), quiet=True)
+    assert code == 0 and {p.name for p, _ in written} >= {"ranked.csv", "ranked.md", "best.toml"}
+    assert "The winner's numerical error was not measured." in (plan.out_dir / "ranked.md").read_text()
+    best = load_config(plan.out_dir / "best.toml")
+    assert "error" not in best["tune"] and best["tune"]["candidate"] in (0, 1)
+    assert "the winner's re-run at dt/2 failed (RuntimeError: the worker died)" in capsys.readouterr().err

@@ -147,7 +147,12 @@ def finish_tuning(plan, outcome, started: float, *, command=None, quiet: bool = 
     if not len(ranked):  # a population objective's candidates all lost a chunk
         print(f"tune {plan.example}/{plan.variant}: no candidate has all its runs, see {failures}", file=sys.stderr)
         return 1, []
-    error = winner_error(plan, ranked, winners, executor=executor)  # the winner at dt and re-run at dt/2: its own error
+    try:  # the winner at dt and re-run at dt/2: its own error; a failed re-run loses none of the search's outputs
+        error = winner_error(plan, ranked, winners, executor=executor)
+    except Exception as err:  # noqa: BLE001 - reported; the caption says the error was not measured
+        error = None
+        print(f"tune {plan.example}/{plan.variant}: the winner's re-run at dt/2 failed ({type(err).__name__}: "
+              f"{' '.join(str(err).split())[:300]}); its numerical error is not measured", file=sys.stderr)
     warnings = winner_warnings(ranked, plan.objective)
     for warning in warnings:  # also in ranked.md's caption and best.toml
         print(f"tune {plan.example}/{plan.variant}: WARNING: {warning}", file=sys.stderr)
@@ -161,13 +166,15 @@ def finish_tuning(plan, outcome, started: float, *, command=None, quiet: bool = 
         layout["accuracy"] = plan.step.config_table()
     write_manifest(plan.out_dir, layout, seed=plan.seed, command=command,
                    accuracy={**(plan.step.describe() if plan.step is not None else {}),  # the probe (candidate 0)
-                             "winner": {"candidate": error.candidate, **error.record()}})  # the winner's own
+                             **({"winner": {"candidate": error.candidate, **error.record()}}  # the winner's own
+                                if error is not None else {})})
     if not quiet:
         best = ranked.iloc[0]
         print(f"tune {plan.example}/{plan.variant}: {len(ranked)} candidates, {outcome.computed} chunks computed, "
               f"{outcome.skipped} reused, {time.perf_counter() - started:.1f} s; best candidate "
               f"{int(best['candidate'])}: {plan.objective.column} = {best['score']:.4g} ({best['status']})")
-        print(error.caption())
+        if error is not None:
+            print(error.caption())
         for path, _ in written:
             print(f"wrote {path}")
         if failures:
