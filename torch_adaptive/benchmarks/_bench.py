@@ -627,8 +627,8 @@ def _cli_targets(throughput) -> list[dict]:
         match = rows[(rows.command == label) & (rows.run == which)] if len(rows) else rows
         return match.iloc[0] if len(match) else None
 
-    for label, goal, what in (("simulate example2 --accuracy 1e-3, one plant", 3.0, "one plant"),
-                              ("simulate example2 --plants 1024 --accuracy 1e-3", 5.0, "1024 plants")):
+    one_plant, many_plants, study = (command[0] for command in CLI_COMMANDS[1:4])  # their labels
+    for label, goal, what in ((one_plant, 3.0, "one plant"), (many_plants, 5.0, "1024 plants")):
         again, first = run(label, "again"), run(label, "first")
         if again is None:
             continue
@@ -638,8 +638,7 @@ def _cli_targets(throughput) -> list[dict]:
                                  f"{first['process_s']:.1f} s)", goal=f"<= {goal:g} s",
                         verdict=_judge(again["process_s"], "=", goal, "max") if ok else "failed",
                         value=again["process_s"], note=""))
-    again, first = run("ablate example2, 2 variants, 32 plants", "again"), run("ablate example2, 2 variants, 32 "
-                                                                             "plants", "first")
+    again, first = run(study, "again"), run(study, "first")
     if again is not None and first is not None and first["process_s"] > 0:
         share = max(0.0, 1.0 - again["process_s"] / first["process_s"])
         out.append(dict(target="accuracy probe's share of a study's wall time (`ablate example2`, 2 variants, 32 "

@@ -619,15 +619,15 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
     if counted:  # per plant: events split at; the batch: evaluations beyond steps x stages (lockstep)
         metrics.update(events_n=torch.zeros(batch, dtype=dtype, device=device),
                        lockstep_rhs=torch.zeros(batch, dtype=dtype, device=device))
-    samples, count = queue.samples.clone(), queue.count.clone()
+    carry = StepCarry(state_fm, queue.samples.clone(), queue.count.clone(), active, t_div, metrics)
+    keys = tuple(metrics)  # the order of the metrics in the carry's flat form
+    width = sum(1 if len(shape) == 1 else shape[1] for shape in shapes.values())  # W, rows of a packed record
     blocks: list[Tensor] = []  # recorded (rows, W, B) blocks, in time order
     path, k = "fused", 0
     runner = None
     if compiled:
-        keys = tuple(metrics)
         runner = _compiled_chunk(system, step, cfg, RECORD_ROWS, keys,
-                                 (tuple(state_fm.shape), tuple(samples.shape)))
-        width = sum(1 if len(shape) == 1 else shape[1] for shape in shapes.values())
+                                 (tuple(carry.state.shape), tuple(carry.samples.shape)))
         rec = torch.zeros(RECORD_ROWS + 1, width, batch, dtype=dtype, device=device)
         # steps a call: a multiple of the stride holding at most RECORD_ROWS recorded steps, or (sparse
         # recording) at most one stride
@@ -638,10 +638,10 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
         path = "compiled"
         while k < steps:
             n = min(chunk, steps - k)
+            flat = carry.flat(keys)
             try:
                 out = runner(torch.tensor(n), torch.tensor(k), scalars["stride"], scalars["dt"], scalars["t_start"],
-                             scalars["transient"], scalars["late_start"], state_fm, samples, count, active, t_div,
-                             rec, *(metrics[key] for key in keys))
+                             scalars["transient"], scalars["late_start"], *flat[:CARRIED], rec, *flat[CARRIED:])
             except Exception as err:
                 if k > 0 or not _is_toolchain_error(err):
                     raise
@@ -649,15 +649,13 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
                               f"{str(err)[:300]}); using the eager fused path", stacklevel=3)
                 runner, path = None, "fused"
                 break
-            _, _, state_fm, samples, count, active, t_div, rec_out, *values = out
-            metrics = dict(zip(keys, values))
+            rec_out = out[2 + CARRIED]  # out: (n, n, *carried tensors, the record block, *metrics)
+            carry = StepCarry.of_flat((*out[2:2 + CARRIED], *out[3 + CARRIED:]), keys)
             recorded = sum(1 for j in range(k, k + n) if j % stride == 0)
             blocks.append(rec_out[:recorded].clone())
             k += n
             bar.advance(n)
     if runner is None and checkpoint is not None:
-        keys = tuple(metrics)
-        width = sum(1 if len(shape) == 1 else shape[1] for shape in shapes.values())
         sources = list(_grad_sources(system).values())  # what the chunks' tape ends at (the outer graph goes on)
         sources += [b.leak for b in lowrank_rows(system, cfg) if b.leak.requires_grad
                     and all(b.leak is not v for v in sources)]
@@ -675,24 +673,22 @@ def _run_fused(system, queue, grid, steps, stride, record, transient, t_end, dt,
 
         for first in range(k, steps, checkpoint):
             last = min(first + checkpoint, steps)
-            carry = StepCarry(state_fm, samples, count, active, t_div, metrics)
             out = _Checkpoint.apply(chunk_of(first, last), CARRIED + len(keys), *carry.flat(keys), *sources)
-            state_fm, samples, count, active, t_div, metrics = StepCarry.of_flat(out[:-1], keys)
+            carry = StepCarry.of_flat(out[:-1], keys)
             if out[-1].shape[0]:
                 blocks.append(out[-1])
             bar.advance(last - first)
     elif runner is None:
         rows = []
-        carry = StepCarry(state_fm, samples, count, active, t_div, metrics)
         for j in range(k, steps):
             carry, signals = step(torch.tensor(j), t_start, windows, carry)
             if j % stride == 0:
                 rows.append(_pack_record(signals, names))
             if j % 200 == 0:
                 bar.advance(min(200, steps - j))
-        state_fm, samples, count, active, t_div, metrics = carry
         if rows:
             blocks.append(torch.stack(rows))
+    state_fm, samples, count, active, t_div, metrics = carry
     queue.samples.copy_(samples)
     queue.count.copy_(count)
     state = state_fm.t().clone()
